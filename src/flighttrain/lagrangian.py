@@ -1,0 +1,201 @@
+r"""Energies and equations of motion of a `FlightTrain`, derived by autodiff.
+
+Two kinetic energies are offered (``mode``):
+
+- ``"exact"`` (default): the rigid-body energy
+  $T = \sum_i \tfrac12 m_i |v_i|^2 + \tfrac12 \omega^\top I_{com}\, \omega$ with the
+  payload's true body angular velocity $\omega = \mathrm{vee}(R^\top \dot R)$.
+- ``"thesis"``: Listing A.1's energy, which approximates $\omega$ by
+  $(\dot\phi_n, \dot\theta_n, \dot\psi_1)$ and uses the parallel-axis-shifted inertia
+  $I_{com} + M (|r|^2 E - r r^\top)$ *while also* keeping the translational energy of
+  the payload COM, so $M d^2$ is counted twice (eq. 3.18: $I + 2 L^2 m$).
+
+$V = \sum_i m_i g z_i$, Rayleigh $\mathcal R = \tfrac k2 \sum_i \dot q_i^2$. The equations
+of motion are
+
+$$M(q)\ddot q = -c(q, \dot q) - \partial V/\partial q - k \dot q + Q,$$
+
+with $M = \sum_i m_i J_i^\top J_i + J_\omega^\top I J_\omega$ from one `jax.jacfwd` of the
+forward kinematics, $c$ the velocity-dependent (Coriolis and centrifugal) forces from the
+derivatives of $M$, and $Q = J_\omega^\top \tau$ the generalised force of a torque
+$\tau$ on the payload (body frame). `mass_matrix_reference` is the plain
+``jax.hessian`` of $T$ in $\dot q$, kept to check the fast form.
+
+Torques are body-frame vectors ``(tau_x, tau_y, tau_z) = (roll, pitch, yaw)`` in N m.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .kinematics import chain_positions, vee
+from .systems import FlightTrain
+
+MODES = ("exact", "thesis")
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+def positions(system: FlightTrain, q: Float[Array, " n"]):
+    """Point-mass and payload-COM positions (m, inertial) and the payload rotation."""
+    return chain_positions(system.joint_types, system.arm_lengths, system.com_offset, q)
+
+
+def _selection(system: FlightTrain) -> Float[Array, "3 n"]:
+    """Thesis mode's omega ~ (phi_n_dot, tht_n_dot, psi_1_dot) as a constant matrix."""
+    sel = jnp.zeros((3, system.n_dof))
+    sel = sel.at[0, system.roll_index].set(1.0)
+    sel = sel.at[1, system.pitch_index].set(1.0)
+    if system.yaw_index is not None:
+        sel = sel.at[2, system.yaw_index].set(1.0)
+    return sel
+
+
+def rotational_inertia(system: FlightTrain, mode: str = "exact") -> Float[Array, "3 3"]:
+    """The inertia (kg m^2) in the payload's rotational kinetic energy.
+
+    ``exact``: about the COM. ``thesis``: shifted by the parallel-axis theorem to the
+    pivot (Listing A.1, eq. 3.16) with the system's ``thesis_pat_vector``.
+    """
+    _check_mode(mode)
+    if mode == "exact":
+        return system.inertia_com
+    r = system.thesis_pat_vector
+    return system.inertia_com + system.payload_mass * (jnp.dot(r, r) * jnp.eye(3) - jnp.outer(r, r))
+
+
+def jacobians(system: FlightTrain, q: Float[Array, " n"], mode: str = "exact"):
+    """Translational and angular-velocity Jacobians at ``q``.
+
+    **Returns:** ``(J_p, J_w)`` with ``J_p`` of shape ``(n_pts, 3, n)`` (m/rad), the
+    Jacobian of every point mass and the payload COM, and ``J_w`` of shape ``(3, n)``
+    mapping ``qdot`` to the payload's body angular velocity (exact) or to thesis mode's
+    approximation of it.
+    """
+    _check_mode(mode)
+
+    def kin(q):
+        out = positions(system, q)
+        return out, out
+
+    (j_pts, d_rot), (_, rot) = jax.jacfwd(kin, has_aux=True)(q)
+    if mode == "exact":
+        # omega = vee(R^T dR/dt) = sum_k vee(R^T dR/dq_k) qdot_k
+        rt_dr = jnp.einsum("ji,jkl->ikl", rot, d_rot)
+        j_w = jnp.stack([rt_dr[2, 1], rt_dr[0, 2], rt_dr[1, 0]])
+    else:
+        j_w = _selection(system)
+    return j_pts, j_w
+
+
+def mass_matrix(system: FlightTrain, q: Float[Array, " n"], mode: str = "exact"):
+    """``M(q) = sum_i m_i J_i^T J_i + J_w^T I J_w`` (kg m^2), shape ``(n, n)``."""
+    j_pts, j_w = jacobians(system, q, mode)
+    inertia = rotational_inertia(system, mode)
+    m_trans = jnp.einsum("p,pai,paj->ij", system.masses, j_pts, j_pts)
+    return m_trans + j_w.T @ inertia @ j_w
+
+
+def angular_velocity(system: FlightTrain, q, qdot, mode: str = "exact") -> Float[Array, "3"]:
+    """Payload body angular velocity (rad/s); thesis mode returns its approximation."""
+    _check_mode(mode)
+    if mode == "thesis":
+        return _selection(system) @ qdot
+    _, rot = positions(system, q)
+    _, rot_dot = jax.jvp(lambda q: positions(system, q)[1], (q,), (qdot,))
+    return vee(rot.T @ rot_dot)
+
+
+def kinetic_energy(system: FlightTrain, q, qdot, mode: str = "exact") -> Float[Array, ""]:
+    """T (J), from the velocities of the forward kinematics (not from `mass_matrix`)."""
+    _, v = jax.jvp(lambda q: positions(system, q)[0], (q,), (qdot,))
+    t_trans = 0.5 * jnp.sum(system.masses * jnp.sum(v**2, axis=-1))
+    w = angular_velocity(system, q, qdot, mode)
+    return t_trans + 0.5 * w @ rotational_inertia(system, mode) @ w
+
+
+def potential_energy(system: FlightTrain, q) -> Float[Array, ""]:
+    """V = sum m g z (J), z up, zero at the top joint."""
+    pts, _ = positions(system, q)
+    return system.g * jnp.sum(system.masses * pts[:, 2])
+
+
+def energy(system: FlightTrain, q, qdot, mode: str = "exact") -> Float[Array, ""]:
+    """Total mechanical energy T + V (J)."""
+    return kinetic_energy(system, q, qdot, mode) + potential_energy(system, q)
+
+
+def mass_matrix_reference(system: FlightTrain, q, mode: str = "exact"):
+    """``M = d^2 T / d qdot^2`` by `jax.hessian`: slow, the reference for `mass_matrix`."""
+    zero = jnp.zeros_like(q)
+    return jax.hessian(lambda qd: kinetic_energy(system, q, qd, mode))(zero)
+
+
+def generalized_torque(system: FlightTrain, q, tau, mode: str = "exact") -> Float[Array, " n"]:
+    """Generalised force ``Q`` (N m) of a body-frame torque ``tau = (roll, pitch, yaw)``.
+
+    ``exact``: ``Q = J_w(q)^T tau``, the virtual work of a pure torque on the payload.
+    ``thesis``: the triple is put straight onto ``(phi_n, tht_n, psi_1)`` (Listing A.2's
+    ``Q_e``), in the order named by ``system.thesis_torque_order``: ``axis`` puts roll
+    on phi and pitch on tht; ``listing`` puts Table 5.1's (pitch, roll, yaw) triple in
+    listing order on (phi2, tht2, psi1), as Listing A.3 does for SPB2.
+    """
+    _check_mode(mode)
+    if mode == "exact":
+        _, j_w = jacobians(system, q, mode)
+        return j_w.T @ tau
+    if system.thesis_torque_order == "listing":
+        tau = jnp.stack([tau[1], tau[0], tau[2]])
+    return _selection(system).T @ tau
+
+
+def forces(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
+    """``(M, f)`` with ``M qddot = f``: the mass matrix and all generalised forces.
+
+    ``f = -c(q, qdot) - dV/dq - k qdot + Q``. The Coriolis/centrifugal vector uses the
+    Christoffel form ``c_i = (dM_ij/dq_k - 1/2 dM_jk/dq_i) qdot_j qdot_k`` with ``dM/dq``
+    from `jax.jacfwd` of `mass_matrix`; gravity is ``g sum_i m_i (J_i)_z``.
+    """
+    j_pts, j_w = jacobians(system, q, mode)
+    inertia = rotational_inertia(system, mode)
+    mass = jnp.einsum("p,pai,paj->ij", system.masses, j_pts, j_pts) + j_w.T @ inertia @ j_w
+    d_mass = jax.jacfwd(lambda q: mass_matrix(system, q, mode))(q)  # [i, j, k] = dM_ij/dq_k
+    coriolis = jnp.einsum("ijk,j,k->i", d_mass, qdot, qdot) - 0.5 * jnp.einsum(
+        "jki,j,k->i", d_mass, qdot, qdot
+    )
+    gravity = system.g * jnp.einsum("p,pi->i", system.masses, j_pts[:, 2, :])
+    if mode == "exact":
+        q_tau = j_w.T @ tau
+    else:
+        q_tau = generalized_torque(system, q, tau, mode)
+    return mass, q_tau - coriolis - gravity - system.rayleigh_k * qdot
+
+
+def accelerations(system: FlightTrain, q, qdot, tau, mode: str = "exact") -> Float[Array, " n"]:
+    """``qddot`` (rad/s^2) solving the Lagrange equations with Rayleigh damping."""
+    mass, f = forces(system, q, qdot, tau, mode)
+    return jnp.linalg.solve(mass, f)
+
+
+def accelerations_reference(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
+    """``qddot`` from the textbook Euler-Lagrange form, all by autodiff of ``L = T - V``.
+
+    ``M qddot = dL/dq - (d/dq dL/dqdot) qdot - k qdot + Q`` with ``M = jax.hessian``.
+    Slow; used by the tests to check `accelerations`.
+    """
+
+    def lagrangian(q, qd):
+        return kinetic_energy(system, q, qd, mode) - potential_energy(system, q)
+
+    dl_dq = jax.grad(lagrangian, argnums=0)(q, qdot)
+    mixed = jax.jacfwd(jax.grad(lagrangian, argnums=1), argnums=0)(q, qdot)
+    mass = jax.hessian(lagrangian, argnums=1)(q, qdot)
+    rhs = (
+        dl_dq - mixed @ qdot - system.rayleigh_k * qdot + generalized_torque(system, q, tau, mode)
+    )
+    return jnp.linalg.solve(mass, rhs)

@@ -1,0 +1,295 @@
+r"""The nonlinear solve: diffrax over a whole torque profile in one jitted call.
+
+The profile's segments ``[t_i, t_{i+1}]`` are mapped onto unit intervals of a phase time
+``s``: $t = t_i + (s - i)(t_{i+1} - t_i)$ for $s \in [i, i+1]$, and the ODE is solved in
+$s$ with $dy/ds = (t_{i+1} - t_i)\, f(t, y)$. The torque is constant on each unit
+interval, so the discontinuities sit at the static integers (``jump_ts``), while the
+segment edges stay traced: derivatives with respect to the motor-on time (or any other
+edge) are exact, and runs with different motor times batch under `jax.vmap` without
+recompiling. Requested sample times map to ``s`` by the same piecewise-linear map.
+
+Default tolerances (rtol 1e-10, atol 1e-12 rad) keep P-P converged to < 1e-6 relative
+(tested); Dopri8 with a PI step controller.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import diffrax
+from jaxtyping import Array, Float
+
+from .errors import FlightTrainError
+from .lagrangian import accelerations
+from .linear import dominant_pitch_period
+from .systems import FlightTrain
+from .torque import Scenario
+
+N_WINDOW = 401  # samples per P-P window (plus parabolic refinement of the extremes)
+
+
+class SolverConfig(eqx.Module):
+    """Tolerances and limits of the nonlinear solve."""
+
+    rtol: float = eqx.field(static=True, default=1e-10)
+    atol: float = eqx.field(static=True, default=1e-12)
+    max_steps: int = eqx.field(static=True, default=400_000)
+    pcoeff: float = eqx.field(static=True, default=0.3)
+    icoeff: float = eqx.field(static=True, default=0.4)
+
+
+class Trajectory(eqx.Module):
+    """A solved run.
+
+    ``t`` (N,) s; ``q``, ``qdot`` (N, n) rad, rad/s; ``window_t``/``window_pitch``
+    (2 n_moves, N_WINDOW): one dominant pitch period after each motor-on and each
+    motor-off (rows alternate on/off), for the P-P metrics; ``num_steps`` accepted
+    solver steps; ``result`` diffrax's result code (0 = success).
+    """
+
+    t: Float[Array, " N"]
+    q: Float[Array, "N n"]
+    qdot: Float[Array, "N n"]
+    window_t: Float[Array, "W K"]
+    window_pitch: Float[Array, "W K"]
+    num_steps: Array
+    num_rejected: Array
+    result: Array
+    pitch_index: int = eqx.field(static=True)
+    roll_index: int = eqx.field(static=True)
+    yaw_index: int | None = eqx.field(static=True)
+
+    @property
+    def pitch_deg(self):
+        """Payload pitch (deg): the last joint's theta (absolute angles, Y-X-Z Euler)."""
+        return jnp.rad2deg(self.q[..., self.pitch_index])
+
+    @property
+    def roll_deg(self):
+        return jnp.rad2deg(self.q[..., self.roll_index])
+
+    @property
+    def yaw_deg(self):
+        if self.yaw_index is None:
+            return jnp.zeros_like(self.q[..., 0])
+        return jnp.rad2deg(self.q[..., self.yaw_index])
+
+
+def _phase_time(edges, t):
+    """Map times ``t`` (s) to phase time ``s`` (segment i occupies [i, i+1])."""
+    return jnp.interp(t, edges, jnp.arange(edges.shape[0], dtype=edges.dtype))
+
+
+def _vector_field(system: FlightTrain, mode: str, torque_fn, force_fn):
+    def field(s, y, args):
+        edges, torques, extra = args
+        n_seg = torques.shape[0]
+        i = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, n_seg - 1)
+        h = edges[i + 1] - edges[i]
+        t_local = (s - i) * h
+        q, qdot = y
+        tau = torques[i] if torque_fn is None else torque_fn(i, t_local, torques, edges, extra)
+        qddot = accelerations(system, q, qdot, tau, mode)
+        if force_fn is not None:
+            qddot = qddot + force_fn(system, q, qdot, extra, mode)
+        return qdot * h, qddot * h
+
+    return field
+
+
+def solve(
+    system: FlightTrain,
+    scenario: Scenario,
+    ts: Float[Array, " N"],
+    y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None = None,
+    *,
+    mode: str = "exact",
+    config: SolverConfig = SolverConfig(),
+    window_s: Float[Array, ""] | None = None,
+    torque_fn=None,
+    force_fn=None,
+    extra=None,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+) -> Trajectory:
+    """Solve the nonlinear equations of motion over the whole scenario.
+
+    **Arguments:**
+
+    - `system`, `scenario`: what to solve; ``mode`` ``"exact"`` or ``"thesis"``.
+    - `ts`: increasing sample times (s), within ``[0, scenario.t_end]``.
+    - `y0`: initial ``(q, qdot)`` (rad, rad/s) at t = 0; rest by default.
+    - `window_s`: P-P window length (s); the dominant pitch period by default.
+    - `torque_fn(i, t_local, torques, edges, extra)`, `force_fn(system, q, qdot, extra,
+      mode)`: hooks for model extensions (`flighttrain.effects`): the torque on segment
+      ``i`` at ``t_local`` s into it, and an extra acceleration (rad/s^2).
+    - `adjoint`: diffrax adjoint; `diffrax.ForwardMode()` for `jax.jacfwd`.
+
+    Pure and jittable: wrap in `eqx.filter_jit` / `eqx.filter_vmap`. Failures are
+    reported in ``result`` (see `check_result`), not raised.
+    """
+    n = system.n_dof
+    if y0 is None:
+        y0 = (jnp.zeros(n), jnp.zeros(n))
+    edges = scenario.edges()
+    torques = scenario.torques()
+    n_seg = torques.shape[0]
+    if window_s is None:
+        window_s = dominant_pitch_period(system, mode)
+    frac = jnp.linspace(0.0, 1.0, N_WINDOW)
+    starts = jnp.stack([scenario.t_on, scenario.motor_off], axis=-1).reshape(-1)
+    window_t = starts[:, None] + window_s * frac[None, :]
+    window_t = jnp.minimum(window_t, edges[-1])
+    subs = [diffrax.SubSaveAt(ts=_phase_time(edges, jnp.asarray(ts, dtype=float)))]
+    subs += [diffrax.SubSaveAt(ts=_phase_time(edges, w)) for w in window_t]
+    controller = diffrax.ClipStepSizeController(
+        diffrax.PIDController(
+            rtol=config.rtol, atol=config.atol, pcoeff=config.pcoeff, icoeff=config.icoeff
+        ),
+        jump_ts=jnp.arange(1, n_seg, dtype=float),
+    )
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field(system, mode, torque_fn, force_fn)),
+        diffrax.Dopri8(),
+        t0=0.0,
+        t1=float(n_seg),
+        dt0=None,
+        y0=(jnp.asarray(y0[0], dtype=float), jnp.asarray(y0[1], dtype=float)),
+        args=(edges, torques, extra),
+        saveat=diffrax.SaveAt(subs=subs),
+        stepsize_controller=controller,
+        max_steps=config.max_steps,
+        throw=False,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+    )
+    (q, qdot), *wins = sol.ys
+    window_pitch = jnp.stack([w[0][:, system.pitch_index] for w in wins])
+    return Trajectory(
+        t=jnp.asarray(ts, dtype=float),
+        q=q,
+        qdot=qdot,
+        window_t=window_t,
+        window_pitch=window_pitch,
+        num_steps=sol.stats["num_accepted_steps"],
+        num_rejected=sol.stats["num_rejected_steps"],
+        result=sol.result._value,
+        pitch_index=system.pitch_index,
+        roll_index=system.roll_index,
+        yaw_index=system.yaw_index,
+    )
+
+
+def check_result(traj: Trajectory, what: str = "solve") -> Trajectory:
+    """Raise `FlightTrainError` if the diffrax solve did not succeed."""
+    codes = np.atleast_1d(np.asarray(traj.result))
+    if np.any(codes != 0):
+        bad = int(codes[codes != 0][0])
+        msg = diffrax.RESULTS[bad] if hasattr(diffrax.RESULTS, "__getitem__") else str(bad)
+        raise FlightTrainError(
+            f"{what}: the ODE solver failed ({msg}); try a larger --max-steps or looser "
+            "tolerances, or check the system for unphysical values"
+        )
+    return traj
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _refined_max(y: Float[Array, " K"]) -> Float[Array, ""]:
+    """Max of uniformly sampled ``y`` refined by a parabola through the top 3 samples."""
+    k = y.shape[-1]
+    j = jnp.clip(jnp.argmax(y), 1, k - 2)
+    a, b, c = y[j - 1], y[j], y[j + 1]
+    denom = a - 2 * b + c
+    delta = jnp.where(denom < 0, 0.5 * (a - c) / jnp.where(denom < 0, denom, -1.0), 0.0)
+    delta = jnp.clip(delta, -1.0, 1.0)
+    refined = b - 0.25 * (a - c) * delta
+    return jnp.maximum(jnp.max(y), refined)
+
+
+def window_pp(window_pitch: Float[Array, "... K"]) -> Float[Array, "..."]:
+    """Peak-to-peak (same unit as the input) of each window."""
+    f = lambda w: _refined_max(w) + _refined_max(-w)  # noqa: E731
+    flat = window_pitch.reshape(-1, window_pitch.shape[-1])
+    return jax.vmap(f)(flat).reshape(window_pitch.shape[:-1])
+
+
+def start_stop_pp_deg(traj: Trajectory) -> tuple[Float[Array, " n_moves"], Float[Array, " n_moves"]]:
+    """Start and stop peak-to-peak pitch (deg) of every move.
+
+    Start P-P: max minus min of the payload pitch over one period of the dominant pitch
+    mode after motor-on. Stop P-P: the same after motor-off (the recorded motor stop).
+    """
+    pp = jnp.rad2deg(window_pp(traj.window_pitch))
+    return pp[..., 0::2], pp[..., 1::2]
+
+
+def settle_time(t, pitch_deg, t_off, threshold_deg) -> Float[Array, ""]:
+    """Time (s) after ``t_off`` until ``|pitch|`` stays below ``threshold_deg``.
+
+    Zero if it never exceeds the threshold after ``t_off``; resolved to the sampling of
+    ``t``. If it still exceeds it at the last sample, returns ``t[-1] - t_off``.
+    """
+    above = (jnp.abs(pitch_deg) > threshold_deg) & (t >= t_off)
+    last = jnp.max(jnp.where(above, t, -jnp.inf))
+    return jnp.where(jnp.isfinite(last), last - t_off, 0.0)
+
+
+def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) -> dict:
+    """Run metrics (deg, s) as plain floats.
+
+    ``start_pp_deg`` / ``stop_pp_deg`` (first move's start, last move's stop),
+    ``max_abs_pitch_deg``, ``settle_time_s`` (|pitch| below ``threshold_deg`` after
+    the last motor-off) and ``settle_time_10pct_s`` (below 10% of the max |pitch|).
+    """
+    start, stop = start_stop_pp_deg(traj)
+    pitch = traj.pitch_deg
+    max_abs = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.rad2deg(jnp.max(jnp.abs(traj.window_pitch))))
+    t_off = scenario.motor_off[-1]
+    return dict(
+        start_pp_deg=float(start[0]),
+        stop_pp_deg=float(stop[-1]),
+        start_pp_deg_per_move=[float(x) for x in start],
+        stop_pp_deg_per_move=[float(x) for x in stop],
+        max_abs_pitch_deg=float(max_abs),
+        settle_threshold_deg=float(threshold_deg),
+        settle_time_s=float(settle_time(traj.t, pitch, t_off, threshold_deg)),
+        settle_time_10pct_s=float(settle_time(traj.t, pitch, t_off, 0.1 * max_abs)),
+        solver_steps=int(traj.num_steps),
+        solver_rejected_steps=int(traj.num_rejected),
+    )
+
+
+def default_times(scenario: Scenario, dt: float | None = None) -> np.ndarray:
+    """A uniform output grid over the whole scenario (0.01 s below 1000 s, else 0.05 s)."""
+    t_end = float(scenario.t_end)
+    if dt is None:
+        dt = 0.01 if t_end < 1000 else 0.05
+    n = int(np.floor(t_end / dt + 1e-9)) + 1
+    return np.linspace(0.0, (n - 1) * dt, n)
+
+
+@eqx.filter_jit
+def _solve_jit(system, scenario, ts, y0, mode, config):
+    return solve(system, scenario, ts, y0, mode=mode, config=config)
+
+
+def simulate(
+    system: FlightTrain,
+    scenario: Scenario,
+    *,
+    mode: str = "exact",
+    ts=None,
+    dt: float | None = None,
+    y0=None,
+    config: SolverConfig = SolverConfig(),
+) -> Trajectory:
+    """Jitted `solve` on a uniform output grid (or ``ts``), raising if the solver fails."""
+    if mode not in ("exact", "thesis"):
+        raise FlightTrainError(f"--mode must be 'exact' or 'thesis', got {mode!r}")
+    ts = default_times(scenario, dt) if ts is None else np.asarray(ts, dtype=float)
+    if np.any(np.diff(ts) <= 0):
+        raise FlightTrainError("sample times must be strictly increasing")
+    traj = _solve_jit(system, scenario, jnp.asarray(ts), y0, mode, config)
+    return check_result(traj, f"simulate {system.name}/{scenario.name}")
