@@ -42,8 +42,21 @@ def rot_z(a: Float[Array, ""]) -> Float[Array, "3 3"]:
 
 
 def euler_yxz(phi, theta, psi) -> Float[Array, "3 3"]:
-    """``Ry(theta) Rx(phi) Rz(psi)``: the thesis's rotation matrix (its eq. in 3.2.1)."""
-    return rot_y(theta) @ rot_x(phi) @ rot_z(psi)
+    """``Ry(theta) Rx(phi) Rz(psi)``: the thesis's rotation matrix (its eq. in 3.2.1).
+
+    Written out entry by entry (one stack instead of three matrix products): the
+    kinematics sit inside every right-hand-side evaluation, under `jax.jacfwd`.
+    """
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack(
+        [
+            ct * cp + st * sf * sp, -ct * sp + st * sf * cp, st * cf,
+            cf * sp, cf * cp, -sf,
+            -st * cp + ct * sf * sp, st * sp + ct * sf * cp, ct * cf,
+        ]
+    ).reshape(3, 3)
 
 
 def vee(w_hat: Float[Array, "3 3"]) -> Float[Array, "3"]:
@@ -111,11 +124,12 @@ def chain_positions(
     payload's orientation ``R`` (body to inertial).
     """
     angles, psi = split_coordinates(joint_types, q)
-    down = jnp.array([0.0, 0.0, -1.0], dtype=q.dtype)
     pos = jnp.zeros(3, dtype=q.dtype)
     points = []
     for (phi, theta), length in zip(angles[:-1], arm_lengths):
-        pos = pos + euler_yxz(phi, theta, psi) @ (length * down)
+        # the arm hangs along the link's -z: minus the third column of R (no psi in it)
+        cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+        pos = pos - length * jnp.stack([st * cf, -sf, ct * cf])
         points.append(pos)
     phi, theta = angles[-1]
     rot = euler_yxz(phi, theta, psi)

@@ -157,29 +157,50 @@ def generalized_torque(system: FlightTrain, q, tau, mode: str = "exact") -> Floa
 def forces(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
     """``(M, f)`` with ``M qddot = f``: the mass matrix and all generalised forces.
 
-    ``f = -c(q, qdot) - dV/dq - k qdot + Q``. The Coriolis/centrifugal vector uses the
-    Christoffel form ``c_i = (dM_ij/dq_k - 1/2 dM_jk/dq_i) qdot_j qdot_k`` with ``dM/dq``
-    from `jax.jacfwd` of `mass_matrix`; gravity is ``g sum_i m_i (J_i)_z``.
+    ``f = -c(q, qdot) - dV/dq - k qdot + Q``. One `jax.jacfwd` of the forward kinematics
+    gives the Jacobians (so ``M``, gravity ``g sum_i m_i (J_i)_z`` and ``Q``); one
+    second-order `jax.jvp` along ``qdot`` gives the velocity-product accelerations
+    ``a0_i = dJ_i/dt qdot`` and ``R, dR/dt, d2R/dt2`` at ``qddot = 0``. For
+    ``T = sum 1/2 m_i |J_i qdot|^2 + 1/2 w^T I w`` Lagrange's equations reduce to
+
+    ``c = sum_i m_i J_i^T a0_i + J_w^T (I dw0/dt + w x I w)``
+
+    with the body angular velocity ``w = vee(R^T dR/dt)`` and
+    ``dw0/dt = vee(skew(R^T d2R/dt2))`` (exact mode). In thesis mode ``J_w`` is the
+    constant selection of ``(phi_n, tht_n, psi_1)``, its rotational energy has constant
+    coefficients and contributes no velocity-dependent force. The tests check this
+    against `accelerations_reference` (plain autodiff of L) and a sympy derivation.
     """
     j_pts, j_w = jacobians(system, q, mode)
     inertia = rotational_inertia(system, mode)
-    mass = jnp.einsum("p,pai,paj->ij", system.masses, j_pts, j_pts) + j_w.T @ inertia @ j_w
-    d_mass = jax.jacfwd(lambda q: mass_matrix(system, q, mode))(q)  # [i, j, k] = dM_ij/dq_k
-    coriolis = jnp.einsum("ijk,j,k->i", d_mass, qdot, qdot) - 0.5 * jnp.einsum(
-        "jki,j,k->i", d_mass, qdot, qdot
-    )
-    gravity = system.g * jnp.einsum("p,pi->i", system.masses, j_pts[:, 2, :])
+    masses = system.masses
+    mass = jnp.einsum("p,pai,paj->ij", masses, j_pts, j_pts) + j_w.T @ inertia @ j_w
+
+    def kin(q):
+        return positions(system, q)
+
+    def kin_rate(q):
+        return jax.jvp(kin, (q,), (qdot,))
+
+    (_, (_, rot_dot)), (_, (acc_pts, rot_ddot)) = jax.jvp(kin_rate, (q,), (qdot,))
+    coriolis = jnp.einsum("p,pai,pa->i", masses, j_pts, acc_pts)
     if mode == "exact":
+        _, rot = kin(q)
+        w = vee(rot.T @ rot_dot)
+        x = rot.T @ rot_ddot
+        w_dot0 = vee(0.5 * (x - x.T))
+        coriolis = coriolis + j_w.T @ (inertia @ w_dot0 + jnp.cross(w, inertia @ w))
         q_tau = j_w.T @ tau
     else:
         q_tau = generalized_torque(system, q, tau, mode)
+    gravity = system.g * jnp.einsum("p,pi->i", masses, j_pts[:, 2, :])
     return mass, q_tau - coriolis - gravity - system.rayleigh_k * qdot
 
 
 def accelerations(system: FlightTrain, q, qdot, tau, mode: str = "exact") -> Float[Array, " n"]:
     """``qddot`` (rad/s^2) solving the Lagrange equations with Rayleigh damping."""
     mass, f = forces(system, q, qdot, tau, mode)
-    return jnp.linalg.solve(mass, f)
+    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass), f)
 
 
 def accelerations_reference(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
