@@ -25,6 +25,7 @@ from .errors import FlightTrainError
 from .lagrangian import generalized_torque, mass_matrix, potential_energy
 from .systems import FlightTrain
 from .torque import Scenario
+from .trajectory import Trajectory, window_times
 
 
 class LinearModel(eqx.Module):
@@ -92,14 +93,21 @@ def dominant_pitch_mode(system: FlightTrain, mode: str = "exact", lin: LinearMod
     omega, shapes = undamped_modes(lin)
     b_pitch = lin.torque_map[:, 1]
     share = jnp.abs(shapes[system.pitch_index] * (shapes.T @ b_pitch))
-    share = jnp.where(omega > 1e-9, share / jnp.where(omega > 1e-9, omega, 1.0) ** 2, -1.0)
+    osc = omega > 1e-6 * jnp.max(omega)
+    share = jnp.where(osc, share / jnp.where(osc, omega, 1.0) ** 2, -1.0)
     idx = jnp.argmax(share)
     return idx, omega[idx]
 
 
 def dominant_pitch_period(system: FlightTrain, mode: str = "exact") -> Float[Array, ""]:
-    """Period (s) of `dominant_pitch_mode`."""
-    return 2 * jnp.pi / dominant_pitch_mode(system, mode)[1]
+    """Damped period (s) of `dominant_pitch_mode`: ``2 pi / Im(lam)`` of the damped
+    eigenvalue nearest to its undamped ``i omega``."""
+    lin = linearise(system, mode)
+    _, omega = dominant_pitch_mode(system, mode, lin)
+    a, _ = lin.state_matrices()
+    lam = jnp.linalg.eigvals(a)
+    nearest = lam[jnp.argmin(jnp.abs(lam - 1j * omega))]
+    return 2 * jnp.pi / jnp.abs(jnp.imag(nearest))
 
 
 def modal_decomposition(lin: LinearModel):
@@ -167,6 +175,40 @@ def linear_response(
     return x[:, :n], x[:, n:]
 
 
+def linear_trajectory(
+    system: FlightTrain,
+    scenario: Scenario,
+    ts: Float[Array, " N"],
+    y0=None,
+    mode: str = "exact",
+    window_s=None,
+) -> Trajectory:
+    """The exact linear response as a `Trajectory` (with the P-P windows), so the
+    metrics of `flighttrain.trajectory` apply unchanged. Closed form, no ODE solver."""
+    lin = linearise(system, mode)
+    if window_s is None:
+        window_s = dominant_pitch_period(system, mode)
+    win_t = window_times(scenario, window_s)
+    ts = jnp.asarray(ts, dtype=float)
+    all_t = jnp.concatenate([ts, win_t.reshape(-1)])
+    q, qdot = linear_response(system, scenario, all_t, y0, mode, lin)
+    n_t = ts.shape[0]
+    zero = jnp.zeros((), dtype=jnp.int32)
+    return Trajectory(
+        t=ts,
+        q=q[:n_t],
+        qdot=qdot[:n_t],
+        window_t=win_t,
+        window_pitch=q[n_t:, system.pitch_index].reshape(win_t.shape),
+        num_steps=zero,
+        num_rejected=zero,
+        result=zero,
+        pitch_index=system.pitch_index,
+        roll_index=system.roll_index,
+        yaw_index=system.yaw_index,
+    )
+
+
 def mode_table(system: FlightTrain, mode: str = "exact") -> list[dict]:
     """One row per mode: frequency (Hz), period (s), damping ratio, shape and pitch share.
 
@@ -181,9 +223,10 @@ def mode_table(system: FlightTrain, mode: str = "exact") -> list[dict]:
     omega, shapes, lam = np.asarray(omega), np.asarray(shapes), np.asarray(lam)
     names = system.coordinate_names
     rows = []
+    zero = 1e-6 * omega.max()
     for i in range(len(omega)):
         shape = shapes[:, i] / np.max(np.abs(shapes[:, i]))
-        if omega[i] > 1e-9:
+        if omega[i] > zero:
             cand = lam[lam.imag > 0]
             nearest = cand[np.argmin(np.abs(cand.imag - omega[i]))] if len(cand) else np.nan
             zeta = float(-nearest.real / abs(nearest))

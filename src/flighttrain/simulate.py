@@ -15,10 +15,9 @@ Default tolerances (rtol 1e-10, atol 1e-12 rad) keep P-P converged to < 1e-6 rel
 from __future__ import annotations
 
 import equinox as eqx
-import jax
+import diffrax
 import jax.numpy as jnp
 import numpy as np
-import diffrax
 from jaxtyping import Array, Float
 
 from .errors import FlightTrainError
@@ -26,9 +25,7 @@ from .lagrangian import accelerations
 from .linear import dominant_pitch_period
 from .systems import FlightTrain
 from .torque import Scenario
-
-N_WINDOW = 401  # samples per P-P window (plus parabolic refinement of the extremes)
-
+from .trajectory import Trajectory, window_times
 
 class SolverConfig(eqx.Module):
     """Tolerances and limits of the nonlinear solve."""
@@ -38,43 +35,6 @@ class SolverConfig(eqx.Module):
     max_steps: int = eqx.field(static=True, default=400_000)
     pcoeff: float = eqx.field(static=True, default=0.3)
     icoeff: float = eqx.field(static=True, default=0.4)
-
-
-class Trajectory(eqx.Module):
-    """A solved run.
-
-    ``t`` (N,) s; ``q``, ``qdot`` (N, n) rad, rad/s; ``window_t``/``window_pitch``
-    (2 n_moves, N_WINDOW): one dominant pitch period after each motor-on and each
-    motor-off (rows alternate on/off), for the P-P metrics; ``num_steps`` accepted
-    solver steps; ``result`` diffrax's result code (0 = success).
-    """
-
-    t: Float[Array, " N"]
-    q: Float[Array, "N n"]
-    qdot: Float[Array, "N n"]
-    window_t: Float[Array, "W K"]
-    window_pitch: Float[Array, "W K"]
-    num_steps: Array
-    num_rejected: Array
-    result: Array
-    pitch_index: int = eqx.field(static=True)
-    roll_index: int = eqx.field(static=True)
-    yaw_index: int | None = eqx.field(static=True)
-
-    @property
-    def pitch_deg(self):
-        """Payload pitch (deg): the last joint's theta (absolute angles, Y-X-Z Euler)."""
-        return jnp.rad2deg(self.q[..., self.pitch_index])
-
-    @property
-    def roll_deg(self):
-        return jnp.rad2deg(self.q[..., self.roll_index])
-
-    @property
-    def yaw_deg(self):
-        if self.yaw_index is None:
-            return jnp.zeros_like(self.q[..., 0])
-        return jnp.rad2deg(self.q[..., self.yaw_index])
 
 
 def _phase_time(edges, t):
@@ -137,10 +97,7 @@ def solve(
     n_seg = torques.shape[0]
     if window_s is None:
         window_s = dominant_pitch_period(system, mode)
-    frac = jnp.linspace(0.0, 1.0, N_WINDOW)
-    starts = jnp.stack([scenario.t_on, scenario.motor_off], axis=-1).reshape(-1)
-    window_t = starts[:, None] + window_s * frac[None, :]
-    window_t = jnp.minimum(window_t, edges[-1])
+    window_t = window_times(scenario, window_s)
     subs = [diffrax.SubSaveAt(ts=_phase_time(edges, jnp.asarray(ts, dtype=float)))]
     subs += [diffrax.SubSaveAt(ts=_phase_time(edges, w)) for w in window_t]
     controller = diffrax.ClipStepSizeController(
@@ -191,74 +148,6 @@ def check_result(traj: Trajectory, what: str = "solve") -> Trajectory:
             "tolerances, or check the system for unphysical values"
         )
     return traj
-
-
-# --------------------------------------------------------------------------- metrics
-
-
-def _refined_max(y: Float[Array, " K"]) -> Float[Array, ""]:
-    """Max of uniformly sampled ``y`` refined by a parabola through the top 3 samples."""
-    k = y.shape[-1]
-    j = jnp.clip(jnp.argmax(y), 1, k - 2)
-    a, b, c = y[j - 1], y[j], y[j + 1]
-    denom = a - 2 * b + c
-    delta = jnp.where(denom < 0, 0.5 * (a - c) / jnp.where(denom < 0, denom, -1.0), 0.0)
-    delta = jnp.clip(delta, -1.0, 1.0)
-    refined = b - 0.25 * (a - c) * delta
-    return jnp.maximum(jnp.max(y), refined)
-
-
-def window_pp(window_pitch: Float[Array, "... K"]) -> Float[Array, "..."]:
-    """Peak-to-peak (same unit as the input) of each window."""
-    f = lambda w: _refined_max(w) + _refined_max(-w)  # noqa: E731
-    flat = window_pitch.reshape(-1, window_pitch.shape[-1])
-    return jax.vmap(f)(flat).reshape(window_pitch.shape[:-1])
-
-
-def start_stop_pp_deg(traj: Trajectory) -> tuple[Float[Array, " n_moves"], Float[Array, " n_moves"]]:
-    """Start and stop peak-to-peak pitch (deg) of every move.
-
-    Start P-P: max minus min of the payload pitch over one period of the dominant pitch
-    mode after motor-on. Stop P-P: the same after motor-off (the recorded motor stop).
-    """
-    pp = jnp.rad2deg(window_pp(traj.window_pitch))
-    return pp[..., 0::2], pp[..., 1::2]
-
-
-def settle_time(t, pitch_deg, t_off, threshold_deg) -> Float[Array, ""]:
-    """Time (s) after ``t_off`` until ``|pitch|`` stays below ``threshold_deg``.
-
-    Zero if it never exceeds the threshold after ``t_off``; resolved to the sampling of
-    ``t``. If it still exceeds it at the last sample, returns ``t[-1] - t_off``.
-    """
-    above = (jnp.abs(pitch_deg) > threshold_deg) & (t >= t_off)
-    last = jnp.max(jnp.where(above, t, -jnp.inf))
-    return jnp.where(jnp.isfinite(last), last - t_off, 0.0)
-
-
-def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) -> dict:
-    """Run metrics (deg, s) as plain floats.
-
-    ``start_pp_deg`` / ``stop_pp_deg`` (first move's start, last move's stop),
-    ``max_abs_pitch_deg``, ``settle_time_s`` (|pitch| below ``threshold_deg`` after
-    the last motor-off) and ``settle_time_10pct_s`` (below 10% of the max |pitch|).
-    """
-    start, stop = start_stop_pp_deg(traj)
-    pitch = traj.pitch_deg
-    max_abs = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.rad2deg(jnp.max(jnp.abs(traj.window_pitch))))
-    t_off = scenario.motor_off[-1]
-    return dict(
-        start_pp_deg=float(start[0]),
-        stop_pp_deg=float(stop[-1]),
-        start_pp_deg_per_move=[float(x) for x in start],
-        stop_pp_deg_per_move=[float(x) for x in stop],
-        max_abs_pitch_deg=float(max_abs),
-        settle_threshold_deg=float(threshold_deg),
-        settle_time_s=float(settle_time(traj.t, pitch, t_off, threshold_deg)),
-        settle_time_10pct_s=float(settle_time(traj.t, pitch, t_off, 0.1 * max_abs)),
-        solver_steps=int(traj.num_steps),
-        solver_rejected_steps=int(traj.num_rejected),
-    )
 
 
 def default_times(scenario: Scenario, dt: float | None = None) -> np.ndarray:

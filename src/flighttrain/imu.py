@@ -1,0 +1,697 @@
+"""IMU data folders: load, validate, resample.
+
+A data folder holds `manifest.csv` (one row per run) and one CSV file per run, in the
+layout of `imu-format.md` (the on-disk contract shared by fit, diagnose and report).
+[`load_folder`][] reads such a folder into a [`Dataset`][] of [`Run`][]s and checks
+every rule of that contract; any bad input raises [`flighttrain.FlightTrainError`][]
+with a message naming the file, the row and the problem.
+
+Row numbers in messages are line numbers of the file as an editor shows them
+(1-based, header and `#` comment lines counted), so `row 17` is line 17.
+
+The loader never writes to the folder and never alters data silently: it does not
+resample, sort or deduplicate. The one thing it may drop is a row with NaN time or
+pitch (`nan="drop"`), and every such drop is reported in `Dataset.messages` and
+`Run.n_dropped_nan`. Resampling and windowing are separate, explicit helpers
+([`resample_uniform`][], [`mask_window`][]) that return new arrays and a note of what
+they did.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FlightTrainError
+
+__all__ = ["Dataset", "Run", "load_folder", "mask_window", "resample_uniform"]
+
+MANIFEST = "manifest.csv"
+REQUIRED_MANIFEST_COLUMNS = (
+    "run_id",
+    "file",
+    "suspension",
+    "advertised_rpm",
+    "load_rpm",
+    "direction",
+    "trial",
+    "motor_on_s",
+    "motor_off_s",
+)
+OPTIONAL_MANIFEST_COLUMNS = ("lowpass_hz", "sample_rate_hz", "notes")
+SUSPENSIONS = ("quad", "single")
+DIRECTIONS = ("cw", "ccw")
+ANGLE_COLUMNS = ("roll_deg", "yaw_deg")
+GYRO_COLUMNS = ("gyro_x_dps", "gyro_y_dps", "gyro_z_dps")
+# Divisor that turns the time column into seconds. Division (not multiplication by
+# 1e-3) keeps a millisecond clock within one rounding of the seconds value.
+_TIME_DIVISOR = {"s": 1.0, "ms": 1e3, "us": 1e6}
+# Cells read as a missing sample (NaN), compared case-insensitively.
+_NAN_TOKENS = frozenset({"", "nan", "na", "n/a", "null"})
+# A decimal number in ASCII: no hex, no `1_000`, no `inf`, no non-ASCII digits.
+_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+_NUMBER_RE = re.compile(_NUMBER, re.ASCII)
+_NUMBER_LINES_RE = re.compile(rf"{_NUMBER}(?:\n{_NUMBER})*", re.ASCII)
+_MAX_LISTED_ROWS = 20
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One IMU recording and its manifest row.
+
+    Arrays are read-only views; helpers return new arrays.
+
+    **Fields:**
+
+    - `run_id`: unique name within the folder.
+    - `file`: the run's CSV path relative to the folder, as written in the manifest.
+    - `suspension`: `"quad"` or `"single"` (thesis section 3.4).
+    - `advertised_rpm`, `load_rpm`: motor speed nominal / under load (rpm).
+    - `direction`: `"cw"` or `"ccw"`.
+    - `trial`: trial number.
+    - `motor_on_s`, `motor_off_s`: motor start / stop on the run's own clock (s).
+    - `lowpass_hz`: a filter the recorder already applied (Hz), or `None`.
+    - `sample_rate_hz`: nominal sample rate from the manifest (Hz), or `None`.
+    - `notes`: free text from the manifest (`""` if none).
+    - `metadata`: extra manifest columns, name -> text.
+    - `t`: sample times (s), float64, shape `(N,)`, strictly increasing.
+    - `pitch_deg`: payload pitch (deg), shape `(N,)`.
+    - `roll_deg`, `yaw_deg`: (deg), shape `(N,)`, or `None` if not recorded.
+    - `gyro_dps`: angular rate (deg/s), shape `(N, 3)` as x, y, z, or `None`.
+    - `n_dropped_nan`: rows dropped for NaN time or pitch.
+    """
+
+    run_id: str
+    file: str
+    suspension: str
+    advertised_rpm: float
+    load_rpm: float
+    direction: str
+    trial: int
+    motor_on_s: float
+    motor_off_s: float
+    lowpass_hz: float | None
+    sample_rate_hz: float | None
+    notes: str
+    metadata: dict
+    t: np.ndarray
+    pitch_deg: np.ndarray
+    roll_deg: np.ndarray | None = None
+    yaw_deg: np.ndarray | None = None
+    gyro_dps: np.ndarray | None = None
+    n_dropped_nan: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last sample (s)."""
+        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples."""
+        return int(self.t.size)
+
+    @property
+    def median_dt_s(self) -> float:
+        """Median sample spacing (s); NaN for fewer than two samples."""
+        return float(np.median(np.diff(self.t))) if self.t.size > 1 else math.nan
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """The runs of one data folder, in manifest order.
+
+    **Fields:**
+
+    - `folder`: the folder as passed to [`load_folder`][].
+    - `runs`: the runs, in manifest order.
+    - `messages`: human-readable notes of everything the loader dropped or noticed.
+    """
+
+    folder: Path
+    runs: tuple[Run, ...]
+    messages: tuple[str, ...] = ()
+    # sha256 of the bytes the loader actually read; see `fingerprint`.
+    digest: str = field(default="", repr=False)
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def __iter__(self):
+        return iter(self.runs)
+
+    def select(
+        self,
+        suspension: str | None = None,
+        rpm: float | None = None,
+        trial: int | None = None,
+    ) -> tuple[Run, ...]:
+        """The runs matching every given filter (`None` matches all), in manifest order.
+
+        `rpm` is compared with `advertised_rpm`.
+        """
+        out = []
+        for run in self.runs:
+            if suspension is not None and run.suspension != suspension:
+                continue
+            if rpm is not None and not math.isclose(run.advertised_rpm, rpm, abs_tol=1e-9):
+                continue
+            if trial is not None and run.trial != trial:
+                continue
+            out.append(run)
+        return tuple(out)
+
+    def by_id(self, run_id: str) -> Run:
+        """The run called `run_id`; raises `FlightTrainError` if there is none."""
+        for run in self.runs:
+            if run.run_id == run_id:
+                return run
+        ids = [r.run_id for r in self.runs]
+        shown = ", ".join(ids[:10]) + (f", ... ({len(ids)} runs)" if len(ids) > 10 else "")
+        raise FlightTrainError(
+            f"{self.folder}: no run with run_id {run_id!r}; the manifest has: {shown}"
+        )
+
+    def fingerprint(self) -> str:
+        """sha256 hex digest of the data folder: `manifest.csv` and every run file.
+
+        Files are taken in sorted order of their path relative to the folder; each
+        contributes its path, its length and its bytes. The digest is of the bytes the
+        loader read, so it identifies exactly the data that was loaded.
+        """
+        if self.digest:
+            return self.digest
+        folder = Path(self.folder)
+        files = {MANIFEST: _read_bytes(folder / MANIFEST)}
+        for run in self.runs:
+            files[_posix(run.file)] = _read_bytes(folder / run.file)
+        return _digest(files)
+
+
+def load_folder(
+    folder: str | os.PathLike,
+    *,
+    time_col: str = "time_s",
+    pitch_col: str = "pitch_deg",
+    time_unit: str = "s",
+    nan: str = "drop",
+) -> Dataset:
+    """Load and validate an IMU data folder (layout of `imu-format.md`).
+
+    **Arguments:**
+
+    - `folder`: the data folder, holding `manifest.csv` and the run files.
+    - `time_col`: name of the time column in the run files (for other exports).
+    - `pitch_col`: name of the pitch column (deg) in the run files.
+    - `time_unit`: unit of the time column, `"s"`, `"ms"` or `"us"`; converted to s.
+    - `nan`: `"drop"` drops rows with NaN time or pitch and reports them in
+      `Dataset.messages` and `Run.n_dropped_nan`; `"error"` rejects such a run.
+
+    **Returns:**
+
+    A [`Dataset`][] with the runs in manifest order.
+
+    **Raises:**
+
+    `FlightTrainError` naming the file, row and problem for any input that breaks
+    the contract. Nothing in the folder is written.
+    """
+    if time_unit not in _TIME_DIVISOR:
+        raise FlightTrainError(
+            f"time_unit must be one of {', '.join(_TIME_DIVISOR)}, not {time_unit!r}"
+        )
+    if nan not in ("drop", "error"):
+        raise FlightTrainError(f"nan must be 'drop' or 'error', not {nan!r}")
+    if time_col == pitch_col:
+        raise FlightTrainError(
+            f"time column and pitch column are both {time_col!r}; "
+            "pass different --time-col and --pitch-col"
+        )
+    folder = Path(folder)
+    if not folder.exists():
+        raise FlightTrainError(f"{folder}: data folder does not exist")
+    if not folder.is_dir():
+        raise FlightTrainError(
+            f"{folder}: is not a folder; pass the data folder that holds {MANIFEST}"
+        )
+    manifest_path = folder / MANIFEST
+    if not manifest_path.is_file():
+        raise FlightTrainError(
+            f"{manifest_path}: missing; a data folder needs a {MANIFEST} with one row per "
+            f"run (columns {', '.join(REQUIRED_MANIFEST_COLUMNS)})"
+        )
+    manifest_bytes = _read_bytes(manifest_path)
+    rows = _read_manifest(folder, manifest_bytes)
+
+    messages: list[str] = []
+    files = {MANIFEST: manifest_bytes}
+    runs = []
+    for row in rows:
+        data = _read_bytes(folder / row["file"])
+        files[_posix(row["file"])] = data
+        run, notes = _read_run(
+            row,
+            data,
+            label=str(folder / row["file"]),
+            time_col=time_col,
+            pitch_col=pitch_col,
+            time_unit=time_unit,
+            nan=nan,
+        )
+        runs.append(run)
+        messages.extend(notes)
+    return Dataset(folder=folder, runs=tuple(runs), messages=tuple(messages), digest=_digest(files))
+
+
+def resample_uniform(run: Run, dt: float) -> tuple[np.ndarray, np.ndarray, str]:
+    """Linearly interpolate the pitch of `run` onto a uniform time grid.
+
+    **Arguments:**
+
+    - `run`: the run.
+    - `dt`: grid spacing (s), positive.
+
+    **Returns:**
+
+    `(t, pitch_deg, note)`: new arrays with `t = t0 + k dt` for every `k` with
+    `t <= t_end` of the run (s), the interpolated pitch (deg), and a one-line note
+    of what was done (including the largest gap interpolated across).
+    """
+    if not (math.isfinite(dt) and dt > 0):
+        raise FlightTrainError(
+            f"resample_uniform: dt must be a positive number of seconds, not {dt}"
+        )
+    if run.n_samples < 2:
+        raise FlightTrainError(
+            f"{run.file}: cannot resample a run with {run.n_samples} sample(s); it needs two"
+        )
+    t0, t1 = float(run.t[0]), float(run.t[-1])
+    # Index grid rather than np.arange(t0, t1, dt): no accumulated rounding, exact count.
+    n = int(math.floor((t1 - t0) / dt * (1 + 1e-12))) + 1
+    t = t0 + dt * np.arange(n, dtype=np.float64)
+    pitch = np.interp(t, run.t, run.pitch_deg)
+    max_gap = float(np.max(np.diff(run.t)))
+    note = (
+        f"{run.file}: resampled {run.n_samples} samples (median dt {run.median_dt_s:.6g} s, "
+        f"largest gap {max_gap:.6g} s) onto {n} samples at dt {dt:.6g} s by linear "
+        "interpolation"
+    )
+    return t, pitch, note
+
+
+def mask_window(run: Run, t0: float, t1: float) -> tuple[np.ndarray, str]:
+    """Boolean mask of the samples of `run` with `t0 <= t <= t1`.
+
+    **Arguments:**
+
+    - `run`: the run.
+    - `t0`, `t1`: window edges on the run's clock (s), `t0 < t1`.
+
+    **Returns:**
+
+    `(mask, note)`: a new boolean array of shape `(N,)` and a one-line note of how
+    many samples the window keeps.
+    """
+    if not (math.isfinite(t0) and math.isfinite(t1) and t0 < t1):
+        raise FlightTrainError(
+            f"mask_window: need finite t0 < t1 (s), got t0={t0}, t1={t1}"
+        )
+    mask = (run.t >= t0) & (run.t <= t1)
+    k = int(np.count_nonzero(mask))
+    note = f"{run.file}: window [{t0:.6g}, {t1:.6g}] s keeps {k} of {run.n_samples} samples"
+    if k == 0 and run.n_samples:
+        note += f" (the run spans [{run.t[0]:.6g}, {run.t[-1]:.6g}] s)"
+    return mask, note
+
+
+# ---------------------------------------------------------------------------------------
+# Internals
+
+
+def _posix(rel: str) -> str:
+    return Path(rel).as_posix()
+
+
+def _digest(files: dict[str, bytes]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(files):
+        data = files[name]
+        encoded = name.encode("utf-8")
+        h.update(len(encoded).to_bytes(8, "little"))
+        h.update(encoded)
+        h.update(len(data).to_bytes(8, "little"))
+        h.update(data)
+    return h.hexdigest()
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise FlightTrainError(f"{path}: cannot be read ({e.strerror or e})") from None
+
+
+def _split_line(line: str, label: str, lineno: int) -> list[str]:
+    """Split one physical CSV line into cells (quotes allowed, but not across lines)."""
+    if '"' not in line and "\r" not in line:
+        return line.split(",")
+    try:
+        return next(csv.reader([line], strict=True))
+    except (csv.Error, StopIteration) as e:
+        raise FlightTrainError(
+            f"{label}: row {lineno}: not parseable as CSV ({e}); check the quotes on that "
+            "line (a quoted cell must close on the same line)"
+        ) from None
+
+
+def _read_table(data: bytes, label: str) -> tuple[list[str], int, list[list[str]], list[int]]:
+    """Decode and split a CSV file: `(header, header_row, rows, row_numbers)`.
+
+    Skips `#` comment lines and blank lines; row numbers are physical line numbers.
+    Every data row has as many cells as the header.
+    """
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        lineno = data.count(b"\n", 0, e.start) + 1
+        raise FlightTrainError(
+            f"{label}: row {lineno}: not UTF-8 text (byte {e.start} is "
+            f"{data[e.start : e.start + 1]!r}); export or save the file as UTF-8 CSV"
+        ) from None
+    if text.startswith("\ufeff"):  # a byte-order mark, as spreadsheet programs write
+        text = text[1:]
+    header: list[str] | None = None
+    header_row = 0
+    rows: list[list[str]] = []
+    linenos: list[int] = []
+    for lineno, line in enumerate(text.split("\n"), start=1):
+        if line.endswith("\r"):
+            line = line[:-1]
+        if line.startswith("#") or not line.strip():
+            continue
+        cells = _split_line(line, label, lineno)
+        if header is None:
+            header = [c.strip() for c in cells]
+            header_row = lineno
+            seen: dict[str, int] = {}
+            for i, name in enumerate(header, start=1):
+                if name in seen:
+                    raise FlightTrainError(
+                        f"{label}: row {lineno}: header names column {name!r} twice "
+                        f"(columns {seen[name]} and {i}); rename one"
+                    )
+                seen[name] = i
+            continue
+        if len(cells) != len(header):
+            raise FlightTrainError(
+                f"{label}: row {lineno}: {len(cells)} cells, but the header (row {header_row}) "
+                f"has {len(header)} columns"
+            )
+        rows.append(cells)
+        linenos.append(lineno)
+    if header is None:
+        raise FlightTrainError(f"{label}: empty: no header row (only blank or # comment lines)")
+    return header, header_row, rows, linenos
+
+
+def _row_list(linenos) -> str:
+    linenos = list(linenos)
+    shown = ", ".join(str(n) for n in linenos[:_MAX_LISTED_ROWS])
+    if len(linenos) > _MAX_LISTED_ROWS:
+        shown += f", ... and {len(linenos) - _MAX_LISTED_ROWS} more"
+    return ("row " if len(linenos) == 1 else "rows ") + shown
+
+
+def _parse_numbers(tokens: list[str], linenos: list[int], label: str, col: str) -> np.ndarray:
+    """Cells -> float64 array; missing cells (empty, nan, NA, null) become NaN.
+
+    Raises on any other non-numeric cell and on non-finite numbers, naming the row.
+    """
+    tokens = [tok.strip() for tok in tokens]
+    # Fast path: one regex pass over the whole column.
+    if tokens and _NUMBER_LINES_RE.fullmatch("\n".join(tokens)):
+        values = np.array(tokens, dtype=np.float64)
+    else:
+        values = np.empty(len(tokens), dtype=np.float64)
+        for i, (tok, lineno) in enumerate(zip(tokens, linenos)):
+            if tok.lower() in _NAN_TOKENS:
+                values[i] = math.nan
+            elif _NUMBER_RE.fullmatch(tok):
+                values[i] = float(tok)
+            else:
+                raise FlightTrainError(
+                    f"{label}: row {lineno}, column {col}: {_short(tok)} is not a number"
+                )
+    bad = np.isinf(values)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FlightTrainError(
+            f"{label}: row {linenos[i]}, column {col}: {_short(tokens[i])} is not a finite number"
+        )
+    return values
+
+
+def _short(tok: str) -> str:
+    return repr(tok if len(tok) <= 40 else tok[:37] + "...")
+
+
+def _read_manifest(folder: Path, data: bytes) -> list[dict]:
+    """Validate `manifest.csv`; returns one dict of typed values per run."""
+    label = str(folder / MANIFEST)
+    header, header_row, rows, linenos = _read_table(data, label)
+    missing = [c for c in REQUIRED_MANIFEST_COLUMNS if c not in header]
+    if missing:
+        raise FlightTrainError(
+            f"{label}: row {header_row}: missing required column(s) {', '.join(missing)}; "
+            f"the header has: {', '.join(header)}"
+        )
+    if not rows:
+        raise FlightTrainError(f"{label}: lists no runs (no rows after the header)")
+    index = {name: i for i, name in enumerate(header)}
+    known = set(REQUIRED_MANIFEST_COLUMNS) | set(OPTIONAL_MANIFEST_COLUMNS)
+    extra = [name for name in header if name not in known]
+    out: list[dict] = []
+    seen_ids: dict[str, int] = {}
+    for cells, lineno in zip(rows, linenos):
+        cell = {name: cells[i].strip() for name, i in index.items()}
+
+        def where(col: str) -> str:
+            return f"{label}: row {lineno}, column {col}"
+
+        def text(col: str) -> str:
+            value = cell[col]
+            if not value:
+                raise FlightTrainError(f"{where(col)}: empty; every run needs a {col}")
+            return value
+
+        def number(col: str, *, positive: bool = False, optional: bool = False):
+            value = cell.get(col, "")
+            if not value:
+                if optional:
+                    return None
+                raise FlightTrainError(f"{where(col)}: empty; expected a number")
+            if not _NUMBER_RE.fullmatch(value) or not math.isfinite(float(value)):
+                raise FlightTrainError(f"{where(col)}: {_short(value)} is not a number")
+            x = float(value)
+            if positive and not x > 0:
+                raise FlightTrainError(f"{where(col)}: {value} must be positive")
+            return x
+
+        def choice(col: str, allowed: tuple[str, ...]) -> str:
+            value = text(col)
+            if value not in allowed:
+                raise FlightTrainError(
+                    f"{where(col)}: {_short(value)} is not one of {' or '.join(allowed)}"
+                )
+            return value
+
+        run_id = text("run_id")
+        if run_id in seen_ids:
+            raise FlightTrainError(
+                f"{where('run_id')}: duplicate run_id {run_id!r} (also on row "
+                f"{seen_ids[run_id]}); every run needs its own run_id"
+            )
+        seen_ids[run_id] = lineno
+        rel = text("file")
+        suspension = choice("suspension", SUSPENSIONS)
+        advertised_rpm = number("advertised_rpm", positive=True)
+        load_rpm = number("load_rpm", positive=True)
+        direction = choice("direction", DIRECTIONS)
+        trial_text = text("trial")
+        if not _NUMBER_RE.fullmatch(trial_text) or not float(trial_text).is_integer():
+            raise FlightTrainError(
+                f"{where('trial')}: {_short(trial_text)} is not an integer trial number"
+            )
+        trial_x = float(trial_text)
+        motor_on_s = number("motor_on_s")
+        motor_off_s = number("motor_off_s")
+        if not motor_off_s > motor_on_s:
+            raise FlightTrainError(
+                f"{label}: row {lineno}, column motor_off_s: motor_off_s = {motor_off_s} s is "
+                f"not after motor_on_s = {motor_on_s} s"
+            )
+        lowpass_hz = number("lowpass_hz", positive=True, optional=True)
+        sample_rate_hz = number("sample_rate_hz", positive=True, optional=True)
+        path = Path(rel)
+        if path.is_absolute() or os.path.normpath(rel).split(os.sep)[0] == os.pardir:
+            raise FlightTrainError(
+                f"{where('file')}: {rel!r} is outside the data folder; give the run file's "
+                "path relative to the folder that holds manifest.csv"
+            )
+        target = folder / path
+        if not target.is_file():
+            what = "is not a file" if target.exists() else "does not exist"
+            raise FlightTrainError(
+                f"{where('file')}: run file {rel!r} {what} (looked for {target})"
+            )
+        out.append(
+            dict(
+                run_id=run_id,
+                file=rel,
+                suspension=suspension,
+                advertised_rpm=advertised_rpm,
+                load_rpm=load_rpm,
+                direction=direction,
+                trial=int(trial_x),
+                motor_on_s=motor_on_s,
+                motor_off_s=motor_off_s,
+                lowpass_hz=lowpass_hz,
+                sample_rate_hz=sample_rate_hz,
+                notes=cell.get("notes", ""),
+                metadata={name: cell[name] for name in extra},
+            )
+        )
+    return out
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _read_run(
+    row: dict,
+    data: bytes,
+    *,
+    label: str,
+    time_col: str,
+    pitch_col: str,
+    time_unit: str,
+    nan: str,
+) -> tuple[Run, list[str]]:
+    """Parse and validate one run file; returns the run and the loader's notes on it."""
+    rel = row["file"]
+    header, header_row, rows, linenos = _read_table(data, label)
+    for col, flag in ((time_col, "--time-col"), (pitch_col, "--pitch-col")):
+        if col not in header:
+            raise FlightTrainError(
+                f"{label}: row {header_row}: no column {col!r}; the columns are "
+                f"{', '.join(repr(h) for h in header)}. If the file names it differently, "
+                f"pass {flag} (and --time-unit for a ms or us clock)"
+            )
+    if not rows:
+        raise FlightTrainError(f"{label}: empty run: no data rows after the header")
+    index = {name: i for i, name in enumerate(header)}
+
+    def column(name: str) -> np.ndarray:
+        i = index[name]
+        return _parse_numbers([r[i] for r in rows], linenos, label, name)
+
+    t = column(time_col) / _TIME_DIVISOR[time_unit]
+    pitch = column(pitch_col)
+    notes: list[str] = []
+
+    nan_t, nan_p = np.isnan(t), np.isnan(pitch)
+    bad = nan_t | nan_p
+    n_dropped = int(np.count_nonzero(bad))
+    keep = ~bad
+    if n_dropped:
+        what = " or ".join(
+            c for c, m in ((time_col, nan_t), (pitch_col, nan_p)) if m.any()
+        )
+        bad_rows = [linenos[i] for i in np.flatnonzero(bad)]
+        if nan == "error":
+            raise FlightTrainError(
+                f"{label}: row {bad_rows[0]}: NaN {what} ({n_dropped} such row(s): "
+                f"{_row_list(bad_rows)}); fix or remove those rows, or load with nan='drop' "
+                "to drop them"
+            )
+        if n_dropped == len(rows):
+            raise FlightTrainError(
+                f"{label}: empty run: all {n_dropped} data rows have NaN {what}"
+            )
+        notes.append(f"{rel}: dropped {n_dropped} rows with NaN {what} ({_row_list(bad_rows)})")
+        t, pitch = t[keep], pitch[keep]
+        linenos = [n for n, k in zip(linenos, keep) if k]
+
+    # Strictly increasing time: the loader never sorts or deduplicates.
+    step = np.diff(t)
+    if step.size and not (step > 0).all():
+        i = int(np.argmax(~(step > 0))) + 1
+        raise FlightTrainError(
+            f"{label}: row {linenos[i]}, column {time_col}: time {t[i]:.9g} s is not after "
+            f"{t[i - 1]:.9g} s on row {linenos[i - 1]}; times must be strictly increasing "
+            "(the loader does not sort or deduplicate)"
+        )
+    if t[-1] < row["motor_off_s"]:
+        raise FlightTrainError(
+            f"{label}: row {linenos[-1]}: the run ends at {t[-1]:.9g} s, before motor_off_s = "
+            f"{row['motor_off_s']} s in the manifest; the recording must cover the motor stop "
+            "(check motor_off_s and --time-unit)"
+        )
+    if t[0] > row["motor_on_s"]:
+        notes.append(
+            f"{rel}: starts at {t[0]:.9g} s, after motor_on_s = {row['motor_on_s']} s "
+            "(no rest before the motor start)"
+        )
+
+    optional: dict[str, np.ndarray | None] = {}
+    for name in ANGLE_COLUMNS + GYRO_COLUMNS:
+        if name not in index or name in (time_col, pitch_col):
+            optional[name] = None
+            continue
+        values = column(name)[keep]
+        n_nan = int(np.count_nonzero(np.isnan(values)))
+        if n_nan:
+            rows_nan = [linenos[i] for i in np.flatnonzero(np.isnan(values))]
+            notes.append(f"{rel}: {name} has {n_nan} NaN values, kept ({_row_list(rows_nan)})")
+        optional[name] = values
+    gyro_present = [g for g in GYRO_COLUMNS if optional[g] is not None]
+    gyro = None
+    if len(gyro_present) == 3:
+        gyro = np.stack([optional[g] for g in GYRO_COLUMNS], axis=1)
+    elif gyro_present:
+        absent = [g for g in GYRO_COLUMNS if g not in gyro_present]
+        notes.append(
+            f"{rel}: has {', '.join(gyro_present)} but not {', '.join(absent)}; gyro_dps left "
+            "as None"
+        )
+    used = {time_col, pitch_col, *ANGLE_COLUMNS, *GYRO_COLUMNS}
+    ignored = [h for h in header if h not in used]
+    if ignored:
+        notes.append(f"{rel}: ignored column(s) {', '.join(repr(h) for h in ignored)}")
+
+    run = Run(
+        **row,
+        t=_readonly(np.ascontiguousarray(t, dtype=np.float64)),
+        pitch_deg=_readonly(np.ascontiguousarray(pitch)),
+        roll_deg=None if optional["roll_deg"] is None else _readonly(optional["roll_deg"]),
+        yaw_deg=None if optional["yaw_deg"] is None else _readonly(optional["yaw_deg"]),
+        gyro_dps=None if gyro is None else _readonly(gyro),
+        n_dropped_nan=n_dropped,
+    )
+    if run.sample_rate_hz is not None and run.n_samples > 1:
+        measured = 1.0 / run.median_dt_s
+        if abs(measured - run.sample_rate_hz) > 0.05 * run.sample_rate_hz:
+            notes.append(
+                f"{rel}: median sample rate {measured:.4g} Hz differs from sample_rate_hz = "
+                f"{run.sample_rate_hz:g} in the manifest"
+            )
+    return run, notes
