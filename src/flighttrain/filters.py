@@ -1,0 +1,72 @@
+"""Causal digital filters for the recording chain, in JAX (differentiable in the cutoff).
+
+Applied to model outputs sampled at a recording's (nearly uniform) sample times, so a
+model can be compared with data that went through the same filter.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
+    """Second-order Butterworth low-pass (bilinear transform, cutoff prewarped).
+
+    ``dt`` is the sample interval (s; the median of a jittered clock), ``cutoff_hz`` the
+    -3 dB frequency. The filter starts in steady state at ``y[0]``, so a constant input
+    passes unchanged and no start-up transient appears.
+    """
+    k = jnp.tan(jnp.pi * cutoff_hz * dt)
+    q = jnp.sqrt(2.0)
+    norm = 1.0 / (1.0 + q * k + k * k)
+    b0 = k * k * norm
+    b1 = 2 * b0
+    b2 = b0
+    a1 = 2 * (k * k - 1) * norm
+    a2 = (1 - q * k + k * k) * norm
+
+    # transposed direct form II as an affine recurrence s_n = A s_{n-1} + B x_n, out_n =
+    # b0 x_n + s1_{n-1}: evaluated with a parallel prefix scan (fast on CPU and GPU)
+    x0 = y[0]
+    s_init = jnp.stack([x0 - b0 * x0, b2 * x0 - a2 * x0])  # steady state for input x0
+    mat = jnp.array([[-a1, 1.0], [-a2, 0.0]])
+    vec_x = jnp.stack([b1 - a1 * b0, b2 - a2 * b0])
+    states = _affine_scan(mat, vec_x, y, s_init)  # state after each sample
+    prev = jnp.concatenate([s_init[None], states[:-1]], axis=0)
+    return b0 * y + prev[:, 0]
+
+
+def _affine_scan(mat, vec_x, xs, s0):
+    """States of ``s_n = mat @ s_{n-1} + vec_x * x_n`` for all n (associative scan)."""
+    n = xs.shape[0]
+    mats = jnp.broadcast_to(mat, (n, 2, 2))
+    vecs = vec_x[None, :] * xs[:, None]
+
+    def combine(left, right):
+        m1, v1 = left
+        m2, v2 = right
+        return m2 @ m1, jnp.einsum("...ij,...j->...i", m2, v1) + v2
+
+    m_cum, v_cum = jax.lax.associative_scan(combine, (mats, vecs))
+    return jnp.einsum("nij,j->ni", m_cum, s0) + v_cum
+
+
+def first_order_lowpass(y: Float[Array, " N"], t: Float[Array, " N"], tau_s) -> Float[Array, " N"]:
+    """RC low-pass ``tau dy_f/dt = y - y_f``, exact for a signal linear between samples
+    (uneven sample times allowed), starting in steady state at ``y[0]``."""
+    dts = jnp.diff(t, prepend=t[:1])
+    a = jnp.exp(-dts / tau_s)
+    # exact update for linear interpolation of y between samples
+    safe = jnp.where(dts > 0, dts, 1.0)
+    c = jnp.where(dts > 0, 1 - tau_s / safe * (1 - a), 0.0)
+
+    def step(carry, inputs):
+        yf_prev, y_prev = carry
+        ai, ci, yi = inputs
+        yf = ai * yf_prev + (1 - ai) * y_prev + ci * (yi - y_prev)
+        return (yf, yi), yf
+
+    _, out = jax.lax.scan(step, (y[0], y[0]), (a, c, y))
+    return out

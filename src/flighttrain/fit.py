@@ -1,0 +1,967 @@
+r"""Maximum-likelihood calibration of the flight-train model against IMU pitch traces.
+
+Model of run $r$ (deg): $m_r(t) = \mathrm{pitch}(t;\,k, f, \delta_r, a_r) + b_r$,
+filtered like the recording when the manifest names a recorder low-pass. Physical
+parameters: the Rayleigh constant $k$ and the torque factor $f$ (torque reaching the
+payload over Table 4.3's), shared or per suspension as the recipe says, plus the
+parameters of any model extensions (`flighttrain.effects`). Nuisance parameters per run:
+the pitch offset $b_r$, the initial free oscillation in each pitch-plane mode (cos and
+sin amplitudes at t = 0), and shifts of the hand-noted motor-on and motor-off times
+(bounded, ±0.5 s by default). The noise level $\sigma_r$ is measured on the quiet
+seconds before motor-on (a fit of offset + pitch-mode sinusoids there) and weights the
+run: the loss is $\tfrac12\sum_r\sum_i (m_r(t_i) - y_{ri})^2/\sigma_r^2$.
+
+Optimisation: a robust start with optax (Adam on a Cauchy loss, then L-BFGS) on the
+fast exact-linear engine, then Levenberg-Marquardt to convergence with Jacobians from
+`jax.jacfwd` through the chosen engine (``diffrax``: the nonlinear solve, forward mode).
+Runs of one suspension are padded and vmapped: one compilation per suspension.
+Uncertainty: Gauss-Newton covariance, and a Newey-West (HAC) sandwich that stays honest
+when the residuals are autocorrelated (a wrong or incomplete model).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .errors import FlightTrainError
+from .filters import butterworth2
+from .forward import Input, diffrax_pitch, linear_pitch, pitch_subspace
+from .imu import Dataset, Run
+from .linear import linearise, undamped_modes
+from .simulate import SolverConfig
+from .systems import FlightTrain, load_system
+from .torque import SMALLSCALE_MOTORS, SMALLSCALE_RAMP_S, Scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SUSPENSIONS = ("quad", "single")
+#: Table 4.3 torque per load rpm (N m / rpm): 0.286/3.65, 0.734/9.35, 1.49/18.99 agree to 0.2%
+TORQUE_PER_LOAD_RPM = float(np.mean([m["torque"] / m["load_rpm"] for m in SMALLSCALE_MOTORS.values()]))
+
+
+def table_torque(advertised_rpm: float, load_rpm: float) -> float:
+    """Table 4.3's pitch torque (N m) for a motor; off-table motors scale with load rpm."""
+    rpm = int(round(advertised_rpm))
+    if rpm in SMALLSCALE_MOTORS and abs(advertised_rpm - rpm) < 1e-9:
+        return SMALLSCALE_MOTORS[rpm]["torque"]
+    return TORQUE_PER_LOAD_RPM * load_rpm
+
+
+# ----------------------------------------------------------------------------- recipes
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    """A fitted global parameter: start value, bounds, transform (``log`` or ``linear``)."""
+
+    name: str
+    start: float
+    lower: float
+    upper: float
+    transform: str = "log"
+    unit: str = ""
+
+    def to_internal(self, x):
+        if self.transform == "log":
+            lo, hi, v = np.log(self.lower), np.log(self.upper), np.log(x)
+        else:
+            lo, hi, v = self.lower, self.upper, x
+        frac = np.clip((v - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+        return float(np.log(frac) - np.log1p(-frac))
+
+    def to_external(self, u):
+        frac = jax.nn.sigmoid(u)
+        if self.transform == "log":
+            lo, hi = np.log(self.lower), np.log(self.upper)
+            return jnp.exp(lo + (hi - lo) * frac)
+        return self.lower + (self.upper - self.lower) * frac
+
+    def d_external(self, u):
+        """d(external)/d(internal), for the delta method."""
+        return jax.grad(lambda v: self.to_external(v))(jnp.asarray(u, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """What a fit fits: parameter sharing, starts and bounds, nuisance, solver, optimiser."""
+
+    name: str
+    share: dict[str, str]  # rayleigh_k / torque_factor -> "shared" | "per_suspension"
+    specs: dict[str, ParamSpec]  # base specs by physical name
+    engine: str = "diffrax"
+    offset: bool = True
+    initial_state: str = "pitch_modes"  # "pitch_modes" | "dominant" | "none"
+    motor_shift: tuple[str, ...] = ("on", "off")
+    shift_bound_s: float = 0.5
+    noise_guard_s: float = 0.5
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    adam_steps: int = 150
+    lbfgs_maxiter: int = 300
+    lm_maxiter: int = 20
+    tol: float = 1e-10
+    source: str = "<default>"
+
+    def __hash__(self):  # static under jit: hash by value (dict fields by their items)
+        return hash((self.name, tuple(sorted(self.share.items())), tuple(sorted(self.specs.items())),
+                     self.engine, self.offset, self.initial_state, self.motor_shift,
+                     self.shift_bound_s, self.rtol, self.atol))
+
+
+DEFAULT_SPECS = {
+    "rayleigh_k": ParamSpec("rayleigh_k", 9.0, 0.01, 1000.0, "log", "N m s"),
+    "torque_factor": ParamSpec("torque_factor", 1.0, 0.005, 20.0, "log", ""),
+}
+
+
+def default_recipe(**changes) -> Recipe:
+    base = Recipe(name="per_suspension", share={"rayleigh_k": "per_suspension",
+                                                 "torque_factor": "per_suspension"},
+                  specs=dict(DEFAULT_SPECS))
+    return dataclasses.replace(base, **changes)
+
+
+def load_recipe(path: str | Path) -> Recipe:
+    """Read a fit recipe TOML (see ``fitting/*.toml``)."""
+    path = Path(path)
+    try:
+        desc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FlightTrainError(f"{path}: cannot read recipe ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise FlightTrainError(f"{path}: not valid TOML ({exc})") from None
+    share, specs = {}, {}
+    params = desc.get("parameters", {})
+    for name, base in DEFAULT_SPECS.items():
+        p = params.get(name, {})
+        how = p.get("share", "per_suspension")
+        if how not in ("shared", "per_suspension"):
+            raise FlightTrainError(f"{path}: parameters.{name}.share: use 'shared' or 'per_suspension'")
+        share[name] = how
+        lo, hi = p.get("bounds", [base.lower, base.upper])
+        start = float(p.get("start", base.start))
+        if not (0 < lo < start < hi):
+            raise FlightTrainError(
+                f"{path}: parameters.{name}: need 0 < lower < start < upper, got {lo}, {start}, {hi}"
+            )
+        specs[name] = dataclasses.replace(base, start=start, lower=float(lo), upper=float(hi))
+    unknown = set(params) - set(DEFAULT_SPECS)
+    if unknown:
+        raise FlightTrainError(f"{path}: parameters: unknown {sorted(unknown)}; known {list(DEFAULT_SPECS)}")
+    nuis = desc.get("nuisance", {})
+    solver = desc.get("solver", {})
+    opt = desc.get("optimizer", {})
+    engine = desc.get("engine", "diffrax")
+    if engine not in ("diffrax", "linear"):
+        raise FlightTrainError(f"{path}: engine: use 'diffrax' or 'linear', got {engine!r}")
+    init = nuis.get("initial_state", "pitch_modes")
+    if init not in ("pitch_modes", "dominant", "none"):
+        raise FlightTrainError(f"{path}: nuisance.initial_state: use pitch_modes, dominant or none")
+    shifts = tuple(nuis.get("motor_shift", ["on", "off"]))
+    if not set(shifts) <= {"on", "off"}:
+        raise FlightTrainError(f"{path}: nuisance.motor_shift: a subset of ['on', 'off']")
+    return Recipe(
+        name=str(desc.get("name", path.stem)), share=share, specs=specs, engine=engine,
+        offset=bool(nuis.get("offset", True)), initial_state=init, motor_shift=shifts,
+        shift_bound_s=float(nuis.get("shift_bound_s", 0.5)),
+        noise_guard_s=float(desc.get("noise", {}).get("guard_s", 0.5)),
+        rtol=float(solver.get("rtol", 1e-8)), atol=float(solver.get("atol", 1e-10)),
+        adam_steps=int(opt.get("adam_steps", 150)), lbfgs_maxiter=int(opt.get("lbfgs_maxiter", 300)),
+        lm_maxiter=int(opt.get("lm_maxiter", 20)), tol=float(opt.get("tol", 1e-10)),
+        source=str(path),
+    )
+
+
+# ----------------------------------------------------------------------------- data
+
+
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """The runs of one suspension, padded to a common length ``N`` and stacked.
+
+    ``t``/``y`` (R, N) s / deg (padding repeats the last sample, ``mask`` False there);
+    ``sigma`` (R,) deg; motor times, Table 4.3 torque (N m) and recorder low-pass
+    (Hz, 0 = none) per run; ``fit_mask`` marks the samples that enter the loss.
+    """
+
+    suspension: str
+    runs: tuple[Run, ...]
+    t: np.ndarray
+    y: np.ndarray
+    mask: np.ndarray
+    sigma: np.ndarray
+    t_on: np.ndarray
+    t_off: np.ndarray
+    torque: np.ndarray
+    lowpass_hz: np.ndarray
+    dt: np.ndarray
+    rpm: np.ndarray
+    telescope_deg_s: np.ndarray
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.runs)
+
+
+def estimate_noise(run: Run, omegas: Sequence[float], guard_s: float = 0.5) -> float:
+    """Noise rms (deg) on the quiet part before motor-on: the residual of a least-squares
+    fit of an offset and sinusoids at the pitch-mode frequencies ``omegas`` (rad/s)."""
+    sel = run.t < run.motor_on_s - guard_s
+    if sel.sum() < 50:
+        raise FlightTrainError(
+            f"{run.file}: only {int(sel.sum())} samples before motor_on_s - {guard_s} s; the fit "
+            "needs the quiet seconds before motor-on to measure the noise"
+        )
+    t, y = run.t[sel], run.pitch_deg[sel]
+    cols = [np.ones_like(t), t - t.mean()]
+    for w in omegas:
+        cols += [np.cos(w * t), np.sin(w * t)]
+    basis = np.column_stack(cols)
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    resid = y - basis @ coef
+    return float(np.sqrt(np.sum(resid**2) / max(len(y) - basis.shape[1], 1)))
+
+
+def make_batch(runs: Sequence[Run], system: FlightTrain, guard_s: float = 0.5) -> Batch:
+    """Pad and stack the runs of one suspension."""
+    if not runs:
+        raise FlightTrainError("no runs to fit")
+    omega, _ = undamped_modes(linearise(system))
+    omega = [float(w) for w in np.asarray(omega) if w > 1e-6 * float(np.max(omega))]
+    n = max(r.n_samples for r in runs)
+
+    def pad(a, fill):
+        return np.concatenate([a, np.full(n - len(a), fill)])
+
+    t = np.stack([pad(r.t, r.t[-1]) for r in runs])
+    y = np.stack([pad(r.pitch_deg, 0.0) for r in runs])
+    mask = np.stack([np.arange(n) < r.n_samples for r in runs])
+    sigma = np.array([estimate_noise(r, omega, guard_s) for r in runs])
+    for r in runs:
+        if r.motor_off_s - r.motor_on_s <= SMALLSCALE_RAMP_S + 0.5:
+            raise FlightTrainError(f"{r.file}: motor_off_s must be at least 1 s after motor_on_s")
+    return Batch(
+        suspension=runs[0].suspension,
+        runs=tuple(runs),
+        t=t, y=y, mask=mask, sigma=sigma,
+        t_on=np.array([r.motor_on_s for r in runs]),
+        t_off=np.array([r.motor_off_s for r in runs]),
+        torque=np.array([table_torque(r.advertised_rpm, r.load_rpm) for r in runs]),
+        lowpass_hz=np.array([r.lowpass_hz or 0.0 for r in runs]),
+        dt=np.array([np.median(np.diff(r.t)) for r in runs]),
+        rpm=np.array([r.advertised_rpm for r in runs]),
+        telescope_deg_s=np.array([r.load_rpm * 360.0 / 60.0 / 30.0 for r in runs]),
+    )
+
+
+# ----------------------------------------------------------------------------- the model
+
+
+class RunInputs(eqx.Module):
+    """Per-run arrays the model needs (one row of a `Batch`), as JAX leaves."""
+
+    t: jax.Array
+    t_on: jax.Array
+    t_off: jax.Array
+    torque: jax.Array
+    lowpass_hz: jax.Array
+    dt: jax.Array
+    rpm: jax.Array
+    telescope_deg_s: jax.Array
+
+
+def batch_inputs(batch: Batch) -> RunInputs:
+    return RunInputs(
+        t=jnp.asarray(batch.t), t_on=jnp.asarray(batch.t_on), t_off=jnp.asarray(batch.t_off),
+        torque=jnp.asarray(batch.torque), lowpass_hz=jnp.asarray(batch.lowpass_hz),
+        dt=jnp.asarray(batch.dt), rpm=jnp.asarray(batch.rpm),
+        telescope_deg_s=jnp.asarray(batch.telescope_deg_s),
+    )
+
+
+def run_scenario(run: RunInputs, torque_factor, shift_on=0.0, shift_off=0.0) -> Scenario:
+    """The run's telescope move (traced): Table 4.3 torque x factor about body y for 0.5 s
+    from motor-on, reversed for 0.5 s from motor-off; free motion to the last sample."""
+    on = run.t_on + shift_on
+    off = run.t_off + shift_off
+    tau = torque_factor * run.torque
+    accel = jnp.stack([jnp.zeros_like(tau), tau, jnp.zeros_like(tau)])[None]
+    t_end = jnp.maximum(run.t[-1], off + SMALLSCALE_RAMP_S) + 1e-3
+    return Scenario(
+        name="run",
+        t_on=on[None],
+        accel_s=jnp.full((1,), SMALLSCALE_RAMP_S),
+        accel_torque=accel,
+        constant_s=(off - on - SMALLSCALE_RAMP_S)[None],
+        constant_torque=jnp.zeros((1, 3)),
+        decel_s=jnp.full((1,), SMALLSCALE_RAMP_S),
+        motor_off=off[None],
+        t_end=t_end,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """How the flat internal parameter vector maps onto names.
+
+    Global parameters first (physical, then effect parameters), then per-run nuisance
+    blocks, one per run of each batch in order.
+    """
+
+    global_specs: tuple[ParamSpec, ...]
+    global_names: tuple[str, ...]
+    nuisance_names: dict[str, tuple[str, ...]]  # per suspension
+    n_runs: dict[str, int]
+    suspensions: tuple[str, ...]
+
+    def __hash__(self):  # static under jit: hash by value
+        return hash((self.global_specs, tuple(sorted(self.nuisance_names.items())),
+                     tuple(sorted(self.n_runs.items())), self.suspensions))
+
+    @property
+    def n_global(self) -> int:
+        return len(self.global_specs)
+
+    def n_nuisance(self, susp: str) -> int:
+        return len(self.nuisance_names[susp])
+
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, self.n_global
+        for s in self.suspensions:
+            size = self.n_runs[s] * self.n_nuisance(s)
+            out[s] = slice(i, i + size)
+            i += size
+        return out
+
+    @property
+    def size(self) -> int:
+        return self.n_global + sum(self.n_runs[s] * self.n_nuisance(s) for s in self.suspensions)
+
+    def split(self, theta):
+        g = theta[: self.n_global]
+        sl = self.slices()
+        return g, {s: theta[sl[s]].reshape(self.n_runs[s], self.n_nuisance(s)) for s in self.suspensions}
+
+    def physical_name(self, name: str, susp: str) -> str:
+        """The global parameter that plays ``name`` for suspension ``susp``."""
+        per = f"{name}_{susp}"
+        return per if per in self.global_names else name
+
+
+class Model(eqx.Module):
+    """Base model + effects for one suspension: maps (globals, nuisance, run) to pitch."""
+
+    system: FlightTrain
+    layout: Layout = eqx.field(static=True)
+    suspension: str = eqx.field(static=True)
+    effects: tuple = eqx.field(static=True)
+    init_shapes: jax.Array  # (n, J) mode shapes normalised to unit pitch
+    init_omegas: jax.Array  # (J,)
+    recipe: Recipe = eqx.field(static=True)
+    recorder_filter: bool = eqx.field(static=True, default=False)
+    coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
+
+    def globals_external(self, g):
+        return {spec.name: spec.to_external(g[i]) for i, spec in enumerate(self.layout.global_specs)}
+
+    def predict(self, g, nu, run: RunInputs, engine: str):
+        """Model pitch (deg) at ``run.t`` for internal globals ``g`` and nuisance ``nu``."""
+        ext = self.globals_external(g)
+        lay, susp, rec = self.layout, self.suspension, self.recipe
+        k = ext[lay.physical_name("rayleigh_k", susp)]
+        f = ext[lay.physical_name("torque_factor", susp)]
+        names = lay.nuisance_names[susp]
+        val = {nm: nu[i] for i, nm in enumerate(names)}
+        bound = rec.shift_bound_s
+        shift_on = bound * jnp.tanh(val["shift_on_s"]) if "shift_on_s" in val else 0.0
+        shift_off = bound * jnp.tanh(val["shift_off_s"]) if "shift_off_s" in val else 0.0
+        system = self.system.replace(rayleigh_k=k)
+        scenario = run_scenario(run, f, shift_on, shift_off)
+        inp = Input.from_scenario(scenario)
+        ctx = EffectContext(run=run, scenario=scenario, torque_factor=f, suspension=susp)
+        for eff in self.effects:
+            inp = eff.modify_input(inp, eff.params(ext, susp), ctx)
+        n_modes = self.init_omegas.shape[0]
+        a = jnp.asarray([val.get(f"init_cos{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
+        b = jnp.asarray([val.get(f"init_sin{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
+        q0 = self.init_shapes @ jnp.deg2rad(a)
+        qd0 = self.init_shapes @ (jnp.deg2rad(b) * self.init_omegas)
+        force_fn = _combined_force(self.effects, ext, susp)
+        if engine == "linear":
+            pitch = linear_pitch(system, inp, run.t, (q0, qd0), coords=self.coords)
+        else:
+            pitch, _ = diffrax_pitch(
+                system, inp, run.t, (q0, qd0), force_fn=force_fn, extra=None,
+                config=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
+            )
+        out = jnp.rad2deg(pitch)
+        for eff in self.effects:
+            out = eff.modify_output(out, eff.params(ext, susp), ctx)
+        if self.recorder_filter:  # the manifest's lowpass_hz: model the recorder's filter
+            cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
+            out = jnp.where(run.lowpass_hz > 0, butterworth2(out, run.dt, cutoff), out)
+        return out + (val["offset_deg"] if "offset_deg" in val else 0.0)
+
+
+class EffectContext(eqx.Module):
+    """What an effect may read about the run it modifies."""
+
+    run: RunInputs
+    scenario: Scenario
+    torque_factor: jax.Array
+    suspension: str = eqx.field(static=True)
+
+
+def _combined_force(effects, ext, susp) -> Callable | None:
+    forces = [(e, e.params(ext, susp)) for e in effects if e.has_force]
+    if not forces:
+        return None
+
+    def force_fn(system, q, qdot, extra, mode):
+        total = jnp.zeros_like(q)
+        for e, p in forces:
+            total = total + e.force(system, q, qdot, p)
+        return total
+
+    return force_fn
+
+
+def make_layout(recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: dict[str, int] | None = None):
+    susps = tuple(s for s in SUSPENSIONS if s in batches)
+    gspecs = []
+    for name in ("rayleigh_k", "torque_factor"):
+        spec = recipe.specs[name]
+        if recipe.share[name] == "shared" or len(susps) == 1:
+            gspecs.append(spec)
+        else:
+            gspecs += [dataclasses.replace(spec, name=f"{name}_{s}") for s in susps]
+    for eff in effects:
+        for spec in eff.param_specs():
+            if eff.shared or len(susps) == 1:
+                gspecs.append(spec)
+            else:
+                gspecs += [dataclasses.replace(spec, name=f"{spec.name}_{s}") for s in susps]
+    nuis = {}
+    for s in susps:
+        names = []
+        if recipe.offset:
+            names.append("offset_deg")
+        if "on" in recipe.motor_shift:
+            names.append("shift_on_s")
+        if "off" in recipe.motor_shift:
+            names.append("shift_off_s")
+        for j in range((n_init or {}).get(s, 0)):
+            names += [f"init_cos{j}_deg", f"init_sin{j}_deg"]
+        nuis[s] = tuple(names)
+    return Layout(
+        global_specs=tuple(gspecs), global_names=tuple(p.name for p in gspecs),
+        nuisance_names=nuis, n_runs={s: batches[s].n_runs for s in susps}, suspensions=susps,
+    )
+
+
+def initial_modes(system: FlightTrain, how: str):
+    """Pitch-plane modes for the initial free oscillation: shapes scaled to unit pitch."""
+    lin = linearise(system)
+    omega, shapes = undamped_modes(lin)
+    omega, shapes = np.asarray(omega), np.asarray(shapes)
+    p = system.pitch_index
+    osc = omega > 1e-6 * omega.max()
+    share = np.abs(shapes[p]) / np.max(np.abs(shapes), axis=0)
+    pick = np.where(osc & (share > 0.05))[0]
+    if how == "none":
+        pick = pick[:0]
+    elif how == "dominant":
+        from .linear import dominant_pitch_mode
+
+        pick = np.array([int(dominant_pitch_mode(system)[0])])
+    shp = shapes[:, pick] / shapes[p, pick]
+    return jnp.asarray(shp), jnp.asarray(omega[pick])
+
+
+# ----------------------------------------------------------------------------- objective
+
+
+class Problem(eqx.Module):
+    """Everything a fit evaluates: models and data per suspension."""
+
+    models: dict
+    inputs: dict
+    y: dict
+    w: dict  # mask / sigma, (R, N)
+    layout: Layout = eqx.field(static=True)
+
+    def residuals(self, theta, engine: str):
+        """Weighted residuals per suspension, (R, N) each (zero on padding)."""
+        g, nus = self.layout.split(theta)
+        out = {}
+        for s in self.layout.suspensions:
+            model = self.models[s]
+            pred = jax.vmap(lambda nu, run: model.predict(g, nu, run, engine))(nus[s], self.inputs[s])
+            out[s] = (pred - self.y[s]) * self.w[s]
+        return out
+
+    def loss(self, theta, engine: str):
+        res = self.residuals(theta, engine)
+        return 0.5 * sum(jnp.sum(r**2) for r in res.values())
+
+
+def _run_jacobians(problem: Problem, theta, engine: str, susp: str):
+    """Per-run residuals (R, N) and Jacobians w.r.t. (globals, own nuisance) (R, N, G+P)."""
+    lay = problem.layout
+    g, nus = lay.split(theta)
+    model = problem.models[susp]
+
+    def one(nu, run, y, w):
+        def res(params):
+            gg, nn = params[: lay.n_global], params[lay.n_global :]
+            return (model.predict(gg, nn, run, engine) - y) * w
+
+        params = jnp.concatenate([g, nu])
+        return res(params), jax.jacfwd(res)(params)
+
+    return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
+
+
+def normal_equations(problem: Problem, theta, engine: str, jac_fns: dict):
+    """``(loss, J^T J, J^T r, per-run (r, J))`` assembled from the per-run blocks."""
+    lay = problem.layout
+    ng = lay.n_global
+    jtj = np.zeros((lay.size, lay.size))
+    jtr = np.zeros(lay.size)
+    loss = 0.0
+    blocks = {}
+    for s, sl in lay.slices().items():
+        r, j = jac_fns[s](problem, theta)
+        r, j = np.asarray(r), np.asarray(j)
+        blocks[s] = (r, j)
+        p = lay.n_nuisance(s)
+        loss += 0.5 * float(np.sum(r**2))
+        for i in range(lay.n_runs[s]):
+            ji, ri = j[i], r[i]
+            jg, jn = ji[:, :ng], ji[:, ng:]
+            idx = slice(sl.start + i * p, sl.start + (i + 1) * p)
+            jtj[:ng, :ng] += jg.T @ jg
+            jtj[:ng, idx] += jg.T @ jn
+            jtj[idx, :ng] += jn.T @ jg
+            jtj[idx, idx] += jn.T @ jn
+            jtr[:ng] += jg.T @ ri
+            jtr[idx] += jn.T @ ri
+    return loss, jtj, jtr, blocks
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclasses.dataclass
+class FitResult:
+    """A converged fit: parameters, covariance, diagnostics, per-run summaries."""
+
+    recipe: Recipe
+    layout: Layout
+    theta: np.ndarray
+    loss: float
+    grad_norm: float
+    converged: bool
+    iterations: dict
+    cov_internal: np.ndarray
+    cov_internal_hac: np.ndarray
+    parameters: dict
+    correlation: dict
+    identifiability: dict
+    runs: list
+    residual_acf: dict
+    engine: str
+    wall_s: float
+    messages: list
+    problem: Problem = dataclasses.field(repr=False)
+    batches: dict = dataclasses.field(repr=False)
+    effects: tuple = ()
+
+    def value(self, name: str) -> float:
+        return self.parameters[name]["value"]
+
+    def predictions(self, engine: str | None = None) -> dict[str, np.ndarray]:
+        """Model pitch (deg) per suspension at the data's times, (R, N)."""
+        eng = engine or self.engine
+        res = _jit_residuals(self.problem, jnp.asarray(self.theta), eng)
+        return {s: np.asarray(res[s]) / np.where(np.asarray(self.problem.w[s]) > 0,
+                                                 np.asarray(self.problem.w[s]), np.inf)
+                + np.asarray(self.problem.y[s]) for s in res}
+
+
+@eqx.filter_jit
+def _jit_residuals(problem, theta, engine):
+    return problem.residuals(theta, engine)
+
+
+def _acf(x: np.ndarray, max_lag: int) -> np.ndarray:
+    x = x - x.mean()
+    denom = float(np.dot(x, x))
+    if denom <= 0:
+        return np.zeros(max_lag + 1)
+    return np.array([1.0] + [float(np.dot(x[:-k], x[k:])) / denom for k in range(1, max_lag + 1)])
+
+
+def hac_covariance(blocks: dict, layout: Layout, jtj_inv: np.ndarray, lags: dict[str, int]):
+    """Newey-West sandwich ``H^-1 S H^-1`` with Bartlett weights, per-run score series.
+
+    ``S = sum_runs sum_{|l| <= L} w_l sum_t s_t s_{t-l}^T`` with ``s_t = J_t r_t``; for
+    white residuals (L = 0) it reduces to the Gauss-Newton covariance in expectation.
+    """
+    ng = layout.n_global
+    meat = np.zeros_like(jtj_inv)
+    for s, sl in layout.slices().items():
+        r, j = blocks[s]
+        p = layout.n_nuisance(s)
+        big_l = lags[s]
+        for i in range(layout.n_runs[s]):
+            idx = np.r_[np.arange(ng), sl.start + i * p + np.arange(p)]
+            scores = j[i] * r[i][:, None]  # (N, G+P)
+            m = scores.T @ scores
+            for lag in range(1, big_l + 1):
+                w = 1.0 - lag / (big_l + 1.0)
+                c = scores[lag:].T @ scores[:-lag]
+                m += w * (c + c.T)
+            meat[np.ix_(idx, idx)] += m
+    return jtj_inv @ meat @ jtj_inv
+
+
+def _describe_direction(vec: np.ndarray, names: Sequence[str], top: int = 4) -> str:
+    order = np.argsort(-np.abs(vec))[:top]
+    return " ".join(f"{vec[i]:+.2f}*{names[i]}" for i in order if abs(vec[i]) > 0.05)
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=()):
+    """Batches, layout, models and the starting internal parameter vector."""
+    if suspension not in ("all", *SUSPENSIONS):
+        raise FlightTrainError(f"--suspension must be quad, single or all, got {suspension!r}")
+    wanted = SUSPENSIONS if suspension == "all" else (suspension,)
+    batches, systems, inits = {}, {}, {}
+    for s in wanted:
+        runs = dataset.select(suspension=s)
+        if not runs:
+            continue
+        system = load_system(s)
+        systems[s] = system
+        batches[s] = make_batch(runs, system, recipe.noise_guard_s)
+        inits[s] = initial_modes(system, recipe.initial_state)
+    if not batches:
+        raise FlightTrainError(f"{dataset.folder}: no runs with suspension {suspension}")
+    layout = make_layout(recipe, batches, effects, {s: int(inits[s][1].shape[0]) for s in batches})
+    models = {
+        s: Model(system=systems[s], layout=layout, suspension=s, effects=tuple(effects),
+                 init_shapes=inits[s][0], init_omegas=inits[s][1], recipe=recipe,
+                 recorder_filter=bool(np.any(batches[s].lowpass_hz > 0)),
+                 coords=pitch_subspace(systems[s]))
+        for s in batches
+    }
+    problem = Problem(
+        models=models,
+        inputs={s: batch_inputs(b) for s, b in batches.items()},
+        y={s: jnp.asarray(b.y) for s, b in batches.items()},
+        w={s: jnp.asarray(b.mask / b.sigma[:, None]) for s, b in batches.items()},
+        layout=layout,
+    )
+    theta0 = np.zeros(layout.size)
+    for i, spec in enumerate(layout.global_specs):
+        theta0[i] = spec.to_internal(spec.start)
+    _, nus = layout.split(np.arange(layout.size))
+    for s, b in batches.items():
+        names = layout.nuisance_names[s]
+        if "offset_deg" in names:
+            j = names.index("offset_deg")
+            for r, run in enumerate(b.runs):
+                pre = run.t < run.motor_on_s - recipe.noise_guard_s
+                theta0[nus[s][r, j]] = float(np.median(run.pitch_deg[pre])) if pre.any() else 0.0
+    return batches, layout, problem, theta0
+
+
+def _loss_and_grad_fn(problem: Problem, engine: str, robust: bool):
+    def loss(theta):
+        res = problem.residuals(theta, engine)
+        if robust:  # Cauchy loss: outliers and a far start do not dominate
+            return sum(jnp.sum(jnp.log1p(r**2)) for r in res.values())
+        return 0.5 * sum(jnp.sum(r**2) for r in res.values())
+
+    return eqx.filter_jit(jax.value_and_grad(loss))
+
+
+def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None):
+    """Robust start on the linear engine: Adam on a Cauchy loss, then optax L-BFGS."""
+    theta = jnp.asarray(theta0)
+    vg_robust = _loss_and_grad_fn(problem, "linear", robust=True)
+    adam = optax.adam(0.05)
+    state = adam.init(theta)
+    for i in range(recipe.adam_steps):
+        _, grad = vg_robust(theta)
+        updates, state = adam.update(grad, state, theta)
+        theta = optax.apply_updates(theta, updates)
+        if progress:
+            progress("adam", i + 1, recipe.adam_steps)
+    vg = _loss_and_grad_fn(problem, "linear", robust=False)
+    value_fn = eqx.filter_jit(lambda th: problem.loss(th, "linear"))
+    solver = optax.lbfgs()
+    state = solver.init(theta)
+    value, grad = vg(theta)
+    it = 0
+    for it in range(recipe.lbfgs_maxiter):
+        updates, state = solver.update(grad, state, theta, value=value, grad=grad, value_fn=value_fn)
+        theta_new = optax.apply_updates(theta, updates)
+        value_new, grad = vg(theta_new)
+        done = abs(float(value) - float(value_new)) <= recipe.tol * max(1.0, abs(float(value)))
+        theta, value = theta_new, value_new
+        if progress:
+            progress("lbfgs", it + 1, recipe.lbfgs_maxiter)
+        if done or float(jnp.max(jnp.abs(grad))) < 1e-6:
+            break
+    return np.asarray(theta), dict(adam_steps=recipe.adam_steps, lbfgs_iterations=it + 1,
+                                    lbfgs_loss=float(value))
+
+
+def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, progress=None,
+                        jac_fns=None):
+    """Levenberg-Marquardt on the weighted residuals, Jacobians by `jax.jacfwd`."""
+    if jac_fns is None:
+        jac_fns = {s: eqx.filter_jit(lambda pr, th, s=s: _run_jacobians(pr, th, engine, s))
+                   for s in problem.layout.suspensions}
+    lam = 1e-3
+    loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
+    history = [loss]
+    converged = False
+    it = 0
+    for it in range(1, recipe.lm_maxiter + 1):
+        diag = np.diag(jtj).copy()
+        diag[diag <= 0] = 1.0
+        for _ in range(12):
+            step = np.linalg.solve(jtj + lam * np.diag(diag), -jtr)
+            trial = theta + step
+            new_loss = float(problem_loss_jit(problem, jnp.asarray(trial), engine))
+            if np.isfinite(new_loss) and new_loss <= loss:
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 4
+        else:
+            break
+        rel = (loss - new_loss) / max(loss, 1e-300)
+        theta = trial
+        loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
+        history.append(loss)
+        if progress:
+            progress("lm", it, recipe.lm_maxiter)
+        if rel < recipe.tol or np.max(np.abs(jtr)) < 1e-8 * max(1.0, loss):
+            converged = True
+            break
+    return theta, loss, jtj, jtr, blocks, dict(lm_iterations=it, lm_history=history,
+                                               lm_converged=converged)
+
+
+@eqx.filter_jit
+def problem_loss_jit(problem, theta, engine):
+    return problem.loss(theta, engine)
+
+
+def fit(
+    dataset: Dataset,
+    recipe: Recipe | None = None,
+    suspension: str = "all",
+    effects: Sequence = (),
+    engine: str | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    theta0: np.ndarray | None = None,
+) -> FitResult:
+    """Calibrate ``k`` and the torque factor (and any effects' parameters) on ``dataset``.
+
+    **Arguments:** `recipe` (default: per-suspension k and factor from k = 9, f = 1),
+    `suspension` ``quad``/``single``/``all``, `effects` model extensions,
+    `engine` for the final Levenberg-Marquardt stage (``diffrax`` by default, ``linear``),
+    `progress(stage, i, n)` callback, `theta0` a warm start (internal vector).
+    """
+    t_start = time.perf_counter()
+    recipe = recipe or default_recipe()
+    engine = engine or recipe.engine
+    if engine not in ("diffrax", "linear"):
+        raise FlightTrainError(f"engine must be 'diffrax' or 'linear', got {engine!r}")
+    needs_ode = any(e.has_force for e in effects)
+    if needs_ode and engine == "linear":
+        engine = "diffrax"
+    batches, layout, problem, start = prepare(dataset, recipe, suspension, effects)
+    messages = []
+    if theta0 is None:
+        if needs_ode:
+            theta, info = start, dict(adam_steps=0, lbfgs_iterations=0)
+        else:
+            theta, info = optax_start(problem, start, recipe, progress)
+    else:
+        theta, info = np.asarray(theta0, dtype=float), dict(adam_steps=0, lbfgs_iterations=0)
+    theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(problem, theta, engine, recipe, progress)
+    info.update(lm_info)
+    result = summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine,
+                       info, messages, effects)
+    result.wall_s = time.perf_counter() - t_start
+    return result
+
+
+def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine, info,
+              messages, effects=()) -> FitResult:
+    """Parameters with Gauss-Newton and HAC errors, identifiability, per-run numbers."""
+    names = list(layout.global_names)
+    for s in layout.suspensions:
+        for r in batches[s].runs:
+            names += [f"{r.run_id}.{n}" for n in layout.nuisance_names[s]]
+    scale = np.sqrt(np.maximum(np.diag(jtj), 1e-300))
+    scaled = jtj / np.outer(scale, scale)
+    evals, evecs = np.linalg.eigh(scaled)
+    flat = evals < 1e-10 * max(evals.max(), 1e-300)
+    jtj_inv = np.linalg.pinv(jtj, rcond=1e-13, hermitian=True)
+    # residual autocorrelation and the HAC bandwidth per suspension
+    acf, lags = {}, {}
+    for s in layout.suspensions:
+        r, _ = blocks[s]
+        mask = batches[s].mask
+        per_run = [_acf(r[i][mask[i]], 200) for i in range(len(mask))]
+        mean = np.mean(per_run, axis=0)
+        acf[s] = dict(lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
+                      acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)])
+        below = np.where(mean < 0.05)[0]
+        lags[s] = int(below[0]) if len(below) else 200
+        lags[s] = int(min(max(lags[s], 0), 400))
+    cov_hac = hac_covariance(blocks, layout, jtj_inv, lags)
+    gn_se = np.sqrt(np.maximum(np.diag(jtj_inv), 0))
+    hac_se = np.sqrt(np.maximum(np.diag(cov_hac), 0))
+    params = {}
+    ng = layout.n_global
+    for i, spec in enumerate(layout.global_specs):
+        val = float(spec.to_external(theta[i]))
+        d = float(spec.d_external(theta[i]))
+        frac = float(jax.nn.sigmoid(theta[i]))
+        params[spec.name] = dict(
+            value=val, stderr=abs(d) * float(hac_se[i]), stderr_white=abs(d) * float(gn_se[i]),
+            lower=spec.lower, upper=spec.upper, unit=spec.unit,
+            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
+        )
+    corr_full = jtj_inv / np.outer(np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300)),
+                                   np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300)))
+    correlation = {names[i]: {names[j]: float(corr_full[i, j]) for j in range(ng)} for i in range(ng)}
+    # identifiability
+    col_norm = np.sqrt(np.maximum(np.diag(jtj), 0))
+    no_effect = [names[i] for i in range(len(names)) if col_norm[i] <= 1e-9 * col_norm.max()]
+    high_corr = []
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            if (i < ng or j < ng or _same_run(names[i], names[j])) and abs(corr_full[i, j]) > 0.95:
+                high_corr.append(dict(a=names[i], b=names[j], correlation=float(corr_full[i, j])))
+    flat_dirs = [_describe_direction(evecs[:, k], names) for k in np.where(flat)[0]]
+    stuck = [n for n, p in params.items() if p["at_bound"]]
+    for i in range(ng, len(names)):
+        if names[i].endswith("shift_on_s") or names[i].endswith("shift_off_s"):
+            if abs(np.tanh(theta[i])) > 0.99:
+                stuck.append(names[i])
+    ident = dict(no_effect=no_effect, flat_directions=flat_dirs, correlated_pairs=high_corr,
+                 at_bound=stuck, min_scaled_hessian_eigenvalue=float(evals.min()),
+                 hac_lag_samples=lags)
+    # per-run numbers
+    runs = []
+    _, nus = layout.split(theta)
+    for s in layout.suspensions:
+        r, _ = blocks[s]
+        b = batches[s]
+        for i, run in enumerate(b.runs):
+            m = b.mask[i]
+            rr = r[i][m]
+            nu = {n: float(v) for n, v in zip(layout.nuisance_names[s], theta[nus[s][i]])}
+            for key in ("shift_on_s", "shift_off_s"):
+                if key in nu:
+                    nu[key] = float(recipe.shift_bound_s * np.tanh(nu[key]))
+            runs.append(dict(
+                run_id=run.run_id, suspension=s, rpm=float(run.advertised_rpm), trial=run.trial,
+                noise_deg=float(b.sigma[i]), residual_rms_deg=float(np.sqrt(np.mean((rr * b.sigma[i]) ** 2))),
+                chi2_per_sample=float(np.mean(rr**2)), n_samples=int(m.sum()), nuisance=nu,
+                lag1_autocorrelation=float(_acf(rr, 1)[1]),
+            ))
+    grad_norm = float(np.max(np.abs(jtr)))
+    converged = bool(info.get("lm_converged", False)) or grad_norm < 1e-6 * max(loss, 1.0)
+    if not converged:
+        messages.append(f"Levenberg-Marquardt stopped after {info.get('lm_iterations')} "
+                        f"iterations without meeting tol {recipe.tol:g} (max |grad| {grad_norm:.3g})")
+    return FitResult(
+        recipe=recipe, layout=layout, theta=np.asarray(theta), loss=float(loss), grad_norm=grad_norm,
+        converged=converged, iterations=info, cov_internal=jtj_inv, cov_internal_hac=cov_hac,
+        parameters=params, correlation=correlation, identifiability=ident, runs=runs,
+        residual_acf=acf, engine=engine, wall_s=0.0, messages=messages, problem=problem,
+        batches=batches, effects=tuple(effects),
+    )
+
+
+def _same_run(a: str, b: str) -> bool:
+    return "." in a and "." in b and a.split(".")[0] == b.split(".")[0]
+
+
+def data_fingerprint(dataset: Dataset) -> str:
+    return dataset.fingerprint()
+
+
+def versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("flighttrain", "jax", "jaxlib", "diffrax", "equinox", "optax", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:  # pragma: no cover
+            out[pkg] = "unknown"
+    return out
+
+
+def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
+    """The content of ``calibration.json``."""
+    return dict(
+        parameters={n: dict(value=p["value"], stderr=p["stderr"], stderr_white=p["stderr_white"],
+                            unit=p["unit"], bounds=[p["lower"], p["upper"]], at_bound=p["at_bound"])
+                    for n, p in result.parameters.items()},
+        correlation=result.correlation,
+        stderr_method="Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
+                      "bandwidth = first lag where the mean residual autocorrelation < 0.05; "
+                      "stderr_white assumes white noise",
+        runs=result.runs,
+        residual_autocorrelation=result.residual_acf,
+        identifiability=result.identifiability,
+        convergence=dict(converged=result.converged, loss=result.loss,
+                         max_abs_gradient_internal=result.grad_norm, engine=result.engine,
+                         **{k: v for k, v in result.iterations.items()}),
+        recipe=dict(name=result.recipe.name, source=result.recipe.source, share=result.recipe.share,
+                    initial_state=result.recipe.initial_state,
+                    motor_shift=list(result.recipe.motor_shift),
+                    shift_bound_s=result.recipe.shift_bound_s),
+        effects=[e.name for e in result.effects],
+        data=dict(folder=str(dataset.folder), sha256=dataset.fingerprint(), n_runs=len(result.runs)),
+        messages=result.messages,
+        versions=versions(),
+        wall_time_s=result.wall_s,
+        internal_theta=[float(x) for x in result.theta],
+        layout=dict(global_names=list(result.layout.global_names),
+                    nuisance_names={s: list(v) for s, v in result.layout.nuisance_names.items()},
+                    run_ids={s: [r.run_id for r in result.batches[s].runs]
+                             for s in result.layout.suspensions}),
+    )
+
+
+def hash_text(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
