@@ -112,7 +112,6 @@ class Recipe:
     rtol: float = 1e-8
     atol: float = 1e-10
     adam_steps: int = 150
-    lbfgs_maxiter: int = 300
     lm_maxiter: int = 20
     tol: float = 1e-10
     source: str = "<default>"
@@ -181,7 +180,7 @@ def load_recipe(path: str | Path) -> Recipe:
         shift_bound_s=float(nuis.get("shift_bound_s", 0.5)),
         noise_guard_s=float(desc.get("noise", {}).get("guard_s", 0.5)),
         rtol=float(solver.get("rtol", 1e-8)), atol=float(solver.get("atol", 1e-10)),
-        adam_steps=int(opt.get("adam_steps", 150)), lbfgs_maxiter=int(opt.get("lbfgs_maxiter", 300)),
+        adam_steps=int(opt.get("adam_steps", 150)),
         lm_maxiter=int(opt.get("lm_maxiter", 20)), tol=float(opt.get("tol", 1e-10)),
         source=str(path),
     )
@@ -394,14 +393,15 @@ class Model(eqx.Module):
         scenario = run_scenario(run, f, shift_on, shift_off)
         inp = Input.from_scenario(scenario)
         ctx = EffectContext(run=run, scenario=scenario, torque_factor=f, suspension=susp)
-        for eff in self.effects:
-            inp = eff.modify_input(inp, eff.params(ext, susp), ctx)
+        effect_params = [eff.params(ext, susp, val) for eff in self.effects]
+        for eff, p in zip(self.effects, effect_params):
+            inp = eff.modify_input(inp, p, ctx)
         n_modes = self.init_omegas.shape[0]
         a = jnp.asarray([val.get(f"init_cos{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
         b = jnp.asarray([val.get(f"init_sin{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
         q0 = self.init_shapes @ jnp.deg2rad(a)
         qd0 = self.init_shapes @ (jnp.deg2rad(b) * self.init_omegas)
-        force_fn = _combined_force(self.effects, ext, susp)
+        force_fn = _combined_force(self.effects, effect_params)
         if engine == "linear":
             pitch = linear_pitch(system, inp, run.t, (q0, qd0), coords=self.coords)
         else:
@@ -410,8 +410,8 @@ class Model(eqx.Module):
                 config=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
             )
         out = jnp.rad2deg(pitch)
-        for eff in self.effects:
-            out = eff.modify_output(out, eff.params(ext, susp), ctx)
+        for eff, p in zip(self.effects, effect_params):
+            out = eff.modify_output(out, p, ctx)
         if self.recorder_filter:  # the manifest's lowpass_hz: model the recorder's filter
             cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
             out = jnp.where(run.lowpass_hz > 0, butterworth2(out, run.dt, cutoff), out)
@@ -427,8 +427,8 @@ class EffectContext(eqx.Module):
     suspension: str = eqx.field(static=True)
 
 
-def _combined_force(effects, ext, susp) -> Callable | None:
-    forces = [(e, e.params(ext, susp)) for e in effects if e.has_force]
+def _combined_force(effects, effect_params) -> Callable | None:
+    forces = [(e, p) for e, p in zip(effects, effect_params) if e.has_force]
     if not forces:
         return None
 
@@ -467,6 +467,8 @@ def make_layout(recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: d
             names.append("shift_off_s")
         for j in range((n_init or {}).get(s, 0)):
             names += [f"init_cos{j}_deg", f"init_sin{j}_deg"]
+        for eff in effects:
+            names += [n for n in eff.run_param_names() if n not in names]
         nuis[s] = tuple(names)
     return Layout(
         global_specs=tuple(gspecs), global_names=tuple(p.name for p in gspecs),
@@ -704,41 +706,45 @@ def _loss_and_grad_fn(problem: Problem, engine: str, robust: bool):
     return eqx.filter_jit(jax.value_and_grad(loss))
 
 
-def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None):
-    """Robust start on the linear engine: Adam on a Cauchy loss, then optax L-BFGS."""
+def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None, stride: int = 4):
+    """Robust start on the linear engine: optax Adam on a Cauchy loss over every
+    ``stride``-th sample, so that a far start (k = 9, f = 1) and outliers do not
+    dominate; Levenberg-Marquardt then converges on the full Gaussian likelihood."""
+    sub = _subsample(problem, stride)
+    vg_robust = _loss_and_grad_fn(sub, "linear", robust=True)
     theta = jnp.asarray(theta0)
-    vg_robust = _loss_and_grad_fn(problem, "linear", robust=True)
     adam = optax.adam(0.05)
     state = adam.init(theta)
+    value = jnp.inf
     for i in range(recipe.adam_steps):
-        _, grad = vg_robust(theta)
+        value, grad = vg_robust(theta)
         updates, state = adam.update(grad, state, theta)
         theta = optax.apply_updates(theta, updates)
         if progress:
             progress("adam", i + 1, recipe.adam_steps)
-    vg = _loss_and_grad_fn(problem, "linear", robust=False)
-    value_fn = eqx.filter_jit(lambda th: problem.loss(th, "linear"))
-    solver = optax.lbfgs()
-    state = solver.init(theta)
-    value, grad = vg(theta)
-    it = 0
-    for it in range(recipe.lbfgs_maxiter):
-        updates, state = solver.update(grad, state, theta, value=value, grad=grad, value_fn=value_fn)
-        theta_new = optax.apply_updates(theta, updates)
-        value_new, grad = vg(theta_new)
-        done = abs(float(value) - float(value_new)) <= recipe.tol * max(1.0, abs(float(value)))
-        theta, value = theta_new, value_new
-        if progress:
-            progress("lbfgs", it + 1, recipe.lbfgs_maxiter)
-        if done or float(jnp.max(jnp.abs(grad))) < 1e-6:
-            break
-    return np.asarray(theta), dict(adam_steps=recipe.adam_steps, lbfgs_iterations=it + 1,
-                                    lbfgs_loss=float(value))
+    return np.asarray(theta), dict(adam_steps=recipe.adam_steps, adam_stride=stride,
+                                    adam_cauchy_loss=float(value))
+
+
+def _subsample(problem: Problem, stride: int) -> Problem:
+    def sub(tree):
+        return jax.tree.map(lambda a: a[:, ::stride] if a.ndim == 2 else a, tree)
+
+    inputs = {s: eqx.tree_at(lambda r: (r.t, r.dt), ri, (ri.t[:, ::stride], ri.dt * stride))
+              for s, ri in problem.inputs.items()}
+    return Problem(models=problem.models, inputs=inputs, y=sub(problem.y), w=sub(problem.w),
+                   layout=problem.layout)
 
 
 def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, progress=None,
-                        jac_fns=None):
-    """Levenberg-Marquardt on the weighted residuals, Jacobians by `jax.jacfwd`."""
+                        jac_fns=None, max_iter: int | None = None):
+    """Levenberg-Marquardt on the weighted residuals, Jacobians by `jax.jacfwd`.
+
+    Converged when the undamped Gauss-Newton step would lower the loss (half the chi^2)
+    by less than ``GN_TOL`` = 1e-3: statistically nothing is left to gain, and the
+    criterion is immune to the ~1e-4 solver noise of an adaptive ODE solve.
+    """
+    max_iter = recipe.lm_maxiter if max_iter is None else max_iter
     if jac_fns is None:
         jac_fns = {s: eqx.filter_jit(lambda pr, th, s=s: _run_jacobians(pr, th, engine, s))
                    for s in problem.layout.suspensions}
@@ -747,7 +753,14 @@ def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, pr
     history = [loss]
     converged = False
     it = 0
-    for it in range(1, recipe.lm_maxiter + 1):
+    predicted = np.inf
+    for it in range(1, max_iter + 1):
+        gn_step = np.linalg.lstsq(jtj, -jtr, rcond=1e-14)[0]
+        predicted = -float(gn_step @ jtr + 0.5 * gn_step @ jtj @ gn_step)
+        if predicted < GN_TOL:
+            converged = True
+            it -= 1
+            break
         diag = np.diag(jtj).copy()
         diag[diag <= 0] = 1.0
         for _ in range(12):
@@ -760,17 +773,21 @@ def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, pr
             lam *= 4
         else:
             break
-        rel = (loss - new_loss) / max(loss, 1e-300)
         theta = trial
         loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
         history.append(loss)
         if progress:
-            progress("lm", it, recipe.lm_maxiter)
-        if rel < recipe.tol or np.max(np.abs(jtr)) < 1e-8 * max(1.0, loss):
-            converged = True
-            break
+            progress("lm", it, max_iter)
+    else:
+        gn_step = np.linalg.lstsq(jtj, -jtr, rcond=1e-14)[0]
+        predicted = -float(gn_step @ jtr + 0.5 * gn_step @ jtj @ gn_step)
+        converged = predicted < GN_TOL
     return theta, loss, jtj, jtr, blocks, dict(lm_iterations=it, lm_history=history,
-                                               lm_converged=converged)
+                                               lm_converged=converged,
+                                               gn_predicted_decrease=predicted)
+
+
+GN_TOL = 1e-3
 
 
 @eqx.filter_jit
@@ -806,12 +823,19 @@ def fit(
     messages = []
     if theta0 is None:
         if needs_ode:
-            theta, info = start, dict(adam_steps=0, lbfgs_iterations=0)
+            theta, info = start, dict(adam_steps=0)
         else:
             theta, info = optax_start(problem, start, recipe, progress)
     else:
-        theta, info = np.asarray(theta0, dtype=float), dict(adam_steps=0, lbfgs_iterations=0)
-    theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(problem, theta, engine, recipe, progress)
+        theta, info = np.asarray(theta0, dtype=float), dict(adam_steps=0)
+    if engine == "diffrax" and not needs_ode:
+        # converge on the exact-linear engine first (fast), then on the nonlinear solve
+        theta, *_, lin_info = levenberg_marquardt(problem, theta, "linear", recipe, progress)
+        info.update({f"linear_{k}": v for k, v in lin_info.items()})
+    theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
+        problem, theta, engine, recipe, progress,
+        max_iter=4 if engine == "diffrax" and not needs_ode else None,
+    )
     info.update(lm_info)
     result = summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine,
                        info, messages, effects)
@@ -886,7 +910,7 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
         for i, run in enumerate(b.runs):
             m = b.mask[i]
             rr = r[i][m]
-            nu = {n: float(v) for n, v in zip(layout.nuisance_names[s], theta[nus[s][i]])}
+            nu = {n: float(v) for n, v in zip(layout.nuisance_names[s], nus[s][i])}
             for key in ("shift_on_s", "shift_off_s"):
                 if key in nu:
                     nu[key] = float(recipe.shift_bound_s * np.tanh(nu[key]))
@@ -896,11 +920,14 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
                 chi2_per_sample=float(np.mean(rr**2)), n_samples=int(m.sum()), nuisance=nu,
                 lag1_autocorrelation=float(_acf(rr, 1)[1]),
             ))
-    grad_norm = float(np.max(np.abs(jtr)))
-    converged = bool(info.get("lm_converged", False)) or grad_norm < 1e-6 * max(loss, 1.0)
+    grad_norm = float(np.linalg.norm(jtr))
+    converged = bool(info.get("lm_converged", False))
     if not converged:
-        messages.append(f"Levenberg-Marquardt stopped after {info.get('lm_iterations')} "
-                        f"iterations without meeting tol {recipe.tol:g} (max |grad| {grad_norm:.3g})")
+        messages.append(
+            f"Levenberg-Marquardt stopped after {info.get('lm_iterations')} iterations with a "
+            f"Gauss-Newton predicted decrease of {info.get('gn_predicted_decrease'):.3g} "
+            f"(> {GN_TOL:g}); |gradient| {grad_norm:.3g}"
+        )
     return FitResult(
         recipe=recipe, layout=layout, theta=np.asarray(theta), loss=float(loss), grad_norm=grad_norm,
         converged=converged, iterations=info, cov_internal=jtj_inv, cov_internal_hac=cov_hac,
@@ -944,7 +971,7 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
         residual_autocorrelation=result.residual_acf,
         identifiability=result.identifiability,
         convergence=dict(converged=result.converged, loss=result.loss,
-                         max_abs_gradient_internal=result.grad_norm, engine=result.engine,
+                         gradient_norm_internal=result.grad_norm, engine=result.engine,
                          **{k: v for k, v in result.iterations.items()}),
         recipe=dict(name=result.recipe.name, source=result.recipe.source, share=result.recipe.share,
                     initial_state=result.recipe.initial_state,
@@ -965,3 +992,160 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
 
 def hash_text(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+# ----------------------------------------------------------------------------- P-P tables
+
+
+def measured_table(path: str | Path | None = None):
+    """The thesis's measured P-P table (Tables 4.6 and 4.8): rows of
+    ``suspension, advertised_rpm, load_rpm, peak, sim_deg, measured_deg, measured_err_deg``."""
+    import pandas as pd
+    from importlib import resources
+
+    if path is None:
+        path = Path(str(resources.files("flighttrain") / "data" / "measured_pp.csv"))
+    path = Path(path)
+    try:
+        table = pd.read_csv(path, comment="#")
+    except (OSError, ValueError) as exc:
+        raise FlightTrainError(f"{path}: cannot read the P-P table ({exc})") from None
+    need = {"suspension", "advertised_rpm", "peak", "measured_deg", "measured_err_deg"}
+    missing = need - set(table.columns)
+    if missing:
+        raise FlightTrainError(f"{path}: P-P table lacks columns {sorted(missing)}")
+    if not set(table["peak"]) <= {"start", "stop"}:
+        raise FlightTrainError(f"{path}: column peak must hold 'start' or 'stop'")
+    return table
+
+
+def _window_pp(t, y, mask, t0, length):
+    sel = mask & (t >= t0) & (t <= t0 + length)
+    if not np.any(sel):
+        return np.nan
+    return float(np.max(y[sel]) - np.min(y[sel]))
+
+
+def model_pp(result: FitResult, theta=None, engine: str = "linear") -> list[dict]:
+    """Noise-free model P-P (deg) of every run: the predicted recording (with the
+    recorder filter) over one damped dominant period after the recorded motor-on
+    (start) and motor-off (stop)."""
+    from .linear import dominant_pitch_period
+
+    theta = result.theta if theta is None else theta
+    res = _jit_residuals(result.problem, jnp.asarray(theta), engine)
+    rows = []
+    g, _ = result.layout.split(np.asarray(theta))
+    ext = {spec.name: float(spec.to_external(g[i])) for i, spec in enumerate(result.layout.global_specs)}
+    for s in result.layout.suspensions:
+        b = result.batches[s]
+        w = np.asarray(result.problem.w[s])
+        pred = np.asarray(res[s]) / np.where(w > 0, w, np.inf) + b.y
+        k = ext[result.layout.physical_name("rayleigh_k", s)]
+        period = float(dominant_pitch_period(result.problem.models[s].system.replace(rayleigh_k=k)))
+        for i, run in enumerate(b.runs):
+            rows.append(dict(
+                run_id=run.run_id, suspension=s, rpm=float(run.advertised_rpm),
+                start=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_on_s, period),
+                stop=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_off_s, period),
+            ))
+    return rows
+
+
+def uncalibrated_theta(result: FitResult, k: float = 9.0, factor: float = 1.0) -> np.ndarray:
+    """The thesis's starting model (k = 9, factor 1) with the fitted offsets, no initial
+    motion and no motor-time shifts: the reference the calibration must beat."""
+    theta = np.array(result.theta, dtype=float)
+    for i, spec in enumerate(result.layout.global_specs):
+        if spec.name.startswith("rayleigh_k"):
+            theta[i] = spec.to_internal(k)
+        elif spec.name.startswith("torque_factor"):
+            theta[i] = spec.to_internal(factor)
+        else:
+            theta[i] = spec.to_internal(spec.start)
+    _, nus = result.layout.split(np.arange(result.layout.size))
+    for s in result.layout.suspensions:
+        for j, name in enumerate(result.layout.nuisance_names[s]):
+            if name != "offset_deg":
+                theta[nus[s][:, j]] = 0.0
+    return theta
+
+
+def pp_comparison(result: FitResult, table=None) -> list[dict]:
+    """Measured P-P (mean of the trials) against the uncalibrated and the calibrated
+    model, per suspension, rpm and peak, for the rows of ``table`` that have runs."""
+    table = measured_table() if table is None else table
+    cal = model_pp(result)
+    unc = model_pp(result, uncalibrated_theta(result))
+    out = []
+    for _, row in table.iterrows():
+        sel = [i for i, r in enumerate(cal) if r["suspension"] == row["suspension"]
+               and abs(r["rpm"] - float(row["advertised_rpm"])) < 1e-9]
+        if not sel:
+            continue
+        peak = row["peak"]
+        c = float(np.mean([cal[i][peak] for i in sel]))
+        u = float(np.mean([unc[i][peak] for i in sel]))
+        err = float(row["measured_err_deg"])
+        out.append(dict(
+            suspension=row["suspension"], rpm=float(row["advertised_rpm"]), peak=peak,
+            measured_deg=float(row["measured_deg"]), measured_err_deg=err,
+            uncalibrated_deg=u, calibrated_deg=c, n_runs=len(sel),
+            uncalibrated_z=(u - float(row["measured_deg"])) / err,
+            calibrated_z=(c - float(row["measured_deg"])) / err,
+        ))
+    return out
+
+
+def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None = None) -> dict:
+    """Summary mode: fit the torque factor to a published P-P table instead of traces.
+
+    P-P of the noise-free exact model from rest at the rows' motors (Table 4.3 times),
+    which is proportional to the torque factor, so weighted least squares is closed
+    form: ``f = sum(p m / e^2) / sum(p^2 / e^2)``, ``stderr = 1/sqrt(sum(p^2 / e^2))``
+    with ``p`` the P-P at factor 1, ``m`` measured, ``e`` its error. Stop peaks depend
+    on the phase of the motion at motor-off: state that when quoting the result.
+    """
+    from .linear import linear_trajectory
+    from .torque import smallscale_scenario
+    from .trajectory import start_stop_pp_deg
+
+    recipe = recipe or default_recipe()
+    k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
+    rows = []
+    for _, row in table.iterrows():
+        susp, rpm = row["suspension"], int(round(float(row["advertised_rpm"])))
+        if susp not in SUSPENSIONS or rpm not in SMALLSCALE_MOTORS:
+            raise FlightTrainError(
+                f"P-P table row {susp}/{row['advertised_rpm']}: summary mode knows the rig's "
+                "quad/single suspensions and 4/10/20 rpm motors only"
+            )
+        system = load_system(susp).replace(rayleigh_k=k)
+        sc = smallscale_scenario(rpm, after_off_s=30.0)
+        traj = linear_trajectory(system, sc, jnp.linspace(0.0, float(sc.t_end), 64))
+        start, stop = start_stop_pp_deg(traj)
+        unit = float(start[0] if row["peak"] == "start" else stop[0])
+        rows.append(dict(suspension=susp, rpm=rpm, peak=row["peak"], unit_pp_deg=unit,
+                         measured_deg=float(row["measured_deg"]),
+                         measured_err_deg=float(row["measured_err_deg"])))
+    groups = {"all": rows} if recipe.share["torque_factor"] == "shared" else {
+        s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
+    params = {}
+    for key, grp in groups.items():
+        if not grp:
+            continue
+        p = np.array([r["unit_pp_deg"] for r in grp])
+        m = np.array([r["measured_deg"] for r in grp])
+        e = np.array([r["measured_err_deg"] for r in grp])
+        f = float(np.sum(p * m / e**2) / np.sum(p**2 / e**2))
+        se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
+        chi2 = float(np.sum(((f * p - m) / e) ** 2))
+        name = "torque_factor" if key == "all" else f"torque_factor_{key}"
+        params[name] = dict(value=f, stderr=se, stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
+                            chi2=chi2, dof=len(grp) - 1)
+        for r in grp:
+            r["fitted_deg"] = f * r["unit_pp_deg"]
+    return dict(parameters=params, rayleigh_k_fixed=k, rows=rows,
+                caveat="P-P values only: stop peaks depend on the phase of the residual swing at "
+                       "motor-off and the start/stop asymmetry is not in a rigid model with "
+                       "zero initial motion; the factor absorbs every unmodelled loss")

@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from .kinematics import chain_positions, vee
+from .kinematics import chain_positions, split_coordinates, vee
 from .systems import FlightTrain
 
 MODES = ("exact", "thesis")
@@ -154,6 +155,46 @@ def generalized_torque(system: FlightTrain, q, tau, mode: str = "exact") -> Floa
     return _selection(system).T @ tau
 
 
+_E_Y = np.array([0.0, 1.0, 0.0])
+# vee(R^T X)_a = sum_j R[j, _VEE_P[a]] X[j, _VEE_Q[a]]  (the (2,1), (0,2), (1,0) entries)
+_VEE_P = np.array([2, 0, 1])
+_VEE_Q = np.array([1, 2, 0])
+
+
+def _fused_positions(system: FlightTrain, q):
+    """`positions` (same formulas as `chain_positions`) laid out for XLA's CPU fusion.
+
+    ``euler_yxz`` stacks nine scalars; XLA's CPU backend does not fuse a concatenate of
+    more than eight operands, so under `jax.jacfwd` and a second-order `jax.jvp` every
+    entry (and every derivative of it) became its own kernel, each recomputing the sines
+    and cosines (~90 kernels and 80 sines per evaluation for SPB2). Here the rotation is
+    assembled from 3-vectors, ``R = [cp b + sp x1, cp x1 - sp b, x2]`` with
+    ``b = Ry e_x``, ``x1 = Ry Rx e_y``, ``x2 = Ry Rx e_z``, which fuses into a few
+    kernels. The tests check it against `positions` through `accelerations_reference`.
+    """
+    angles, psi = split_coordinates(system.joint_types, q)
+    zero = jnp.zeros((), dtype=q.dtype)
+    pos = None
+    points = []
+    for (phi, theta), length in zip(angles[:-1], system.arm_lengths):
+        cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+        step = -length * jnp.stack([st * cf, -sf, ct * cf])
+        pos = step if pos is None else pos + step
+        points.append(pos)
+    phi, theta = angles[-1]
+    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    a = jnp.stack([st, zero, ct])  # Ry e_z
+    b = jnp.stack([ct, zero, -st])  # Ry e_x
+    x1 = sf * a + cf * _E_Y  # Ry Rx e_y
+    x2 = cf * a - sf * _E_Y  # Ry Rx e_z
+    rot = jnp.stack([cp * b + sp * x1, cp * x1 - sp * b, x2], axis=1)
+    off = system.com_offset
+    com = rot[:, 0] * off[0] + rot[:, 1] * off[1] + rot[:, 2] * off[2]
+    points.append(com if pos is None else pos + com)
+    return jnp.stack(points), rot
+
+
 def forces(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
     """``(M, f)`` with ``M qddot = f``: the mass matrix and all generalised forces.
 
@@ -170,37 +211,59 @@ def forces(system: FlightTrain, q, qdot, tau, mode: str = "exact"):
     constant selection of ``(phi_n, tht_n, psi_1)``, its rotational energy has constant
     coefficients and contributes no velocity-dependent force. The tests check this
     against `accelerations_reference` (plain autodiff of L) and a sympy derivation.
+
+    The contractions are written as broadcast products and sums rather than `einsum`
+    (tiny dots are separate, unfusable kernels on CPU); see `_fused_positions`.
     """
-    j_pts, j_w = jacobians(system, q, mode)
+    kin = lambda q: _fused_positions(system, q)  # noqa: E731
+    j_pts, d_rot = jax.jacfwd(kin)(q)  # (n_pts, 3, n), (3, 3, n)
+    ((_, rot), (_, rot_dot)), (_, (acc_pts, rot_ddot)) = jax.jvp(
+        lambda q: jax.jvp(kin, (q,), (qdot,)), (q,), (qdot,)
+    )
     inertia = rotational_inertia(system, mode)
-    masses = system.masses
-    mass = jnp.einsum("p,pai,paj->ij", masses, j_pts, j_pts) + j_w.T @ inertia @ j_w
-
-    def kin(q):
-        return positions(system, q)
-
-    def kin_rate(q):
-        return jax.jvp(kin, (q,), (qdot,))
-
-    (_, (_, rot_dot)), (_, (acc_pts, rot_ddot)) = jax.jvp(kin_rate, (q,), (qdot,))
-    coriolis = jnp.einsum("p,pai,pa->i", masses, j_pts, acc_pts)
+    mj = system.masses[:, None, None] * j_pts
+    mass = jnp.sum(mj[:, :, :, None] * j_pts[:, :, None, :], axis=(0, 1))
+    coriolis = jnp.sum(mj * acc_pts[:, :, None], axis=(0, 1))
+    gravity = system.g * jnp.sum(mj[:, 2, :], axis=0)
     if mode == "exact":
-        _, rot = kin(q)
-        w = vee(rot.T @ rot_dot)
-        x = rot.T @ rot_ddot
-        w_dot0 = vee(0.5 * (x - x.T))
-        coriolis = coriolis + j_w.T @ (inertia @ w_dot0 + jnp.cross(w, inertia @ w))
-        q_tau = j_w.T @ tau
+        j_w = jnp.sum(rot[:, _VEE_P, None] * d_rot[:, _VEE_Q, :], axis=0)  # (3, n)
+        w = jnp.sum(rot[:, _VEE_P] * rot_dot[:, _VEE_Q], axis=0)
+        # vee(skew(R^T d2R/dt2)) = 1/2 (vee part of R^T R'' minus that of its transpose)
+        w_dot0 = 0.5 * jnp.sum(
+            rot[:, _VEE_P] * rot_ddot[:, _VEE_Q] - rot[:, _VEE_Q] * rot_ddot[:, _VEE_P], axis=0
+        )
+        i_w = jnp.sum(inertia * w[None, :], axis=1)
+        rot_force = jnp.sum(inertia * w_dot0[None, :], axis=1) + jnp.cross(w, i_w)
+        coriolis = coriolis + jnp.sum(j_w * rot_force[:, None], axis=0)
+        q_tau = jnp.sum(j_w * tau[:, None], axis=0)
     else:
+        j_w = _selection(system)
         q_tau = generalized_torque(system, q, tau, mode)
-    gravity = system.g * jnp.einsum("p,pi->i", masses, j_pts[:, 2, :])
+    mass = mass + jnp.sum(
+        j_w[:, None, :, None] * inertia[:, :, None, None] * j_w[None, :, None, :], axis=(0, 1)
+    )
     return mass, q_tau - coriolis - gravity - system.rayleigh_k * qdot
+
+
+def _solve_spd(mass, f):
+    """``mass^-1 f`` for a small SPD matrix: Gauss-Jordan on the unit-diagonal scaling
+    ``D M D`` (``D = diag(M)^-1/2``), unrolled into ``n`` fused kernels. No pivoting is
+    needed for SPD matrices; on the flight trains it agrees with Cholesky to ~1e-15
+    relative, at a fraction of the cost of LAPACK calls on 5x5 matrices."""
+    n = f.shape[0]
+    d = 1.0 / jnp.sqrt(jnp.diagonal(mass))
+    a = jnp.concatenate([mass * (d[:, None] * d[None, :]), (f * d)[:, None]], axis=1)
+    eye = jnp.eye(n, dtype=a.dtype)
+    for k in range(n):
+        row = a[k] / a[k, k]
+        a = a - (a[:, k] - eye[:, k])[:, None] * row[None, :]
+    return a[:, n] * d
 
 
 def accelerations(system: FlightTrain, q, qdot, tau, mode: str = "exact") -> Float[Array, " n"]:
     """``qddot`` (rad/s^2) solving the Lagrange equations with Rayleigh damping."""
     mass, f = forces(system, q, qdot, tau, mode)
-    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(mass), f)
+    return _solve_spd(mass, f)
 
 
 def accelerations_reference(system: FlightTrain, q, qdot, tau, mode: str = "exact"):

@@ -51,3 +51,47 @@ def save_figure(fig, path: Path) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def fit_run_figure(t, y, model, mask, title: str, t_on: float, t_off: float, noise: float):
+    """One run: data and fit (top), residual with the +/-1 sigma band (bottom)."""
+    t, y, model, mask = (np.asarray(a) for a in (t, y, model, mask))
+    t, y, model = t[mask], y[mask], model[mask]
+    fig, (ax, ax_r) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True,
+                                   gridspec_kw=dict(height_ratios=[2, 1]), constrained_layout=True)
+    ax.plot(t, y, lw=0.4, color="0.6", label="data")
+    ax.plot(t, model, lw=0.9, color="C0", label="fit")
+    for x in (t_on, t_off):
+        ax.axvline(x, color="C3", lw=0.7, ls="--")
+    ax.set(ylabel="pitch (deg)", title=title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax_r.plot(t, y - model, lw=0.4, color="0.3")
+    ax_r.axhspan(-noise, noise, color="C1", alpha=0.2, label="noise rms")
+    ax_r.set(xlabel="time (s)", ylabel="residual (deg)")
+    ax_r.legend(loc="upper right", fontsize=8)
+    return fig
+
+
+def fit_overview_figure(rows: list[dict], pp_rows: list[dict], params: dict):
+    """Overview: residual rms over noise per run, and measured vs model P-P."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
+    ids = [r["run_id"] for r in rows]
+    ratio = [r["residual_rms_deg"] / r["noise_deg"] for r in rows]
+    colors = ["C0" if r["suspension"] == "quad" else "C2" for r in rows]
+    ax1.bar(range(len(ids)), ratio, color=colors)
+    ax1.axhline(1.0, color="0.3", lw=0.8, ls="--")
+    ax1.set_xticks(range(len(ids)), ids, rotation=90, fontsize=7)
+    ax1.set(ylabel="residual rms / noise rms", title="fit quality per run")
+    if pp_rows:
+        x = np.arange(len(pp_rows))
+        ax2.errorbar(x, [r["measured_deg"] for r in pp_rows],
+                     yerr=[r["measured_err_deg"] for r in pp_rows], fmt="ko", label="measured")
+        ax2.plot(x, [r["uncalibrated_deg"] for r in pp_rows], "s", color="C3", label="uncalibrated")
+        ax2.plot(x, [r["calibrated_deg"] for r in pp_rows], "^", color="C0", label="calibrated")
+        labels = [f"{r['suspension']} {r['rpm']:g} {r['peak']}" for r in pp_rows]
+        ax2.set_xticks(x, labels, rotation=90, fontsize=7)
+        ax2.set(ylabel="P-P pitch (deg)", yscale="log", title="P-P: measured vs model")
+        ax2.legend(fontsize=8)
+    text = ", ".join(f"{n} = {p['value']:.4g} ± {p['stderr']:.2g}" for n, p in params.items())
+    fig.suptitle(text, fontsize=9)
+    return fig

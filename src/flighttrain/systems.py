@@ -86,8 +86,13 @@ class FlightTrain(eqx.Module):
         return eqx.tree_at(
             lambda s: [getattr(s, n) for n in names],
             self,
-            [jnp.asarray(changes[n], dtype=float) for n in names],
+            [jnp.asarray(changes[n], dtype=jnp.float64) for n in names],
         )
+
+
+def _f64(x) -> jnp.ndarray:
+    """A strongly typed float64 array (weak types from Python floats change jit signatures)."""
+    return jnp.asarray(np.asarray(x, dtype=np.float64))
 
 
 def _fail(source: str, field: str, problem: str, fix: str = "") -> FlightTrainError:
@@ -211,14 +216,14 @@ def system_from_dict(desc: Mapping, source: str = "system") -> FlightTrain:
         name=name,
         joint_types=tuple(joint_types),
         thesis_torque_order=order,
-        arm_lengths=jnp.asarray(lengths, dtype=float).reshape(-1),
-        point_masses=jnp.asarray(masses, dtype=float).reshape(-1),
-        payload_mass=jnp.asarray(p_mass),
-        inertia_com=jnp.asarray(inertia),
-        com_offset=jnp.asarray(offset),
-        thesis_pat_vector=jnp.asarray(pat),
-        rayleigh_k=jnp.asarray(k),
-        g=jnp.asarray(g),
+        arm_lengths=_f64(lengths).reshape(-1),
+        point_masses=_f64(masses).reshape(-1),
+        payload_mass=_f64(p_mass),
+        inertia_com=_f64(inertia),
+        com_offset=_f64(offset),
+        thesis_pat_vector=_f64(pat),
+        rayleigh_k=_f64(k),
+        g=_f64(g),
     )
     ring = desc.get("second_ring", {})
     if ring.get("enabled", False):
@@ -251,8 +256,8 @@ def with_second_ring(system: FlightTrain, depth: float, mass: float) -> FlightTr
         system,
         name=system.name + "+ring",
         joint_types=types,
-        arm_lengths=jnp.asarray(new_lengths),
-        point_masses=jnp.asarray(new_masses),
+        arm_lengths=_f64(new_lengths),
+        point_masses=_f64(new_masses),
     )
 
 

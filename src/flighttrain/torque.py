@@ -138,7 +138,7 @@ def make_scenario(name: str, moves: list[dict], t_end: float) -> Scenario:
         )
 
     def arr(key):
-        return jnp.asarray([mv[key] for mv, _ in rows], dtype=float)
+        return jnp.asarray(np.asarray([mv[key] for mv, _ in rows], dtype=np.float64))
 
     return Scenario(
         name=name,
@@ -150,8 +150,8 @@ def make_scenario(name: str, moves: list[dict], t_end: float) -> Scenario:
             [np.asarray(mv.get("constant_torque", (0.0, 0.0, 0.0)), float) for mv, _ in rows]
         ),
         decel_s=arr("decel_s"),
-        motor_off=jnp.asarray([off for _, off in rows], dtype=float),
-        t_end=jnp.asarray(float(t_end)),
+        motor_off=jnp.asarray(np.asarray([off for _, off in rows], dtype=np.float64)),
+        t_end=jnp.asarray(np.float64(t_end)),
     )
 
 
@@ -191,7 +191,9 @@ def smallscale_scenario(
         decel_s=SMALLSCALE_RAMP_S,
         motor_off=off,
     )
-    return make_scenario(f"smallscale_{rpm}rpm", [move], t_end=off + after_off_s)
+    # one name for every small-scale run: the name is static under jit, so runs of
+    # different motors share one compilation
+    return make_scenario("smallscale", [move], t_end=off + after_off_s)
 
 
 def spb2_scenario(name: str, *, free_s: float = SPB2_FREE_S, telescope_torque_scale: float = 1.0):
@@ -214,4 +216,4 @@ def spb2_scenario(name: str, *, free_s: float = SPB2_FREE_S, telescope_torque_sc
         decel_s=SPB2_ACCEL_S,
     )
     end = SPB2_MOTOR_ON_S + 2 * SPB2_ACCEL_S + SPB2_SCENARIOS[name] + free_s
-    return make_scenario(name, [move], t_end=end)
+    return make_scenario("spb2", [move], t_end=end)
