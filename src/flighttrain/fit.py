@@ -539,8 +539,16 @@ def _run_jacobians(problem: Problem, theta, engine: str, susp: str):
     return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
 
 
-def normal_equations(problem: Problem, theta, engine: str, jac_fns: dict):
+@eqx.filter_jit
+def _jac_jit(problem, theta, engine, susp):
+    return _run_jacobians(problem, theta, engine, susp)
+
+
+def normal_equations(problem: Problem, theta, engine: str, jac_fns: dict | None = None):
     """``(loss, J^T J, J^T r, per-run (r, J))`` assembled from the per-run blocks."""
+    if jac_fns is None:
+        jac_fns = {s: (lambda pr, th, s=s: _jac_jit(pr, th, engine, s))
+                   for s in problem.layout.suspensions}
     lay = problem.layout
     ng = lay.n_global
     jtj = np.zeros((lay.size, lay.size))
@@ -593,9 +601,19 @@ class FitResult:
     problem: Problem = dataclasses.field(repr=False)
     batches: dict = dataclasses.field(repr=False)
     effects: tuple = ()
+    free: np.ndarray | None = None
+    excluded: tuple = ()
 
     def value(self, name: str) -> float:
         return self.parameters[name]["value"]
+
+    def global_covariance(self, hac: bool = True) -> tuple[list[str], np.ndarray]:
+        """Covariance of the global parameters in external units (delta method)."""
+        ng = self.layout.n_global
+        cov = (self.cov_internal_hac if hac else self.cov_internal)[:ng, :ng]
+        d = np.array([float(spec.d_external(self.theta[i]))
+                      for i, spec in enumerate(self.layout.global_specs)])
+        return list(self.layout.global_names), cov * np.outer(d, d)
 
     def predictions(self, engine: str | None = None) -> dict[str, np.ndarray]:
         """Model pitch (deg) per suspension at the data's times, (R, N)."""
@@ -651,8 +669,13 @@ def _describe_direction(vec: np.ndarray, names: Sequence[str], top: int = 4) -> 
 # ----------------------------------------------------------------------------- driver
 
 
-def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=()):
-    """Batches, layout, models and the starting internal parameter vector."""
+def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(),
+            exclude_runs: Sequence[str] = ()):
+    """Batches, layout, models and the starting internal parameter vector.
+
+    Runs named in ``exclude_runs`` stay in the (padded) batches with zero weight, so fits
+    on different subsets of one data set share one compilation.
+    """
     if suspension not in ("all", *SUSPENSIONS):
         raise FlightTrainError(f"--suspension must be quad, single or all, got {suspension!r}")
     wanted = SUSPENSIONS if suspension == "all" else (suspension,)
@@ -675,11 +698,16 @@ def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(
                  coords=pitch_subspace(systems[s]))
         for s in batches
     }
+    excluded = set(exclude_runs)
+    unknown = excluded - {r.run_id for b in batches.values() for r in b.runs}
+    if unknown:
+        raise FlightTrainError(f"exclude_runs: no such runs {sorted(unknown)}")
+    keep = {s: np.array([r.run_id not in excluded for r in b.runs]) for s, b in batches.items()}
     problem = Problem(
         models=models,
         inputs={s: batch_inputs(b) for s, b in batches.items()},
         y={s: jnp.asarray(b.y) for s, b in batches.items()},
-        w={s: jnp.asarray(b.mask / b.sigma[:, None]) for s, b in batches.items()},
+        w={s: jnp.asarray(b.mask / b.sigma[:, None] * keep[s][:, None]) for s, b in batches.items()},
         layout=layout,
     )
     theta0 = np.zeros(layout.size)
@@ -696,30 +724,33 @@ def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(
     return batches, layout, problem, theta0
 
 
-def _loss_and_grad_fn(problem: Problem, engine: str, robust: bool):
+@eqx.filter_jit
+def _vg_jit(problem: Problem, theta, engine: str, robust: bool):
     def loss(theta):
         res = problem.residuals(theta, engine)
         if robust:  # Cauchy loss: outliers and a far start do not dominate
             return sum(jnp.sum(jnp.log1p(r**2)) for r in res.values())
         return 0.5 * sum(jnp.sum(r**2) for r in res.values())
 
-    return eqx.filter_jit(jax.value_and_grad(loss))
+    return jax.value_and_grad(loss)(theta)
 
 
-def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None, stride: int = 4):
+def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None, stride: int = 4,
+                free: np.ndarray | None = None):
     """Robust start on the linear engine: optax Adam on a Cauchy loss over every
     ``stride``-th sample, so that a far start (k = 9, f = 1) and outliers do not
-    dominate; Levenberg-Marquardt then converges on the full Gaussian likelihood."""
+    dominate; Levenberg-Marquardt then converges on the full Gaussian likelihood.
+    Parameters with ``free`` False stay where they are."""
     sub = _subsample(problem, stride)
-    vg_robust = _loss_and_grad_fn(sub, "linear", robust=True)
+    mask = jnp.ones(len(theta0)) if free is None else jnp.asarray(free, dtype=float)
     theta = jnp.asarray(theta0)
     adam = optax.adam(0.05)
     state = adam.init(theta)
     value = jnp.inf
     for i in range(recipe.adam_steps):
-        value, grad = vg_robust(theta)
-        updates, state = adam.update(grad, state, theta)
-        theta = optax.apply_updates(theta, updates)
+        value, grad = _vg_jit(sub, theta, "linear", True)
+        updates, state = adam.update(grad * mask, state, theta)
+        theta = optax.apply_updates(theta, updates * mask)
         if progress:
             progress("adam", i + 1, recipe.adam_steps)
     return np.asarray(theta), dict(adam_steps=recipe.adam_steps, adam_stride=stride,
@@ -737,7 +768,7 @@ def _subsample(problem: Problem, stride: int) -> Problem:
 
 
 def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, progress=None,
-                        jac_fns=None, max_iter: int | None = None):
+                        jac_fns=None, max_iter: int | None = None, free: np.ndarray | None = None):
     """Levenberg-Marquardt on the weighted residuals, Jacobians by `jax.jacfwd`.
 
     Converged when the undamped Gauss-Newton step would lower the loss (half the chi^2)
@@ -745,26 +776,33 @@ def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, pr
     criterion is immune to the ~1e-4 solver noise of an adaptive ODE solve.
     """
     max_iter = recipe.lm_maxiter if max_iter is None else max_iter
-    if jac_fns is None:
-        jac_fns = {s: eqx.filter_jit(lambda pr, th, s=s: _run_jacobians(pr, th, engine, s))
-                   for s in problem.layout.suspensions}
+    theta = np.asarray(theta, dtype=float)
+    free = np.ones(len(theta), bool) if free is None else np.asarray(free, bool)
+    f_idx = np.where(free)[0]
     lam = 1e-3
     loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
     history = [loss]
     converged = False
     it = 0
     predicted = np.inf
+
+    def gn_decrease(jtj, jtr):
+        a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
+        step = np.linalg.lstsq(a, -b, rcond=1e-14)[0]
+        return -float(step @ b + 0.5 * step @ a @ step)
+
     for it in range(1, max_iter + 1):
-        gn_step = np.linalg.lstsq(jtj, -jtr, rcond=1e-14)[0]
-        predicted = -float(gn_step @ jtr + 0.5 * gn_step @ jtj @ gn_step)
+        predicted = gn_decrease(jtj, jtr)
         if predicted < GN_TOL:
             converged = True
             it -= 1
             break
-        diag = np.diag(jtj).copy()
+        a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
+        diag = np.diag(a).copy()
         diag[diag <= 0] = 1.0
         for _ in range(12):
-            step = np.linalg.solve(jtj + lam * np.diag(diag), -jtr)
+            step = np.zeros_like(theta)
+            step[f_idx] = np.linalg.solve(a + lam * np.diag(diag), -b)
             trial = theta + step
             new_loss = float(problem_loss_jit(problem, jnp.asarray(trial), engine))
             if np.isfinite(new_loss) and new_loss <= loss:
@@ -779,8 +817,7 @@ def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, pr
         if progress:
             progress("lm", it, max_iter)
     else:
-        gn_step = np.linalg.lstsq(jtj, -jtr, rcond=1e-14)[0]
-        predicted = -float(gn_step @ jtr + 0.5 * gn_step @ jtj @ gn_step)
+        predicted = gn_decrease(jtj, jtr)
         converged = predicted < GN_TOL
     return theta, loss, jtj, jtr, blocks, dict(lm_iterations=it, lm_history=history,
                                                lm_converged=converged,
@@ -803,13 +840,20 @@ def fit(
     engine: str | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     theta0: np.ndarray | None = None,
+    fixed: dict[str, float] | None = None,
+    exclude_runs: Sequence[str] = (),
+    robust_start: bool | None = None,
 ) -> FitResult:
     """Calibrate ``k`` and the torque factor (and any effects' parameters) on ``dataset``.
 
     **Arguments:** `recipe` (default: per-suspension k and factor from k = 9, f = 1),
     `suspension` ``quad``/``single``/``all``, `effects` model extensions,
     `engine` for the final Levenberg-Marquardt stage (``diffrax`` by default, ``linear``),
-    `progress(stage, i, n)` callback, `theta0` a warm start (internal vector).
+    `progress(stage, i, n)` callback, `theta0` a warm start (internal vector, e.g. a
+    previous result's ``theta``), `fixed` global parameters held at given values
+    (external units; profile likelihoods, held-out scoring), `exclude_runs` runs left
+    out of the loss (their nuisance parameters are held too), `robust_start` run the
+    optax stage (default: when no warm start is given).
     """
     t_start = time.perf_counter()
     recipe = recipe or default_recipe()
@@ -819,48 +863,69 @@ def fit(
     needs_ode = any(e.has_force for e in effects)
     if needs_ode and engine == "linear":
         engine = "diffrax"
-    batches, layout, problem, start = prepare(dataset, recipe, suspension, effects)
+    batches, layout, problem, start = prepare(dataset, recipe, suspension, effects, exclude_runs)
     messages = []
-    if theta0 is None:
-        if needs_ode:
-            theta, info = start, dict(adam_steps=0)
-        else:
-            theta, info = optax_start(problem, start, recipe, progress)
-    else:
-        theta, info = np.asarray(theta0, dtype=float), dict(adam_steps=0)
+    theta = start if theta0 is None else np.array(theta0, dtype=float)
+    if len(theta) != layout.size:
+        raise FlightTrainError(f"theta0 has {len(theta)} entries, the layout needs {layout.size}")
+    free = np.ones(layout.size, bool)
+    for name, value in (fixed or {}).items():
+        if name not in layout.global_names:
+            raise FlightTrainError(f"fixed: unknown parameter {name!r}; known {layout.global_names}")
+        i = layout.global_names.index(name)
+        theta[i] = layout.global_specs[i].to_internal(value)
+        free[i] = False
+    _, nus = layout.split(np.arange(layout.size))
+    for s_, b in batches.items():
+        for r, run in enumerate(b.runs):
+            if run.run_id in set(exclude_runs):
+                free[nus[s_][r]] = False
+    info = dict(adam_steps=0)
+    if (theta0 is None if robust_start is None else robust_start) and not needs_ode:
+        theta, info = optax_start(problem, theta, recipe, progress, free=free)
     if engine == "diffrax" and not needs_ode:
         # converge on the exact-linear engine first (fast), then on the nonlinear solve
-        theta, *_, lin_info = levenberg_marquardt(problem, theta, "linear", recipe, progress)
+        theta, *_, lin_info = levenberg_marquardt(problem, theta, "linear", recipe, progress,
+                                                  free=free)
         info.update({f"linear_{k}": v for k, v in lin_info.items()})
     theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
         problem, theta, engine, recipe, progress,
-        max_iter=4 if engine == "diffrax" and not needs_ode else None,
+        max_iter=4 if engine == "diffrax" and not needs_ode else None, free=free,
     )
     info.update(lm_info)
     result = summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine,
-                       info, messages, effects)
+                       info, messages, effects, free=free, excluded=tuple(exclude_runs))
     result.wall_s = time.perf_counter() - t_start
     return result
 
 
 def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine, info,
-              messages, effects=()) -> FitResult:
-    """Parameters with Gauss-Newton and HAC errors, identifiability, per-run numbers."""
-    names = list(layout.global_names)
+              messages, effects=(), free=None, excluded=()) -> FitResult:
+    """Parameters with Gauss-Newton and HAC errors, identifiability, per-run numbers.
+
+    Held (not free) parameters get zero variance and are left out of identifiability.
+    """
+    all_names = list(layout.global_names)
     for s in layout.suspensions:
         for r in batches[s].runs:
-            names += [f"{r.run_id}.{n}" for n in layout.nuisance_names[s]]
-    scale = np.sqrt(np.maximum(np.diag(jtj), 1e-300))
-    scaled = jtj / np.outer(scale, scale)
+            all_names += [f"{r.run_id}.{n}" for n in layout.nuisance_names[s]]
+    free = np.ones(layout.size, bool) if free is None else np.asarray(free, bool)
+    f_idx = np.where(free)[0]
+    names = [all_names[i] for i in f_idx]
+    sub = jtj[np.ix_(f_idx, f_idx)]
+    scale = np.sqrt(np.maximum(np.diag(sub), 1e-300))
+    scaled = sub / np.outer(scale, scale)
     evals, evecs = np.linalg.eigh(scaled)
     flat = evals < 1e-10 * max(evals.max(), 1e-300)
-    jtj_inv = np.linalg.pinv(jtj, rcond=1e-13, hermitian=True)
+    jtj_inv = np.zeros_like(jtj)
+    jtj_inv[np.ix_(f_idx, f_idx)] = np.linalg.pinv(sub, rcond=1e-13, hermitian=True)
     # residual autocorrelation and the HAC bandwidth per suspension
     acf, lags = {}, {}
     for s in layout.suspensions:
         r, _ = blocks[s]
         mask = batches[s].mask
-        per_run = [_acf(r[i][mask[i]], 200) for i in range(len(mask))]
+        per_run = [_acf(r[i][mask[i]], 200) for i in range(len(mask))
+                   if batches[s].runs[i].run_id not in set(excluded)] or [np.zeros(201)]
         mean = np.mean(per_run, axis=0)
         acf[s] = dict(lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
                       acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)])
@@ -879,25 +944,30 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
         params[spec.name] = dict(
             value=val, stderr=abs(d) * float(hac_se[i]), stderr_white=abs(d) * float(gn_se[i]),
             lower=spec.lower, upper=spec.upper, unit=spec.unit,
-            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
+            at_bound=bool(free[i] and (frac < 1e-3 or frac > 1 - 1e-3)),
+            fixed=not bool(free[i]),
         )
-    corr_full = jtj_inv / np.outer(np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300)),
-                                   np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300)))
-    correlation = {names[i]: {names[j]: float(corr_full[i, j]) for j in range(ng)} for i in range(ng)}
-    # identifiability
-    col_norm = np.sqrt(np.maximum(np.diag(jtj), 0))
+    sd = np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300))
+    corr_all = jtj_inv / np.outer(sd, sd)
+    correlation = {all_names[i]: {all_names[j]: float(corr_all[i, j]) for j in range(ng)}
+                   for i in range(ng)}
+    corr_full = corr_all[np.ix_(f_idx, f_idx)]
+    n_glob_free = int(np.sum(free[:ng]))
+    # identifiability (free parameters only)
+    col_norm = np.sqrt(np.maximum(np.diag(sub), 0))
     no_effect = [names[i] for i in range(len(names)) if col_norm[i] <= 1e-9 * col_norm.max()]
     high_corr = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            if (i < ng or j < ng or _same_run(names[i], names[j])) and abs(corr_full[i, j]) > 0.95:
+            glob = i < n_glob_free or j < n_glob_free
+            if (glob or _same_run(names[i], names[j])) and abs(corr_full[i, j]) > 0.95:
                 high_corr.append(dict(a=names[i], b=names[j], correlation=float(corr_full[i, j])))
     flat_dirs = [_describe_direction(evecs[:, k], names) for k in np.where(flat)[0]]
     stuck = [n for n, p in params.items() if p["at_bound"]]
-    for i in range(ng, len(names)):
-        if names[i].endswith("shift_on_s") or names[i].endswith("shift_off_s"):
+    for i in range(ng, len(all_names)):
+        if free[i] and (all_names[i].endswith("shift_on_s") or all_names[i].endswith("shift_off_s")):
             if abs(np.tanh(theta[i])) > 0.99:
-                stuck.append(names[i])
+                stuck.append(all_names[i])
     ident = dict(no_effect=no_effect, flat_directions=flat_dirs, correlated_pairs=high_corr,
                  at_bound=stuck, min_scaled_hessian_eigenvalue=float(evals.min()),
                  hac_lag_samples=lags)
@@ -908,6 +978,8 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
         r, _ = blocks[s]
         b = batches[s]
         for i, run in enumerate(b.runs):
+            if run.run_id in set(excluded):
+                continue
             m = b.mask[i]
             rr = r[i][m]
             nu = {n: float(v) for n, v in zip(layout.nuisance_names[s], nus[s][i])}
@@ -933,7 +1005,7 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
         converged=converged, iterations=info, cov_internal=jtj_inv, cov_internal_hac=cov_hac,
         parameters=params, correlation=correlation, identifiability=ident, runs=runs,
         residual_acf=acf, engine=engine, wall_s=0.0, messages=messages, problem=problem,
-        batches=batches, effects=tuple(effects),
+        batches=batches, effects=tuple(effects), free=free, excluded=tuple(excluded),
     )
 
 
@@ -964,6 +1036,8 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
                             unit=p["unit"], bounds=[p["lower"], p["upper"]], at_bound=p["at_bound"])
                     for n, p in result.parameters.items()},
         correlation=result.correlation,
+        covariance=dict(zip(("names", "matrix"), (lambda n, c: (n, c.tolist()))(
+            *result.global_covariance(hac=True)))),
         stderr_method="Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
                       "bandwidth = first lag where the mean residual autocorrelation < 0.05; "
                       "stderr_white assumes white noise",

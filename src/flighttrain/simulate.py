@@ -15,9 +15,11 @@ Default tolerances (rtol 1e-10, atol 1e-12 rad) keep P-P converged to < 1e-6 rel
 from __future__ import annotations
 
 import equinox as eqx
+import equinox.internal as eqxi
 import diffrax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Float
 
 from .errors import FlightTrainError
@@ -43,18 +45,22 @@ def _phase_time(edges, t):
 
 
 def _vector_field(system: FlightTrain, mode: str, torque_fn, force_fn):
+    """``dy/ds`` for the flat state ``y = [q, qdot]`` (one array: half the kernels per
+    Runge-Kutta stage of a ``(q, qdot)`` tuple)."""
+    n = system.n_dof
+
     def field(s, y, args):
         edges, torques, extra = args
         n_seg = torques.shape[0]
         i = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, n_seg - 1)
         h = edges[i + 1] - edges[i]
         t_local = (s - i) * h
-        q, qdot = y
+        q, qdot = y[:n], y[n:]
         tau = torques[i] if torque_fn is None else torque_fn(i, t_local, torques, edges, extra)
         qddot = accelerations(system, q, qdot, tau, mode)
         if force_fn is not None:
             qddot = qddot + force_fn(system, q, qdot, extra, mode)
-        return qdot * h, qddot * h
+        return jnp.concatenate([qdot, qddot]) * h
 
     return field
 
@@ -98,36 +104,74 @@ def solve(
     if window_s is None:
         window_s = dominant_pitch_period(system, mode)
     window_t = window_times(scenario, window_s)
-    subs = [diffrax.SubSaveAt(ts=_phase_time(edges, jnp.asarray(ts, dtype=float)))]
-    subs += [diffrax.SubSaveAt(ts=_phase_time(edges, w)) for w in window_t]
+    ts = jnp.asarray(ts, dtype=float)
+    # One save grid, the sorted union of ts and the P-P windows: one dense-output pass per
+    # step instead of three.
+    t_all = jnp.concatenate([ts, window_t.reshape(-1)])
+    order = jnp.argsort(t_all)
     controller = diffrax.ClipStepSizeController(
         diffrax.PIDController(
             rtol=config.rtol, atol=config.atol, pcoeff=config.pcoeff, icoeff=config.icoeff
         ),
         jump_ts=jnp.arange(1, n_seg, dtype=float),
     )
+
+    class Dopri8Unrolled(diffrax.Dopri8):
+        """diffrax's Dopri8 (same tableau, FSAL, error estimate and dense output) with its
+        13 stages unrolled instead of run in diffrax's inner while loop; each stage input
+        ``y0 + sum_j a_ij k_j`` is one reduction, so XLA keeps it as one kernel instead of
+        re-deriving it inside every kernel of the vector field."""
+
+        def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+            tab = self.tableau
+            first_step, f0 = solver_state
+            control = terms.contr(t0, t1)
+            dt = t1 - t0
+            stale = first_step | made_jump  # FSAL value missing (first step) or invalid
+            f0 = lax.cond(
+                eqxi.unvmap_any(stale),
+                lambda: jnp.where(stale, terms.vf(t0, y0, args), f0),
+                lambda: f0,
+            )
+
+            def combine(y, coeffs, ks):
+                kk = [(float(c), k) for c, k in zip(coeffs, ks) if c != 0.0]
+                c = np.array([c for c, _ in kk]).reshape((-1,) + (1,) * y.ndim)
+                return y + jnp.sum(c * jnp.stack([k for _, k in kk]), axis=0)
+
+            ks = [terms.prod(f0, control)]
+            for c_i, a_i in zip(tab.c, tab.a_lower):
+                y_i = combine(y0, a_i, ks)
+                f_i = terms.vf(t0 + float(c_i) * dt, y_i, args)
+                ks.append(terms.prod(f_i, control))
+            y1 = y_i  # the last stage is evaluated at the solution (SSAL)
+            y_error = combine(jnp.zeros_like(y0), tab.b_error, ks)
+            dense_info = dict(y0=y0, y1=y1, k=jnp.stack(ks))
+            return y1, y_error, dense_info, (jnp.array(False), f_i), diffrax.RESULTS.successful
+
+    y0_flat = jnp.concatenate([jnp.asarray(y0[0], dtype=float), jnp.asarray(y0[1], dtype=float)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field(system, mode, torque_fn, force_fn)),
-        diffrax.Dopri8(),
+        Dopri8Unrolled(),
         t0=0.0,
         t1=float(n_seg),
         dt0=None,
-        y0=(jnp.asarray(y0[0], dtype=float), jnp.asarray(y0[1], dtype=float)),
+        y0=y0_flat,
         args=(edges, torques, extra),
-        saveat=diffrax.SaveAt(subs=subs),
+        saveat=diffrax.SaveAt(ts=_phase_time(edges, t_all[order])),
         stepsize_controller=controller,
         max_steps=config.max_steps,
         throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
-    (q, qdot), *wins = sol.ys
-    window_pitch = jnp.stack([w[0][:, system.pitch_index] for w in wins])
+    y_all = sol.ys[jnp.argsort(order)]
+    n_t = ts.shape[0]
     return Trajectory(
-        t=jnp.asarray(ts, dtype=float),
-        q=q,
-        qdot=qdot,
+        t=ts,
+        q=y_all[:n_t, :n],
+        qdot=y_all[:n_t, n:],
         window_t=window_t,
-        window_pitch=window_pitch,
+        window_pitch=y_all[n_t:, system.pitch_index].reshape(window_t.shape),
         num_steps=sol.stats["num_accepted_steps"],
         num_rejected=sol.stats["num_rejected_steps"],
         result=sol.result._value,
