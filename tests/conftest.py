@@ -16,3 +16,10 @@ def systems():
     from flighttrain import load_system
 
     return {name: load_system(name) for name in SYSTEMS}
+
+# A persistent compilation cache for the session: identical computations compiled by
+# different tests (fits of the same data, the same solves) are compiled once.
+_cache = __import__("pathlib").Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"
+_cache.mkdir(parents=True, exist_ok=True)
+jax.config.update("jax_compilation_cache_dir", str(_cache))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -1187,6 +1187,8 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     recipe = recipe or default_recipe()
     k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
     rows = []
+    pp_of = eqx.filter_jit(lambda system, sc: start_stop_pp_deg(
+        linear_trajectory(system, sc, jnp.linspace(0.0, sc.t_end, 64))))
     for _, row in table.iterrows():
         susp, rpm = row["suspension"], int(round(float(row["advertised_rpm"])))
         if susp not in SUSPENSIONS or rpm not in SMALLSCALE_MOTORS:
@@ -1196,8 +1198,7 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
             )
         system = load_system(susp).replace(rayleigh_k=k)
         sc = smallscale_scenario(rpm, after_off_s=30.0)
-        traj = linear_trajectory(system, sc, jnp.linspace(0.0, float(sc.t_end), 64))
-        start, stop = start_stop_pp_deg(traj)
+        start, stop = pp_of(system, sc)
         unit = float(start[0] if row["peak"] == "start" else stop[0])
         rows.append(dict(suspension=susp, rpm=rpm, peak=row["peak"], unit_pp_deg=unit,
                          measured_deg=float(row["measured_deg"]),

@@ -1,0 +1,144 @@
+"""The fit: recovery of the hidden parameters of an independently made data folder."""
+
+import dataclasses
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flighttrain import FlightTrainError, fit, imu
+from flighttrain.cli import main
+
+DATA = Path(__file__).parent / "data" / "imu_folder_example"
+TRUTH = json.loads((Path(__file__).parent / "data" / "imu_folder_example_truth.json").read_text())
+CASE = TRUTH["cases"][0]
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return imu.load_folder(DATA)
+
+
+@pytest.fixture(scope="module")
+def result(dataset):
+    return fit.fit(dataset, engine="linear")
+
+
+def test_recovers_hidden_parameters(result):
+    """The independent implementation's k and torque factor, within 3 standard errors."""
+    assert result.converged, result.messages
+    for susp in ("quad", "single"):
+        for name, truth in (("rayleigh_k", CASE["rayleigh_k"]), ("torque_factor", CASE["torque_factor"])):
+            p = result.parameters[f"{name}_{susp}"]
+            z = (p["value"] - truth) / p["stderr"]
+            assert abs(z) < 3, f"{name}_{susp}: {p['value']:.4f} ± {p['stderr']:.4f}, truth {truth:.4f}"
+            tol = 0.06 if name == "rayleigh_k" else 0.02
+            assert abs(p["value"] / truth - 1) < tol, f"{name}_{susp}"
+            assert not p["at_bound"]
+
+
+def test_residuals_are_noise(result):
+    for run in result.runs:
+        assert 0.9 < run["chi2_per_sample"] < 1.1, run
+        assert abs(run["lag1_autocorrelation"]) < 0.05, run
+        assert abs(run["nuisance"]["shift_on_s"]) < 0.5
+    assert not result.identifiability["at_bound"]
+    assert not result.identifiability["no_effect"]
+
+
+def test_noise_estimate_matches_table_4_4(result):
+    for run in result.runs:
+        expected = 0.012 if run["suspension"] == "quad" else 0.029
+        assert run["noise_deg"] == pytest.approx(expected, rel=0.05)
+
+
+def test_held_parameter_and_excluded_runs(dataset, result):
+    """A profile point: k held 2 stderr above its optimum raises the loss by ~2 (chi2/2)."""
+    p = result.parameters["rayleigh_k_single"]
+    held = fit.fit(dataset, engine="linear", theta0=result.theta,
+                   fixed={"rayleigh_k_single": p["value"] + 2 * p["stderr"]})
+    assert held.parameters["rayleigh_k_single"]["fixed"]
+    assert 1.0 < held.loss - result.loss < 4.0  # Laplace: 0.5 * 2^2 = 2
+    subset = [r.run_id for r in dataset.runs if r.advertised_rpm != 20]
+    part = fit.fit(dataset, engine="linear", theta0=result.theta, exclude_runs=subset)
+    assert len(part.runs) == 6
+    se_all = result.parameters["torque_factor_single"]["stderr"]
+    assert part.parameters["torque_factor_single"]["stderr"] > se_all
+
+
+def test_diffrax_stage_agrees_with_linear(dataset, result):
+    """Gradients through the diffrax solve: the nonlinear fit lands on the linear optimum."""
+    runs = tuple(r for r in dataset.runs if r.run_id == "quad_20rpm_cw_t1")
+    small = dataclasses.replace(dataset, runs=runs)
+    lin = fit.fit(small, suspension="quad", engine="linear")
+    nl = fit.fit(small, suspension="quad", engine="diffrax", theta0=lin.theta)
+    assert nl.engine == "diffrax" and nl.converged
+    for name in ("rayleigh_k", "torque_factor"):
+        a, b = lin.parameters[name], nl.parameters[name]
+        assert abs(a["value"] - b["value"]) < 0.05 * a["stderr"], name
+
+
+def test_pp_comparison_and_summary_mode(result):
+    rows = fit.pp_comparison(result)
+    assert len(rows) == 12
+    summary = fit.fit_pp_table(fit.measured_table())
+    f_quad = summary["parameters"]["torque_factor_quad"]
+    assert 0.1 < f_quad["value"] < 1.0 and f_quad["stderr"] > 0
+    assert "phase" in summary["caveat"]
+
+
+def _tree_hash(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+def test_cli_fit_writes_calibration_and_leaves_data_untouched(tmp_path, capsys):
+    folder = tmp_path / "data"
+    folder.mkdir()
+    keep = [f"quad_20rpm_cw_t{i}" for i in (1, 2)]
+    lines = (DATA / "manifest.csv").read_text().splitlines()
+    (folder / "manifest.csv").write_text(
+        "\n".join([lines[0]] + [ln for ln in lines[1:] if ln.split(",")[0] in keep]) + "\n")
+    for run in keep:
+        shutil.copy(DATA / f"{run}.csv", folder / f"{run}.csv")
+    before = _tree_hash(folder)
+    out = tmp_path / "out"
+    code = main(["fit", str(folder), "--engine", "linear", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    assert _tree_hash(folder) == before
+    cal = json.loads((out / "calibration.json").read_text())
+    assert set(cal["parameters"]) == {"rayleigh_k", "torque_factor"}
+    for p in cal["parameters"].values():
+        assert p["stderr"] > 0
+    assert cal["data"]["sha256"] == imu.load_folder(folder).fingerprint()
+    assert (out / "overview.png").exists() and (out / "fit_quad_20rpm_cw_t1.png").exists()
+    assert str(out) in cap.out
+    # bad input: exit 2, one line, nothing written
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[parameters.rayleigh_k]\nshare = "sometimes"\n')
+    code = main(["fit", str(folder), "--recipe", str(bad), "--out", str(tmp_path / "o2")])
+    err = capsys.readouterr().err
+    assert code == 2 and "share" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o2").exists()
+    code = main(["fit", str(folder), "--out", str(folder / "inside")])
+    assert code == 2 and "data folder" in capsys.readouterr().err
+    assert _tree_hash(folder) == before
+
+
+def test_recipe_errors(tmp_path):
+    bad = tmp_path / "r.toml"
+    bad.write_text("[parameters.rayleigh_k]\nstart = 5.0\nbounds = [10.0, 20.0]\n")
+    with pytest.raises(FlightTrainError, match="0 < lower < start < upper"):
+        fit.load_recipe(bad)
+    bad.write_text("[parameters.gravity]\nstart = 9.8\n")
+    with pytest.raises(FlightTrainError, match="unknown"):
+        fit.load_recipe(bad)
+    rec = fit.load_recipe(Path(__file__).parents[1] / "fitting" / "shared.toml")
+    assert rec.share == {"rayleigh_k": "shared", "torque_factor": "shared"}
