@@ -13,17 +13,47 @@ Hooks (all pure JAX, traced):
   else one per suspension, suffixed ``_quad`` / ``_single``);
 - ``run_param_names()``: per-run nuisance parameters (unbounded, start 0);
 - ``modify_input(inp, p, ctx)`` -> `Input`; ``modify_output(pitch_deg, p, ctx)`` -> array;
-- ``force(system, q, qdot, p)`` -> qddot contribution (rad/s^2), when ``has_force``.
+- ``force(system, q, qdot, p)`` -> qddot contribution (rad/s^2), when ``has_force``;
+- ``generalised_force(system, q, qdot, p)`` -> generalised force (N m per coordinate),
+  when ``linear_force`` as well: the exact-linear engine can then integrate the force
+  (`flighttrain.forward.linear_pitch_forced`) instead of switching to diffrax.
 
 ``p`` is a dict of the effect's parameter values by their base names; ``ctx`` an
 `flighttrain.fit.EffectContext` (the run's times, its scenario, the torque factor).
+
+The library (`LIBRARY`, by name) holds the candidates that `flighttrain.diagnose` tries.
+Every candidate has an *off* value of its parameters (`Effect.off`) at which it leaves
+the base model unchanged (exactly, or to far below the IMU resolution), so one model
+holding several effects can stand for any subset of them with the others held off.
+Drive effects are written as a *change* of the nominal input (an added piecewise-linear
+torque, `add_torque`), so that they compose additively.
+
+Where the candidates come from: thesis section 4.4 (Discussion) names the effects the
+rigid model lacks; section 3.5 (MATLAB set-up) the idealised drive it assumes (torque
+switched on and off by step logic for 0.5 s, Listing A.3; Rayleigh resistance only).
 """
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import equinox as eqx
+import jax.numpy as jnp
+
+from .filters import first_order_lowpass
+from .forward import Input
+
+#: Table 4.1: telescope mass (kg); section 4.2: the telescope starts at 84 deg elevation.
+TELESCOPE_MASS_KG = 16.33
+TELESCOPE_START_DEG = 84.0
+G = 9.81
+
+
+def _spec(*args, **kw):
+    from .fit import ParamSpec  # fit imports this module's users lazily: no cycle at import
+
+    return ParamSpec(*args, **kw)
 
 
 class Effect(eqx.Module):
@@ -32,12 +62,19 @@ class Effect(eqx.Module):
     name: ClassVar[str] = "none"
     shared: ClassVar[bool] = True
     has_force: ClassVar[bool] = False
+    linear_force: ClassVar[bool] = False
+    #: what the effect does to the signal, in one line (reports)
+    summary: ClassVar[str] = ""
 
     def param_specs(self) -> tuple:
         return ()
 
     def run_param_names(self) -> tuple[str, ...]:
         return ()
+
+    def off(self) -> dict[str, float]:
+        """Parameter values (external units) at which the effect is absent."""
+        return {}
 
     def params(self, ext: dict, susp: str, run_values: dict | None = None) -> dict:
         out = {}
@@ -55,4 +92,295 @@ class Effect(eqx.Module):
         return out
 
     def force(self, system, q, qdot, p):
+        if self.linear_force:
+            from .lagrangian import mass_matrix
+
+            return jnp.linalg.solve(mass_matrix(system, q), self.generalised_force(system, q, qdot, p))
         raise NotImplementedError(f"{self.name} has no force")
+
+    def generalised_force(self, system, q, qdot, p):
+        raise NotImplementedError(f"{self.name} has no generalised force")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def add_torque(inp: Input, edges, value, slope) -> Input:
+    """``inp`` plus a piecewise-linear body torque given on its own ``edges`` (K+1,)
+    (zero outside them; ``value``/``slope`` (K, 3), N m and N m/s at each segment start).
+
+    The edges are merged (sorted, traced): the result is exact and differentiable in
+    every edge time. Zero-length segments (coinciding edges) are harmless.
+    """
+    merged = jnp.sort(jnp.concatenate([inp.edges, edges]))
+    starts = merged[:-1]
+
+    def at(e, v, d):
+        i = jnp.searchsorted(e, starts, side="right", method="compare_all") - 1
+        inside = (i >= 0) & (i < e.shape[0] - 1)
+        ic = jnp.clip(i, 0, e.shape[0] - 2)
+        val = v[ic] + d[ic] * (starts - e[ic])[:, None]
+        return jnp.where(inside[:, None], val, 0.0), jnp.where(inside[:, None], d[ic], 0.0)
+
+    v0, d0 = at(inp.edges, inp.value, inp.slope)
+    v1, d1 = at(edges, value, slope)
+    return Input(edges=merged, value=v0 + v1, slope=d0 + d1)
+
+
+def _pulses(ctx):
+    """The nominal motor pulses of the run: ``(start, length, torque vector)`` at motor-on
+    and motor-off (the fitted, shifted times; torque = factor x Table 4.3)."""
+    sc = ctx.scenario
+    tau = sc.accel_torque[0]
+    on, off = sc.t_on[0], sc.t_on[0] + sc.accel_s[0] + sc.constant_s[0]
+    return (on, sc.accel_s[0], tau), (off, sc.decel_s[0], -tau)
+
+
+def _motor_rad_s(ctx):
+    """Motor speed under load (rad/s): load rpm = telescope speed x 30 (1:30 reducer)."""
+    return ctx.run.telescope_deg_s * 30.0 * 2 * math.pi / 360.0
+
+
+# ----------------------------------------------------------------------------- drive
+
+
+class TorqueRamp(Effect):
+    r"""Finite rise and fall of the motor torque (start and stop).
+
+    Physics: a DC motor's current, and so its torque, cannot step; the winding's L/R and
+    the drive's compliance round every edge. The base model switches the torque on and
+    off by step logic (thesis 3.5, Listing A.3: 0.5 s rectangles), section 4.4 calls the
+    simulation's conditions "perfect". Form: each 0.5 s rectangle convolved with a box of
+    width $r$ = ``rise_s`` (s): a trapezoid with linear rise and fall over $r$ and the same
+    impulse. Parameter: ``rise_s`` in [1 ms, 2 s] (log); off at 1 ms.
+    """
+
+    name: ClassVar[str] = "torque_ramp"
+    summary: ClassVar[str] = "motor torque rises and falls linearly over rise_s (start and stop)"
+
+    def param_specs(self):
+        return (_spec("rise_s", 0.15, 1e-3, 2.0, "log", "s"),)
+
+    def off(self):
+        return {"rise_s": 1e-3}
+
+    def modify_input(self, inp, p, ctx):
+        r = p["rise_s"]
+        for e0, length, v in _pulses(ctx):
+            lo, hi = jnp.minimum(r, length), jnp.maximum(r, length)
+            h = v * lo / r
+            edges = e0 + jnp.stack([0.0 * r, lo, hi, length + r])
+            value = jnp.stack([-v, jnp.where(r < length, 0.0, 1.0) * h, h])
+            slope = jnp.stack([v / r, 0.0 * v, -v / r])
+            inp = add_torque(inp, edges, value, slope)
+        return inp
+
+
+class Backlash(Effect):
+    r"""Gear backlash at motor start: delayed engagement with an impact, and rebound.
+
+    Physics (thesis 4.4: the single rope's start peaks exceed its stop peaks, "believed
+    to be from the gearbox's first engagement being on the acceleration scale of the
+    motor's load rpm before the 1:30 gear reducer"; the "bounce when the motor caught
+    back up"). The motor crosses the dead zone ``gap_rad`` (rad, motor side) unloaded, so
+    the payload feels nothing for $d$ = gap / $\omega_m$ ($\omega_m$ the motor speed
+    under load, from the run's telescope speed). The driven side is then struck: an
+    impact pulse of ``contact_s`` (s) carrying $(1+e)H$, $H$ the nominal start impulse
+    (0.5 s x torque), followed by the rebound, $-eH$ over the next ``contact_s``
+    ($e$ = ``restitution``). Total impulse $H$, as for the rectangle it replaces.
+    Start only: at the stop the flanks are already in contact.
+    Parameters: ``gap_rad`` [1e-3, 1] rad (log), ``contact_s`` [0.01, 0.5] s (log),
+    ``restitution`` [0, 0.9]; off at (1e-3, 0.5, 0): the nominal rectangle.
+    """
+
+    name: ClassVar[str] = "backlash"
+    summary: ClassVar[str] = "start impulse delayed by a dead zone, delivered as a short impact + rebound"
+
+    def param_specs(self):
+        return (
+            _spec("gap_rad", 0.05, 1e-3, 1.0, "log", "rad"),
+            _spec("contact_s", 0.1, 0.01, 0.5, "log", "s"),
+            _spec("restitution", 0.3, 0.0, 0.9, "linear", ""),
+        )
+
+    def off(self):
+        return {"gap_rad": 1e-3, "contact_s": 0.5, "restitution": 0.0}
+
+    def modify_input(self, inp, p, ctx):
+        (on, length, v), _ = _pulses(ctx)
+        w, e = p["contact_s"], p["restitution"]
+        t1 = on + p["gap_rad"] / _motor_rad_s(ctx)
+        impulse = v * length
+        inp = add_torque(inp, jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3)))
+        edges = jnp.stack([t1, t1 + w, t1 + 2 * w])
+        value = jnp.stack([(1 + e) * impulse / w, -e * impulse / w])
+        return add_torque(inp, edges, value, jnp.zeros((2, 3)))
+
+
+class ComShift(Effect):
+    r"""Telescope COM off its elevation axis: the payload's tilt changes as it turns.
+
+    Physics (thesis 4.4: "The payload's non-symmetrical construction results in being
+    unbalanced ... the trials starts at an angle of zero and ends with a constant
+    displacement of -0.05 degrees", Figure 4.18). A COM offset $a$ = ``com_offset_m``
+    (m, along the boresight) of the telescope (mass 16.33 kg, Table 4.1) puts a gravity
+    torque on the payload that changes as the telescope turns down from 84 deg (section
+    4.2) at the run's telescope speed $w_t$ while the motor runs. Form: the torque to
+    first order in the travel $\beta = w_t (t - t_{on})$:
+    $\tau_y = -m_t g a \sin(84^\circ)\,\beta$, frozen at motor-off: a torque ramp, and a
+    static end offset. Parameter: ``com_offset_m`` in [-0.02, 0.02] m; off at 0.
+    """
+
+    name: ClassVar[str] = "com_shift"
+    summary: ClassVar[str] = "gravity torque growing with the telescope travel: tilt drifts while it turns"
+
+    def param_specs(self):
+        return (_spec("com_offset_m", 0.0, -0.02, 0.02, "linear", "m"),)
+
+    def off(self):
+        return {"com_offset_m": 0.0}
+
+    def modify_input(self, inp, p, ctx):
+        (on, _, _), (off, _, _) = _pulses(ctx)
+        w_t = jnp.deg2rad(ctx.run.telescope_deg_s)
+        rate = -TELESCOPE_MASS_KG * G * p["com_offset_m"] * math.sin(math.radians(TELESCOPE_START_DEG)) * w_t
+        unit = jnp.array([0.0, 1.0, 0.0])
+        edges = jnp.stack([on, off, ctx.scenario.t_end])
+        value = jnp.stack([0.0 * unit, rate * (off - on) * unit])
+        slope = jnp.stack([rate * unit, 0.0 * unit])
+        return add_torque(inp, edges, value, slope)
+
+
+# ----------------------------------------------------------------------------- dissipation
+
+
+class CoulombFriction(Effect):
+    r"""Dry (Coulomb) friction at the joints.
+
+    Physics (thesis 4.4: "Rayleigh resistance was simply made a low value to estimate
+    the observed dissipation"; the quad rig's "greater resistance to motion"; section
+    3.5: the Euler-Lagrange package can add "joint friction"): the ropes rub over the
+    pulley and at their knots. Each joint coordinate in the pitch plane feels
+    $Q_i = -F\,\tfrac{2}{\pi}\arctan(\dot q_i / v_s)$, $F$ = ``friction_nm`` (N m), the
+    sign smoothed over $v_s$ = 2e-4 rad/s (slower than any swing the IMU resolves). The
+    free decay's envelope then falls linearly, not exponentially, and stops in a dead
+    band. Per suspension. Parameter: ``friction_nm`` in [1e-5, 0.05] N m (log); off at
+    1e-5. Integrated by the exact-linear engine with the force
+    (`flighttrain.forward.linear_pitch_forced`).
+    """
+
+    name: ClassVar[str] = "coulomb_friction"
+    shared: ClassVar[bool] = False
+    has_force: ClassVar[bool] = True
+    linear_force: ClassVar[bool] = True
+    summary: ClassVar[str] = "dry friction at the joints: linear decay envelope"
+    rate_scale: ClassVar[float] = 2e-4
+
+    def param_specs(self):
+        return (_spec("friction_nm", 1e-3, 1e-5, 0.05, "log", "N m"),)
+
+    def off(self):
+        return {"friction_nm": 1e-5}
+
+    def generalised_force(self, system, q, qdot, p):
+        return -p["friction_nm"] * (2 / math.pi) * jnp.arctan(qdot / self.rate_scale)
+
+
+class QuadraticDrag(Effect):
+    r"""Aerodynamic (quadratic) drag on the swinging and rotating payload.
+
+    Physics (thesis 4.4: "Resistance increases as angular velocity increases. This is
+    obvious in the single rope figures where extreme motion subsides to slow-dissipating
+    small-oscillations"): drag grows with the square of the speed, so large swings die
+    faster than small ones, unlike the Rayleigh (linear) resistance. Form: each joint
+    coordinate in the pitch plane feels $Q_i = -c\,\dot q_i|\dot q_i|$, $c$ =
+    ``drag_nm_s2`` (N m s^2), a lumped coefficient of the payload's face moving through
+    air. Per suspension (the lever arms differ). Parameter: ``drag_nm_s2`` in
+    [1e-2, 1e4] (log); off at 1e-2.
+    """
+
+    name: ClassVar[str] = "quadratic_drag"
+    shared: ClassVar[bool] = False
+    has_force: ClassVar[bool] = True
+    linear_force: ClassVar[bool] = True
+    summary: ClassVar[str] = "drag ~ rate^2: large swings decay faster than small ones"
+
+    def param_specs(self):
+        return (_spec("drag_nm_s2", 10.0, 1e-2, 1e4, "log", "N m s^2"),)
+
+    def off(self):
+        return {"drag_nm_s2": 1e-2}
+
+    def generalised_force(self, system, q, qdot, p):
+        return -p["drag_nm_s2"] * qdot * jnp.abs(qdot)
+
+
+# ----------------------------------------------------------------------------- recorder
+
+
+class SensorLowpass(Effect):
+    r"""A low-pass filter in the recording chain that the manifest does not name.
+
+    Physics/processing (thesis 4.3: "A low pass filter at 3 Hz was used for the quad
+    rope data collection"; a phone app may filter or fuse its orientation output without
+    saying so): the recorded pitch lags and the faster pitch mode is attenuated. Form: a
+    first-order RC filter of time constant ``tau_s`` (s) on the model output,
+    $\tau\,\dot y_f = y - y_f$ (`flighttrain.filters.first_order_lowpass`), applied on
+    top of any recorder filter the manifest names. Parameter: ``tau_s`` in [1 ms, 1 s]
+    (log); off at 1 ms.
+    """
+
+    name: ClassVar[str] = "sensor_lowpass"
+    summary: ClassVar[str] = "first-order low-pass in the recording chain: lag and attenuation"
+
+    def param_specs(self):
+        return (_spec("tau_s", 0.05, 1e-3, 1.0, "log", "s"),)
+
+    def off(self):
+        return {"tau_s": 1e-3}
+
+    def modify_output(self, out, p, ctx):
+        return first_order_lowpass(out, ctx.run.t, p["tau_s"])
+
+
+class GyroDrift(Effect):
+    r"""Slow drift of the phone's orientation estimate (gyroscope bias).
+
+    Physics (thesis 4.4: "Figure 4.12 exhibits gyroscope drift error as shown in Figure
+    4.7"): the fused pitch integrates a gyro bias, so the recorded pitch walks away from
+    the true one at a rate of its own in each recording. Form: a per-run linear drift,
+    $y \mathrel{+}= b_r\,t$ with the rate $b_r = B\tanh(u_r/B)$ bounded by
+    $B$ = 2e-3 deg/s; $u_r$ = ``drift_deg_s`` is a per-run nuisance parameter. Off: all
+    rates zero (hold the per-run parameters at 0).
+    """
+
+    name: ClassVar[str] = "gyro_drift"
+    summary: ClassVar[str] = "a drift rate of its own in every run"
+    max_rate_deg_s: ClassVar[float] = 2e-3
+
+    def run_param_names(self):
+        return ("drift_deg_s",)
+
+    def rate(self, u):
+        """The drift rate (deg/s) of the internal per-run parameter ``u``."""
+        b = self.max_rate_deg_s
+        return b * jnp.tanh(u / b)
+
+    def modify_output(self, out, p, ctx):
+        return out + self.rate(p["drift_deg_s"]) * ctx.run.t
+
+
+#: the candidate effects, by name (the order is the diagnosis's)
+LIBRARY: dict[str, type[Effect]] = {
+    cls.name: cls
+    for cls in (TorqueRamp, Backlash, ComShift, SensorLowpass, GyroDrift, CoulombFriction, QuadraticDrag)
+}
+
+
+def make_effect(name: str) -> Effect:
+    """The library's effect called ``name``."""
+    from .errors import FlightTrainError
+
+    if name not in LIBRARY:
+        raise FlightTrainError(f"unknown effect {name!r}; known: {', '.join(LIBRARY)}")
+    return LIBRARY[name]()

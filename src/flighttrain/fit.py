@@ -37,7 +37,7 @@ import optax
 
 from .errors import FlightTrainError
 from .filters import butterworth2
-from .forward import Input, diffrax_pitch, linear_pitch, pitch_subspace
+from .forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced, pitch_subspace
 from .imu import Dataset, Run
 from .linear import linearise, undamped_modes
 from .simulate import SolverConfig
@@ -51,7 +51,9 @@ else:  # pragma: no cover
 
 SUSPENSIONS = ("quad", "single")
 #: Table 4.3 torque per load rpm (N m / rpm): 0.286/3.65, 0.734/9.35, 1.49/18.99 agree to 0.2%
-TORQUE_PER_LOAD_RPM = float(np.mean([m["torque"] / m["load_rpm"] for m in SMALLSCALE_MOTORS.values()]))
+TORQUE_PER_LOAD_RPM = float(
+    np.mean([m["torque"] / m["load_rpm"] for m in SMALLSCALE_MOTORS.values()])
+)
 
 
 def table_torque(advertised_rpm: float, load_rpm: float) -> float:
@@ -117,9 +119,20 @@ class Recipe:
     source: str = "<default>"
 
     def __hash__(self):  # static under jit: hash by value (dict fields by their items)
-        return hash((self.name, tuple(sorted(self.share.items())), tuple(sorted(self.specs.items())),
-                     self.engine, self.offset, self.initial_state, self.motor_shift,
-                     self.shift_bound_s, self.rtol, self.atol))
+        return hash(
+            (
+                self.name,
+                tuple(sorted(self.share.items())),
+                tuple(sorted(self.specs.items())),
+                self.engine,
+                self.offset,
+                self.initial_state,
+                self.motor_shift,
+                self.shift_bound_s,
+                self.rtol,
+                self.atol,
+            )
+        )
 
 
 DEFAULT_SPECS = {
@@ -129,9 +142,11 @@ DEFAULT_SPECS = {
 
 
 def default_recipe(**changes) -> Recipe:
-    base = Recipe(name="per_suspension", share={"rayleigh_k": "per_suspension",
-                                                 "torque_factor": "per_suspension"},
-                  specs=dict(DEFAULT_SPECS))
+    base = Recipe(
+        name="per_suspension",
+        share={"rayleigh_k": "per_suspension", "torque_factor": "per_suspension"},
+        specs=dict(DEFAULT_SPECS),
+    )
     return dataclasses.replace(base, **changes)
 
 
@@ -150,18 +165,23 @@ def load_recipe(path: str | Path) -> Recipe:
         p = params.get(name, {})
         how = p.get("share", "per_suspension")
         if how not in ("shared", "per_suspension"):
-            raise FlightTrainError(f"{path}: parameters.{name}.share: use 'shared' or 'per_suspension'")
+            raise FlightTrainError(
+                f"{path}: parameters.{name}.share: use 'shared' or 'per_suspension'"
+            )
         share[name] = how
         lo, hi = p.get("bounds", [base.lower, base.upper])
         start = float(p.get("start", base.start))
         if not (0 < lo < start < hi):
             raise FlightTrainError(
-                f"{path}: parameters.{name}: need 0 < lower < start < upper, got {lo}, {start}, {hi}"
+                f"{path}: parameters.{name}: need 0 < lower < start < upper, "
+                f"got {lo}, {start}, {hi}"
             )
         specs[name] = dataclasses.replace(base, start=start, lower=float(lo), upper=float(hi))
     unknown = set(params) - set(DEFAULT_SPECS)
     if unknown:
-        raise FlightTrainError(f"{path}: parameters: unknown {sorted(unknown)}; known {list(DEFAULT_SPECS)}")
+        raise FlightTrainError(
+            f"{path}: parameters: unknown {sorted(unknown)}; known {list(DEFAULT_SPECS)}"
+        )
     nuis = desc.get("nuisance", {})
     solver = desc.get("solver", {})
     opt = desc.get("optimizer", {})
@@ -175,13 +195,20 @@ def load_recipe(path: str | Path) -> Recipe:
     if not set(shifts) <= {"on", "off"}:
         raise FlightTrainError(f"{path}: nuisance.motor_shift: a subset of ['on', 'off']")
     return Recipe(
-        name=str(desc.get("name", path.stem)), share=share, specs=specs, engine=engine,
-        offset=bool(nuis.get("offset", True)), initial_state=init, motor_shift=shifts,
+        name=str(desc.get("name", path.stem)),
+        share=share,
+        specs=specs,
+        engine=engine,
+        offset=bool(nuis.get("offset", True)),
+        initial_state=init,
+        motor_shift=shifts,
         shift_bound_s=float(nuis.get("shift_bound_s", 0.5)),
         noise_guard_s=float(desc.get("noise", {}).get("guard_s", 0.5)),
-        rtol=float(solver.get("rtol", 1e-8)), atol=float(solver.get("atol", 1e-10)),
+        rtol=float(solver.get("rtol", 1e-8)),
+        atol=float(solver.get("atol", 1e-10)),
         adam_steps=int(opt.get("adam_steps", 150)),
-        lm_maxiter=int(opt.get("lm_maxiter", 20)), tol=float(opt.get("tol", 1e-10)),
+        lm_maxiter=int(opt.get("lm_maxiter", 20)),
+        tol=float(opt.get("tol", 1e-10)),
         source=str(path),
     )
 
@@ -257,7 +284,10 @@ def make_batch(runs: Sequence[Run], system: FlightTrain, guard_s: float = 0.5) -
     return Batch(
         suspension=runs[0].suspension,
         runs=tuple(runs),
-        t=t, y=y, mask=mask, sigma=sigma,
+        t=t,
+        y=y,
+        mask=mask,
+        sigma=sigma,
         t_on=np.array([r.motor_on_s for r in runs]),
         t_off=np.array([r.motor_off_s for r in runs]),
         torque=np.array([table_torque(r.advertised_rpm, r.load_rpm) for r in runs]),
@@ -286,9 +316,13 @@ class RunInputs(eqx.Module):
 
 def batch_inputs(batch: Batch) -> RunInputs:
     return RunInputs(
-        t=jnp.asarray(batch.t), t_on=jnp.asarray(batch.t_on), t_off=jnp.asarray(batch.t_off),
-        torque=jnp.asarray(batch.torque), lowpass_hz=jnp.asarray(batch.lowpass_hz),
-        dt=jnp.asarray(batch.dt), rpm=jnp.asarray(batch.rpm),
+        t=jnp.asarray(batch.t),
+        t_on=jnp.asarray(batch.t_on),
+        t_off=jnp.asarray(batch.t_off),
+        torque=jnp.asarray(batch.torque),
+        lowpass_hz=jnp.asarray(batch.lowpass_hz),
+        dt=jnp.asarray(batch.dt),
+        rpm=jnp.asarray(batch.rpm),
         telescope_deg_s=jnp.asarray(batch.telescope_deg_s),
     )
 
@@ -329,8 +363,14 @@ class Layout:
     suspensions: tuple[str, ...]
 
     def __hash__(self):  # static under jit: hash by value
-        return hash((self.global_specs, tuple(sorted(self.nuisance_names.items())),
-                     tuple(sorted(self.n_runs.items())), self.suspensions))
+        return hash(
+            (
+                self.global_specs,
+                tuple(sorted(self.nuisance_names.items())),
+                tuple(sorted(self.n_runs.items())),
+                self.suspensions,
+            )
+        )
 
     @property
     def n_global(self) -> int:
@@ -354,7 +394,9 @@ class Layout:
     def split(self, theta):
         g = theta[: self.n_global]
         sl = self.slices()
-        return g, {s: theta[sl[s]].reshape(self.n_runs[s], self.n_nuisance(s)) for s in self.suspensions}
+        return g, {
+            s: theta[sl[s]].reshape(self.n_runs[s], self.n_nuisance(s)) for s in self.suspensions
+        }
 
     def physical_name(self, name: str, susp: str) -> str:
         """The global parameter that plays ``name`` for suspension ``susp``."""
@@ -376,7 +418,9 @@ class Model(eqx.Module):
     coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
 
     def globals_external(self, g):
-        return {spec.name: spec.to_external(g[i]) for i, spec in enumerate(self.layout.global_specs)}
+        return {
+            spec.name: spec.to_external(g[i]) for i, spec in enumerate(self.layout.global_specs)
+        }
 
     def predict(self, g, nu, run: RunInputs, engine: str):
         """Model pitch (deg) at ``run.t`` for internal globals ``g`` and nuisance ``nu``."""
@@ -402,11 +446,19 @@ class Model(eqx.Module):
         q0 = self.init_shapes @ jnp.deg2rad(a)
         qd0 = self.init_shapes @ (jnp.deg2rad(b) * self.init_omegas)
         force_fn = _combined_force(self.effects, effect_params)
-        if engine == "linear":
+        gen_force = _combined_generalised_force(system, self.effects, effect_params)
+        if engine == "linear" and gen_force is not None:  # forces the linear engine integrates
+            pitch = linear_pitch_forced(system, inp, run.t, (q0, qd0), gen_force, coords=self.coords)
+        elif engine == "linear":
             pitch = linear_pitch(system, inp, run.t, (q0, qd0), coords=self.coords)
         else:
             pitch, _ = diffrax_pitch(
-                system, inp, run.t, (q0, qd0), force_fn=force_fn, extra=None,
+                system,
+                inp,
+                run.t,
+                (q0, qd0),
+                force_fn=force_fn,
+                extra=None,
                 config=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
             )
         out = jnp.rad2deg(pitch)
@@ -427,6 +479,14 @@ class EffectContext(eqx.Module):
     suspension: str = eqx.field(static=True)
 
 
+def _combined_generalised_force(system, effects, effect_params) -> Callable | None:
+    """``Q(q, qdot)`` of the effects whose force the exact-linear engine can integrate."""
+    forces = [(e, p) for e, p in zip(effects, effect_params) if e.has_force and e.linear_force]
+    if not forces:
+        return None
+    return lambda q, qdot: sum(e.generalised_force(system, q, qdot, p) for e, p in forces)
+
+
 def _combined_force(effects, effect_params) -> Callable | None:
     forces = [(e, p) for e, p in zip(effects, effect_params) if e.has_force]
     if not forces:
@@ -441,7 +501,9 @@ def _combined_force(effects, effect_params) -> Callable | None:
     return force_fn
 
 
-def make_layout(recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: dict[str, int] | None = None):
+def make_layout(
+    recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: dict[str, int] | None = None
+):
     susps = tuple(s for s in SUSPENSIONS if s in batches)
     gspecs = []
     for name in ("rayleigh_k", "torque_factor"):
@@ -471,8 +533,11 @@ def make_layout(recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: d
             names += [n for n in eff.run_param_names() if n not in names]
         nuis[s] = tuple(names)
     return Layout(
-        global_specs=tuple(gspecs), global_names=tuple(p.name for p in gspecs),
-        nuisance_names=nuis, n_runs={s: batches[s].n_runs for s in susps}, suspensions=susps,
+        global_specs=tuple(gspecs),
+        global_names=tuple(p.name for p in gspecs),
+        nuisance_names=nuis,
+        n_runs={s: batches[s].n_runs for s in susps},
+        suspensions=susps,
     )
 
 
@@ -513,7 +578,9 @@ class Problem(eqx.Module):
         out = {}
         for s in self.layout.suspensions:
             model = self.models[s]
-            pred = jax.vmap(lambda nu, run: model.predict(g, nu, run, engine))(nus[s], self.inputs[s])
+            pred = jax.vmap(lambda nu, run: model.predict(g, nu, run, engine))(
+                nus[s], self.inputs[s]
+            )
             out[s] = (pred - self.y[s]) * self.w[s]
         return out
 
@@ -547,8 +614,9 @@ def _jac_jit(problem, theta, engine, susp):
 def normal_equations(problem: Problem, theta, engine: str, jac_fns: dict | None = None):
     """``(loss, J^T J, J^T r, per-run (r, J))`` assembled from the per-run blocks."""
     if jac_fns is None:
-        jac_fns = {s: (lambda pr, th, s=s: _jac_jit(pr, th, engine, s))
-                   for s in problem.layout.suspensions}
+        jac_fns = {
+            s: (lambda pr, th, s=s: _jac_jit(pr, th, engine, s)) for s in problem.layout.suspensions
+        }
     lay = problem.layout
     ng = lay.n_global
     jtj = np.zeros((lay.size, lay.size))
@@ -611,17 +679,24 @@ class FitResult:
         """Covariance of the global parameters in external units (delta method)."""
         ng = self.layout.n_global
         cov = (self.cov_internal_hac if hac else self.cov_internal)[:ng, :ng]
-        d = np.array([float(spec.d_external(self.theta[i]))
-                      for i, spec in enumerate(self.layout.global_specs)])
+        d = np.array(
+            [
+                float(spec.d_external(self.theta[i]))
+                for i, spec in enumerate(self.layout.global_specs)
+            ]
+        )
         return list(self.layout.global_names), cov * np.outer(d, d)
 
     def predictions(self, engine: str | None = None) -> dict[str, np.ndarray]:
         """Model pitch (deg) per suspension at the data's times, (R, N)."""
         eng = engine or self.engine
         res = _jit_residuals(self.problem, jnp.asarray(self.theta), eng)
-        return {s: np.asarray(res[s]) / np.where(np.asarray(self.problem.w[s]) > 0,
-                                                 np.asarray(self.problem.w[s]), np.inf)
-                + np.asarray(self.problem.y[s]) for s in res}
+        return {
+            s: np.asarray(res[s])
+            / np.where(np.asarray(self.problem.w[s]) > 0, np.asarray(self.problem.w[s]), np.inf)
+            + np.asarray(self.problem.y[s])
+            for s in res
+        }
 
 
 @eqx.filter_jit
@@ -669,8 +744,13 @@ def _describe_direction(vec: np.ndarray, names: Sequence[str], top: int = 4) -> 
 # ----------------------------------------------------------------------------- driver
 
 
-def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(),
-            exclude_runs: Sequence[str] = ()):
+def prepare(
+    dataset: Dataset,
+    recipe: Recipe,
+    suspension: str = "all",
+    effects=(),
+    exclude_runs: Sequence[str] = (),
+):
     """Batches, layout, models and the starting internal parameter vector.
 
     Runs named in ``exclude_runs`` stay in the (padded) batches with zero weight, so fits
@@ -692,10 +772,17 @@ def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(
         raise FlightTrainError(f"{dataset.folder}: no runs with suspension {suspension}")
     layout = make_layout(recipe, batches, effects, {s: int(inits[s][1].shape[0]) for s in batches})
     models = {
-        s: Model(system=systems[s], layout=layout, suspension=s, effects=tuple(effects),
-                 init_shapes=inits[s][0], init_omegas=inits[s][1], recipe=recipe,
-                 recorder_filter=bool(np.any(batches[s].lowpass_hz > 0)),
-                 coords=pitch_subspace(systems[s]))
+        s: Model(
+            system=systems[s],
+            layout=layout,
+            suspension=s,
+            effects=tuple(effects),
+            init_shapes=inits[s][0],
+            init_omegas=inits[s][1],
+            recipe=recipe,
+            recorder_filter=bool(np.any(batches[s].lowpass_hz > 0)),
+            coords=pitch_subspace(systems[s]),
+        )
         for s in batches
     }
     excluded = set(exclude_runs)
@@ -707,7 +794,9 @@ def prepare(dataset: Dataset, recipe: Recipe, suspension: str = "all", effects=(
         models=models,
         inputs={s: batch_inputs(b) for s, b in batches.items()},
         y={s: jnp.asarray(b.y) for s, b in batches.items()},
-        w={s: jnp.asarray(b.mask / b.sigma[:, None] * keep[s][:, None]) for s, b in batches.items()},
+        w={
+            s: jnp.asarray(b.mask / b.sigma[:, None] * keep[s][:, None]) for s, b in batches.items()
+        },
         layout=layout,
     )
     theta0 = np.zeros(layout.size)
@@ -735,8 +824,14 @@ def _vg_jit(problem: Problem, theta, engine: str, robust: bool):
     return jax.value_and_grad(loss)(theta)
 
 
-def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None, stride: int = 4,
-                free: np.ndarray | None = None):
+def optax_start(
+    problem: Problem,
+    theta0,
+    recipe: Recipe,
+    progress=None,
+    stride: int = 4,
+    free: np.ndarray | None = None,
+):
     """Robust start on the linear engine: optax Adam on a Cauchy loss over every
     ``stride``-th sample, so that a far start (k = 9, f = 1) and outliers do not
     dominate; Levenberg-Marquardt then converges on the full Gaussian likelihood.
@@ -753,22 +848,38 @@ def optax_start(problem: Problem, theta0, recipe: Recipe, progress=None, stride:
         theta = optax.apply_updates(theta, updates * mask)
         if progress:
             progress("adam", i + 1, recipe.adam_steps)
-    return np.asarray(theta), dict(adam_steps=recipe.adam_steps, adam_stride=stride,
-                                    adam_cauchy_loss=float(value))
+    return np.asarray(theta), dict(
+        adam_steps=recipe.adam_steps, adam_stride=stride, adam_cauchy_loss=float(value)
+    )
 
 
 def _subsample(problem: Problem, stride: int) -> Problem:
     def sub(tree):
         return jax.tree.map(lambda a: a[:, ::stride] if a.ndim == 2 else a, tree)
 
-    inputs = {s: eqx.tree_at(lambda r: (r.t, r.dt), ri, (ri.t[:, ::stride], ri.dt * stride))
-              for s, ri in problem.inputs.items()}
-    return Problem(models=problem.models, inputs=inputs, y=sub(problem.y), w=sub(problem.w),
-                   layout=problem.layout)
+    inputs = {
+        s: eqx.tree_at(lambda r: (r.t, r.dt), ri, (ri.t[:, ::stride], ri.dt * stride))
+        for s, ri in problem.inputs.items()
+    }
+    return Problem(
+        models=problem.models,
+        inputs=inputs,
+        y=sub(problem.y),
+        w=sub(problem.w),
+        layout=problem.layout,
+    )
 
 
-def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, progress=None,
-                        jac_fns=None, max_iter: int | None = None, free: np.ndarray | None = None):
+def levenberg_marquardt(
+    problem: Problem,
+    theta,
+    engine: str,
+    recipe: Recipe,
+    progress=None,
+    jac_fns=None,
+    max_iter: int | None = None,
+    free: np.ndarray | None = None,
+):
     """Levenberg-Marquardt on the weighted residuals, Jacobians by `jax.jacfwd`.
 
     Converged when the undamped Gauss-Newton step would lower the loss (half the chi^2)
@@ -819,9 +930,19 @@ def levenberg_marquardt(problem: Problem, theta, engine: str, recipe: Recipe, pr
     else:
         predicted = gn_decrease(jtj, jtr)
         converged = predicted < GN_TOL
-    return theta, loss, jtj, jtr, blocks, dict(lm_iterations=it, lm_history=history,
-                                               lm_converged=converged,
-                                               gn_predicted_decrease=predicted)
+    return (
+        theta,
+        loss,
+        jtj,
+        jtr,
+        blocks,
+        dict(
+            lm_iterations=it,
+            lm_history=history,
+            lm_converged=converged,
+            gn_predicted_decrease=predicted,
+        ),
+    )
 
 
 GN_TOL = 1e-3
@@ -861,7 +982,7 @@ def fit(
     if engine not in ("diffrax", "linear"):
         raise FlightTrainError(f"engine must be 'diffrax' or 'linear', got {engine!r}")
     needs_ode = any(e.has_force for e in effects)
-    if needs_ode and engine == "linear":
+    if needs_ode and engine == "linear" and not all(e.linear_force for e in effects if e.has_force):
         engine = "diffrax"
     batches, layout, problem, start = prepare(dataset, recipe, suspension, effects, exclude_runs)
     messages = []
@@ -871,7 +992,9 @@ def fit(
     free = np.ones(layout.size, bool)
     for name, value in (fixed or {}).items():
         if name not in layout.global_names:
-            raise FlightTrainError(f"fixed: unknown parameter {name!r}; known {layout.global_names}")
+            raise FlightTrainError(
+                f"fixed: unknown parameter {name!r}; known {layout.global_names}"
+            )
         i = layout.global_names.index(name)
         theta[i] = layout.global_specs[i].to_internal(value)
         free[i] = False
@@ -885,22 +1008,58 @@ def fit(
         theta, info = optax_start(problem, theta, recipe, progress, free=free)
     if engine == "diffrax" and not needs_ode:
         # converge on the exact-linear engine first (fast), then on the nonlinear solve
-        theta, *_, lin_info = levenberg_marquardt(problem, theta, "linear", recipe, progress,
-                                                  free=free)
+        theta, *_, lin_info = levenberg_marquardt(
+            problem, theta, "linear", recipe, progress, free=free
+        )
         info.update({f"linear_{k}": v for k, v in lin_info.items()})
     theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
-        problem, theta, engine, recipe, progress,
-        max_iter=4 if engine == "diffrax" and not needs_ode else None, free=free,
+        problem,
+        theta,
+        engine,
+        recipe,
+        progress,
+        max_iter=4 if engine == "diffrax" and not needs_ode else None,
+        free=free,
     )
     info.update(lm_info)
-    result = summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine,
-                       info, messages, effects, free=free, excluded=tuple(exclude_runs))
+    result = summarise(
+        problem,
+        batches,
+        layout,
+        recipe,
+        theta,
+        loss,
+        jtj,
+        jtr,
+        blocks,
+        engine,
+        info,
+        messages,
+        effects,
+        free=free,
+        excluded=tuple(exclude_runs),
+    )
     result.wall_s = time.perf_counter() - t_start
     return result
 
 
-def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, engine, info,
-              messages, effects=(), free=None, excluded=()) -> FitResult:
+def summarise(
+    problem,
+    batches,
+    layout,
+    recipe,
+    theta,
+    loss,
+    jtj,
+    jtr,
+    blocks,
+    engine,
+    info,
+    messages,
+    effects=(),
+    free=None,
+    excluded=(),
+) -> FitResult:
     """Parameters with Gauss-Newton and HAC errors, identifiability, per-run numbers.
 
     Held (not free) parameters get zero variance and are left out of identifiability.
@@ -924,11 +1083,16 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
     for s in layout.suspensions:
         r, _ = blocks[s]
         mask = batches[s].mask
-        per_run = [_acf(r[i][mask[i]], 200) for i in range(len(mask))
-                   if batches[s].runs[i].run_id not in set(excluded)] or [np.zeros(201)]
+        per_run = [
+            _acf(r[i][mask[i]], 200)
+            for i in range(len(mask))
+            if batches[s].runs[i].run_id not in set(excluded)
+        ] or [np.zeros(201)]
         mean = np.mean(per_run, axis=0)
-        acf[s] = dict(lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
-                      acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)])
+        acf[s] = dict(
+            lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
+            acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)],
+        )
         below = np.where(mean < 0.05)[0]
         lags[s] = int(below[0]) if len(below) else 200
         lags[s] = int(min(max(lags[s], 0), 400))
@@ -942,15 +1106,20 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
         d = float(spec.d_external(theta[i]))
         frac = float(jax.nn.sigmoid(theta[i]))
         params[spec.name] = dict(
-            value=val, stderr=abs(d) * float(hac_se[i]), stderr_white=abs(d) * float(gn_se[i]),
-            lower=spec.lower, upper=spec.upper, unit=spec.unit,
+            value=val,
+            stderr=abs(d) * float(hac_se[i]),
+            stderr_white=abs(d) * float(gn_se[i]),
+            lower=spec.lower,
+            upper=spec.upper,
+            unit=spec.unit,
             at_bound=bool(free[i] and (frac < 1e-3 or frac > 1 - 1e-3)),
             fixed=not bool(free[i]),
         )
     sd = np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300))
     corr_all = jtj_inv / np.outer(sd, sd)
-    correlation = {all_names[i]: {all_names[j]: float(corr_all[i, j]) for j in range(ng)}
-                   for i in range(ng)}
+    correlation = {
+        all_names[i]: {all_names[j]: float(corr_all[i, j]) for j in range(ng)} for i in range(ng)
+    }
     corr_full = corr_all[np.ix_(f_idx, f_idx)]
     n_glob_free = int(np.sum(free[:ng]))
     # identifiability (free parameters only)
@@ -965,12 +1134,19 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
     flat_dirs = [_describe_direction(evecs[:, k], names) for k in np.where(flat)[0]]
     stuck = [n for n, p in params.items() if p["at_bound"]]
     for i in range(ng, len(all_names)):
-        if free[i] and (all_names[i].endswith("shift_on_s") or all_names[i].endswith("shift_off_s")):
+        if free[i] and (
+            all_names[i].endswith("shift_on_s") or all_names[i].endswith("shift_off_s")
+        ):
             if abs(np.tanh(theta[i])) > 0.99:
                 stuck.append(all_names[i])
-    ident = dict(no_effect=no_effect, flat_directions=flat_dirs, correlated_pairs=high_corr,
-                 at_bound=stuck, min_scaled_hessian_eigenvalue=float(evals.min()),
-                 hac_lag_samples=lags)
+    ident = dict(
+        no_effect=no_effect,
+        flat_directions=flat_dirs,
+        correlated_pairs=high_corr,
+        at_bound=stuck,
+        min_scaled_hessian_eigenvalue=float(evals.min()),
+        hac_lag_samples=lags,
+    )
     # per-run numbers
     runs = []
     _, nus = layout.split(theta)
@@ -986,12 +1162,20 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
             for key in ("shift_on_s", "shift_off_s"):
                 if key in nu:
                     nu[key] = float(recipe.shift_bound_s * np.tanh(nu[key]))
-            runs.append(dict(
-                run_id=run.run_id, suspension=s, rpm=float(run.advertised_rpm), trial=run.trial,
-                noise_deg=float(b.sigma[i]), residual_rms_deg=float(np.sqrt(np.mean((rr * b.sigma[i]) ** 2))),
-                chi2_per_sample=float(np.mean(rr**2)), n_samples=int(m.sum()), nuisance=nu,
-                lag1_autocorrelation=float(_acf(rr, 1)[1]),
-            ))
+            runs.append(
+                dict(
+                    run_id=run.run_id,
+                    suspension=s,
+                    rpm=float(run.advertised_rpm),
+                    trial=run.trial,
+                    noise_deg=float(b.sigma[i]),
+                    residual_rms_deg=float(np.sqrt(np.mean((rr * b.sigma[i]) ** 2))),
+                    chi2_per_sample=float(np.mean(rr**2)),
+                    n_samples=int(m.sum()),
+                    nuisance=nu,
+                    lag1_autocorrelation=float(_acf(rr, 1)[1]),
+                )
+            )
     grad_norm = float(np.linalg.norm(jtr))
     converged = bool(info.get("lm_converged", False))
     if not converged:
@@ -1001,11 +1185,28 @@ def summarise(problem, batches, layout, recipe, theta, loss, jtj, jtr, blocks, e
             f"(> {GN_TOL:g}); |gradient| {grad_norm:.3g}"
         )
     return FitResult(
-        recipe=recipe, layout=layout, theta=np.asarray(theta), loss=float(loss), grad_norm=grad_norm,
-        converged=converged, iterations=info, cov_internal=jtj_inv, cov_internal_hac=cov_hac,
-        parameters=params, correlation=correlation, identifiability=ident, runs=runs,
-        residual_acf=acf, engine=engine, wall_s=0.0, messages=messages, problem=problem,
-        batches=batches, effects=tuple(effects), free=free, excluded=tuple(excluded),
+        recipe=recipe,
+        layout=layout,
+        theta=np.asarray(theta),
+        loss=float(loss),
+        grad_norm=grad_norm,
+        converged=converged,
+        iterations=info,
+        cov_internal=jtj_inv,
+        cov_internal_hac=cov_hac,
+        parameters=params,
+        correlation=correlation,
+        identifiability=ident,
+        runs=runs,
+        residual_acf=acf,
+        engine=engine,
+        wall_s=0.0,
+        messages=messages,
+        problem=problem,
+        batches=batches,
+        effects=tuple(effects),
+        free=free,
+        excluded=tuple(excluded),
     )
 
 
@@ -1032,35 +1233,60 @@ def versions() -> dict[str, str]:
 def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
     """The content of ``calibration.json``."""
     return dict(
-        parameters={n: dict(value=p["value"], stderr=p["stderr"], stderr_white=p["stderr_white"],
-                            unit=p["unit"], bounds=[p["lower"], p["upper"]], at_bound=p["at_bound"])
-                    for n, p in result.parameters.items()},
+        parameters={
+            n: dict(
+                value=p["value"],
+                stderr=p["stderr"],
+                stderr_white=p["stderr_white"],
+                unit=p["unit"],
+                bounds=[p["lower"], p["upper"]],
+                at_bound=p["at_bound"],
+            )
+            for n, p in result.parameters.items()
+        },
         correlation=result.correlation,
-        covariance=dict(zip(("names", "matrix"), (lambda n, c: (n, c.tolist()))(
-            *result.global_covariance(hac=True)))),
+        covariance=dict(
+            zip(
+                ("names", "matrix"),
+                (lambda n, c: (n, c.tolist()))(*result.global_covariance(hac=True)),
+            )
+        ),
         stderr_method="Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
-                      "bandwidth = first lag where the mean residual autocorrelation < 0.05; "
-                      "stderr_white assumes white noise",
+        "bandwidth = first lag where the mean residual autocorrelation < 0.05; "
+        "stderr_white assumes white noise",
         runs=result.runs,
         residual_autocorrelation=result.residual_acf,
         identifiability=result.identifiability,
-        convergence=dict(converged=result.converged, loss=result.loss,
-                         gradient_norm_internal=result.grad_norm, engine=result.engine,
-                         **{k: v for k, v in result.iterations.items()}),
-        recipe=dict(name=result.recipe.name, source=result.recipe.source, share=result.recipe.share,
-                    initial_state=result.recipe.initial_state,
-                    motor_shift=list(result.recipe.motor_shift),
-                    shift_bound_s=result.recipe.shift_bound_s),
+        convergence=dict(
+            converged=result.converged,
+            loss=result.loss,
+            gradient_norm_internal=result.grad_norm,
+            engine=result.engine,
+            **{k: v for k, v in result.iterations.items()},
+        ),
+        recipe=dict(
+            name=result.recipe.name,
+            source=result.recipe.source,
+            share=result.recipe.share,
+            initial_state=result.recipe.initial_state,
+            motor_shift=list(result.recipe.motor_shift),
+            shift_bound_s=result.recipe.shift_bound_s,
+        ),
         effects=[e.name for e in result.effects],
-        data=dict(folder=str(dataset.folder), sha256=dataset.fingerprint(), n_runs=len(result.runs)),
+        data=dict(
+            folder=str(dataset.folder), sha256=dataset.fingerprint(), n_runs=len(result.runs)
+        ),
         messages=result.messages,
         versions=versions(),
         wall_time_s=result.wall_s,
         internal_theta=[float(x) for x in result.theta],
-        layout=dict(global_names=list(result.layout.global_names),
-                    nuisance_names={s: list(v) for s, v in result.layout.nuisance_names.items()},
-                    run_ids={s: [r.run_id for r in result.batches[s].runs]
-                             for s in result.layout.suspensions}),
+        layout=dict(
+            global_names=list(result.layout.global_names),
+            nuisance_names={s: list(v) for s, v in result.layout.nuisance_names.items()},
+            run_ids={
+                s: [r.run_id for r in result.batches[s].runs] for s in result.layout.suspensions
+            },
+        ),
     )
 
 
@@ -1074,8 +1300,9 @@ def hash_text(text: str) -> str:
 def measured_table(path: str | Path | None = None):
     """The thesis's measured P-P table (Tables 4.6 and 4.8): rows of
     ``suspension, advertised_rpm, load_rpm, peak, sim_deg, measured_deg, measured_err_deg``."""
-    import pandas as pd
     from importlib import resources
+
+    import pandas as pd
 
     if path is None:
         path = Path(str(resources.files("flighttrain") / "data" / "measured_pp.csv"))
@@ -1110,7 +1337,10 @@ def model_pp(result: FitResult, theta=None, engine: str = "linear") -> list[dict
     res = _jit_residuals(result.problem, jnp.asarray(theta), engine)
     rows = []
     g, _ = result.layout.split(np.asarray(theta))
-    ext = {spec.name: float(spec.to_external(g[i])) for i, spec in enumerate(result.layout.global_specs)}
+    ext = {
+        spec.name: float(spec.to_external(g[i]))
+        for i, spec in enumerate(result.layout.global_specs)
+    }
     for s in result.layout.suspensions:
         b = result.batches[s]
         w = np.asarray(result.problem.w[s])
@@ -1118,11 +1348,15 @@ def model_pp(result: FitResult, theta=None, engine: str = "linear") -> list[dict
         k = ext[result.layout.physical_name("rayleigh_k", s)]
         period = float(dominant_pitch_period(result.problem.models[s].system.replace(rayleigh_k=k)))
         for i, run in enumerate(b.runs):
-            rows.append(dict(
-                run_id=run.run_id, suspension=s, rpm=float(run.advertised_rpm),
-                start=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_on_s, period),
-                stop=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_off_s, period),
-            ))
+            rows.append(
+                dict(
+                    run_id=run.run_id,
+                    suspension=s,
+                    rpm=float(run.advertised_rpm),
+                    start=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_on_s, period),
+                    stop=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_off_s, period),
+                )
+            )
     return rows
 
 
@@ -1153,21 +1387,32 @@ def pp_comparison(result: FitResult, table=None) -> list[dict]:
     unc = model_pp(result, uncalibrated_theta(result))
     out = []
     for _, row in table.iterrows():
-        sel = [i for i, r in enumerate(cal) if r["suspension"] == row["suspension"]
-               and abs(r["rpm"] - float(row["advertised_rpm"])) < 1e-9]
+        sel = [
+            i
+            for i, r in enumerate(cal)
+            if r["suspension"] == row["suspension"]
+            and abs(r["rpm"] - float(row["advertised_rpm"])) < 1e-9
+        ]
         if not sel:
             continue
         peak = row["peak"]
         c = float(np.mean([cal[i][peak] for i in sel]))
         u = float(np.mean([unc[i][peak] for i in sel]))
         err = float(row["measured_err_deg"])
-        out.append(dict(
-            suspension=row["suspension"], rpm=float(row["advertised_rpm"]), peak=peak,
-            measured_deg=float(row["measured_deg"]), measured_err_deg=err,
-            uncalibrated_deg=u, calibrated_deg=c, n_runs=len(sel),
-            uncalibrated_z=(u - float(row["measured_deg"])) / err,
-            calibrated_z=(c - float(row["measured_deg"])) / err,
-        ))
+        out.append(
+            dict(
+                suspension=row["suspension"],
+                rpm=float(row["advertised_rpm"]),
+                peak=peak,
+                measured_deg=float(row["measured_deg"]),
+                measured_err_deg=err,
+                uncalibrated_deg=u,
+                calibrated_deg=c,
+                n_runs=len(sel),
+                uncalibrated_z=(u - float(row["measured_deg"])) / err,
+                calibrated_z=(c - float(row["measured_deg"])) / err,
+            )
+        )
     return out
 
 
@@ -1187,8 +1432,11 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     recipe = recipe or default_recipe()
     k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
     rows = []
-    pp_of = eqx.filter_jit(lambda system, sc: start_stop_pp_deg(
-        linear_trajectory(system, sc, jnp.linspace(0.0, sc.t_end, 64))))
+    pp_of = eqx.filter_jit(
+        lambda system, sc: start_stop_pp_deg(
+            linear_trajectory(system, sc, jnp.linspace(0.0, sc.t_end, 64))
+        )
+    )
     for _, row in table.iterrows():
         susp, rpm = row["suspension"], int(round(float(row["advertised_rpm"])))
         if susp not in SUSPENSIONS or rpm not in SMALLSCALE_MOTORS:
@@ -1200,11 +1448,21 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
         sc = smallscale_scenario(rpm, after_off_s=30.0)
         start, stop = pp_of(system, sc)
         unit = float(start[0] if row["peak"] == "start" else stop[0])
-        rows.append(dict(suspension=susp, rpm=rpm, peak=row["peak"], unit_pp_deg=unit,
-                         measured_deg=float(row["measured_deg"]),
-                         measured_err_deg=float(row["measured_err_deg"])))
-    groups = {"all": rows} if recipe.share["torque_factor"] == "shared" else {
-        s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
+        rows.append(
+            dict(
+                suspension=susp,
+                rpm=rpm,
+                peak=row["peak"],
+                unit_pp_deg=unit,
+                measured_deg=float(row["measured_deg"]),
+                measured_err_deg=float(row["measured_err_deg"]),
+            )
+        )
+    groups = (
+        {"all": rows}
+        if recipe.share["torque_factor"] == "shared"
+        else {s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
+    )
     params = {}
     for key, grp in groups.items():
         if not grp:
@@ -1216,11 +1474,20 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
         se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
         chi2 = float(np.sum(((f * p - m) / e) ** 2))
         name = "torque_factor" if key == "all" else f"torque_factor_{key}"
-        params[name] = dict(value=f, stderr=se, stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
-                            chi2=chi2, dof=len(grp) - 1)
+        params[name] = dict(
+            value=f,
+            stderr=se,
+            stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
+            chi2=chi2,
+            dof=len(grp) - 1,
+        )
         for r in grp:
             r["fitted_deg"] = f * r["unit_pp_deg"]
-    return dict(parameters=params, rayleigh_k_fixed=k, rows=rows,
-                caveat="P-P values only: stop peaks depend on the phase of the residual swing at "
-                       "motor-off and the start/stop asymmetry is not in a rigid model with "
-                       "zero initial motion; the factor absorbs every unmodelled loss")
+    return dict(
+        parameters=params,
+        rayleigh_k_fixed=k,
+        rows=rows,
+        caveat="P-P values only: stop peaks depend on the phase of the residual swing at "
+        "motor-off and the start/stop asymmetry is not in a rigid model with "
+        "zero initial motion; the factor absorbs every unmodelled loss",
+    )

@@ -13,7 +13,8 @@ Two engines compute the dynamics:
   in closed form. With $A = V\Lambda V^{-1}$ and $z = V^{-1}x$, over a segment
   $$z(e_s + \delta) = e^{\Lambda\delta} z_s + \varphi_1(\Lambda,\delta)\,g(u_s)
   + \varphi_2(\Lambda,\delta)\,g(\dot u_s),$$
-  $\varphi_1 = (e^{\Lambda\delta}-1)/\Lambda$, $\varphi_2 = (e^{\Lambda\delta}-1-\Lambda\delta)/\Lambda^2$.
+  $\varphi_1 = (e^{\Lambda\delta}-1)/\Lambda$,
+  $\varphi_2 = (e^{\Lambda\delta}-1-\Lambda\delta)/\Lambda^2$.
   Milliseconds per run; differentiable in every parameter and segment edge. At the rig's
   amplitudes (< 1 deg) it differs from the nonlinear solve by ~1e-5 deg (tested), three
   orders below the IMU noise.
@@ -156,7 +157,8 @@ def linear_pitch(
     p2 = jnp.sum(jnp.where(zero, 0.5 * jnp.real(c * f_slope), 0.0), axis=-1)
     seg = jnp.clip(
         jnp.searchsorted(inp.edges, ts, side="right", method="compare_all") - 1,
-        0, durations.shape[0] - 1,
+        0,
+        durations.shape[0] - 1,
     )
     dt = ts - inp.edges[seg]
     arg_r, arg_i = jnp.real(lam) * dt[:, None], jnp.imag(lam) * dt[:, None]
@@ -179,8 +181,12 @@ class LinearModelView(eqx.Module):
         sub = lambda m: m[self.idx][:, self.idx]  # noqa: E731
         n = self.n_dof
         m_inv = lambda x: jnp.linalg.solve(sub(self.full.mass), x)  # noqa: E731
-        a = jnp.block([[jnp.zeros((n, n)), jnp.eye(n)],
-                       [-m_inv(sub(self.full.stiffness)), -m_inv(sub(self.full.damping))]])
+        a = jnp.block(
+            [
+                [jnp.zeros((n, n)), jnp.eye(n)],
+                [-m_inv(sub(self.full.stiffness)), -m_inv(sub(self.full.damping))],
+            ]
+        )
         g = jnp.concatenate([jnp.zeros((n, 3)), m_inv(self.full.torque_map[self.idx])], axis=0)
         return a, g
 
@@ -206,8 +212,16 @@ def diffrax_pitch(
         return inp.value[i] + inp.slope[i] * t_local
 
     traj = solve(
-        system, scenario, ts, y0, mode=mode, config=config, window_s=jnp.asarray(1.0),
-        torque_fn=torque_fn, force_fn=force_fn, extra=extra,
+        system,
+        scenario,
+        ts,
+        y0,
+        mode=mode,
+        config=config,
+        window_s=jnp.asarray(1.0),
+        torque_fn=torque_fn,
+        force_fn=force_fn,
+        extra=extra,
         adjoint=diffrax.ForwardMode() if adjoint is None else adjoint,
     )
     del n_seg
@@ -237,3 +251,80 @@ class _EdgesScenario(eqx.Module):
     @property
     def t_end(self):
         return self._edges[-1]
+
+
+def linear_pitch_forced(
+    system: FlightTrain,
+    inp: Input,
+    ts: Float[Array, " N"],
+    y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None,
+    gen_force: Callable,
+    mode: str = "exact",
+    coords: tuple[int, ...] | None = None,
+) -> Float[Array, " N"]:
+    r"""Payload pitch (rad) of the linearised flight train plus a nonlinear generalised force.
+
+    ``gen_force(q, qdot)`` (full coordinate vectors, rad and rad/s) returns a generalised
+    force (N m per coordinate), e.g. joint friction or drag; like every term of the
+    linearisation it acts through the mass matrix at rest, $\ddot q \mathrel{+}= M_0^{-1}Q$.
+    The response is the closed form of `linear_pitch` for the input plus a perturbation
+    $\delta z$ (modal coordinates) that the force drives, integrated on the sample grid
+    ``ts`` (increasing; repeated times allowed) by the second-order exponential
+    time-differencing scheme (ETD2RK: exact for the linear part; the force is
+    interpolated linearly over each sample interval from a predictor step):
+    $$\delta z_{n+1} = e^{\Lambda h}\delta z_n + \varphi_1 B Q_n + \varphi_2 B (Q^*_{n+1} - Q_n)/h.$$
+    Cost: one sequential step per sample (the closed form alone has none). ``coords`` as
+    in `linear_pitch`; the force is evaluated with the other coordinates at rest.
+    """
+    lin = linearise(system, mode)
+    n = lin.n_dof
+    x0 = jnp.zeros(2 * n) if y0 is None else jnp.concatenate([y0[0], y0[1]])
+    idx = jnp.arange(n) if coords is None else jnp.asarray(coords)
+    pitch = system.pitch_index if coords is None else coords.index(system.pitch_index)
+    view = LinearModelView(lin, idx)
+    m = view.n_dof
+    x0 = jnp.concatenate([x0[:n][idx], x0[n:][idx]])
+    lam, vecs, vecs_inv, g_modal = modal_decomposition(view)
+    mass_inv = jnp.linalg.inv(lin.mass[idx][:, idx])
+    b_force = vecs_inv @ jnp.concatenate([jnp.zeros((m, m)), mass_inv], axis=0).astype(vecs.dtype)
+    f_val = inp.value.astype(vecs.dtype) @ g_modal.T
+    f_slope = inp.slope.astype(vecs.dtype) @ g_modal.T
+    durations = jnp.diff(inp.edges)
+
+    def advance(z, xs):
+        dt, fv, fs = xs
+        e, p1, p2 = _exp_phi(lam, dt)
+        return e * z + p1 * fv + p2 * fs, z
+
+    z0 = vecs_inv @ x0.astype(vecs.dtype)
+    _, z_starts = jax.lax.scan(advance, z0, (durations, f_val, f_slope))
+    t_all = jnp.concatenate([jnp.zeros((1,), ts.dtype), ts])
+    seg = jnp.clip(
+        jnp.searchsorted(inp.edges, t_all, side="right", method="compare_all") - 1,
+        0,
+        durations.shape[0] - 1,
+    )
+    e, p1, p2 = _exp_phi(lam, (t_all - inp.edges[seg])[:, None])
+    z_lin = e * z_starts[seg] + p1 * f_val[seg] + p2 * f_slope[seg]  # (N + 1, 2m)
+    h = jnp.diff(t_all)
+    e_h, p1_h, p2_h = _exp_phi(lam, h[:, None])
+    inv_h = jnp.where(h > 0, 1.0 / jnp.where(h > 0, h, 1.0), 0.0)
+
+    def force(z):
+        x = jnp.real(vecs @ z)
+        q = jnp.zeros(n, x.dtype).at[idx].set(x[:m])
+        qd = jnp.zeros(n, x.dtype).at[idx].set(x[m:])
+        return b_force @ gen_force(q, qd)[idx].astype(vecs.dtype)
+
+    def step(dz, xs):
+        zl, zl_next, eh, p1, p2, ih = xs
+        f0 = force(zl + dz)
+        pred = eh * dz + p1 * f0
+        f1 = force(zl_next + pred)
+        dz_next = pred + p2 * (f1 - f0) * ih
+        return dz_next, dz_next
+
+    _, dz = jax.lax.scan(
+        step, jnp.zeros_like(z0), (z_lin[:-1], z_lin[1:], e_h, p1_h, p2_h, inv_h)
+    )
+    return jnp.real((z_lin[1:] + dz) @ vecs[pitch])

@@ -52,9 +52,15 @@ def euler_yxz(phi, theta, psi) -> Float[Array, "3 3"]:
     cp, sp = jnp.cos(psi), jnp.sin(psi)
     return jnp.stack(
         [
-            ct * cp + st * sf * sp, -ct * sp + st * sf * cp, st * cf,
-            cf * sp, cf * cp, -sf,
-            -st * cp + ct * sf * sp, st * sp + ct * sf * cp, ct * cf,
+            ct * cp + st * sf * sp,
+            -ct * sp + st * sf * cp,
+            st * cf,
+            cf * sp,
+            cf * cp,
+            -sf,
+            -st * cp + ct * sf * sp,
+            st * sp + ct * sf * cp,
+            ct * cf,
         ]
     ).reshape(3, 3)
 

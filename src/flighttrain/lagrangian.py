@@ -279,7 +279,5 @@ def accelerations_reference(system: FlightTrain, q, qdot, tau, mode: str = "exac
     dl_dq = jax.grad(lagrangian, argnums=0)(q, qdot)
     mixed = jax.jacfwd(jax.grad(lagrangian, argnums=1), argnums=0)(q, qdot)
     mass = jax.hessian(lagrangian, argnums=1)(q, qdot)
-    rhs = (
-        dl_dq - mixed @ qdot - system.rayleigh_k * qdot + generalized_torque(system, q, tau, mode)
-    )
+    rhs = dl_dq - mixed @ qdot - system.rayleigh_k * qdot + generalized_torque(system, q, tau, mode)
     return jnp.linalg.solve(mass, rhs)

@@ -119,7 +119,9 @@ def modal_decomposition(lin: LinearModel):
     """
     a, g = lin.state_matrices()
     lam, vecs = jax.lax.linalg.eig(
-        a, compute_left_eigenvectors=False, compute_right_eigenvectors=True,
+        a,
+        compute_left_eigenvectors=False,
+        compute_right_eigenvectors=True,
         enable_eigvec_derivs=True,
     )
     vecs_inv = jnp.linalg.inv(vecs)
@@ -241,8 +243,13 @@ def mode_table(system: FlightTrain, mode: str = "exact") -> list[dict]:
             real = lam[np.abs(lam.imag) < 1e-12].real
             slow = real[real < -1e-12]
             tau = float(-1 / slow.max()) if len(slow) else float("inf")
-            row = dict(mode=i + 1, frequency_hz=0.0, period_s=float("inf"), damping_ratio=1.0,
-                       time_constant_s=tau)
+            row = dict(
+                mode=i + 1,
+                frequency_hz=0.0,
+                period_s=float("inf"),
+                damping_ratio=1.0,
+                time_constant_s=tau,
+            )
         row["dominant_coordinate"] = names[int(np.argmax(np.abs(shape)))]
         row["shape"] = {nm: float(v) for nm, v in zip(names, shape)}
         row["dominant_pitch_mode"] = bool(i == int(dom_idx))

@@ -57,8 +57,14 @@ def fit_run_figure(t, y, model, mask, title: str, t_on: float, t_off: float, noi
     """One run: data and fit (top), residual with the +/-1 sigma band (bottom)."""
     t, y, model, mask = (np.asarray(a) for a in (t, y, model, mask))
     t, y, model = t[mask], y[mask], model[mask]
-    fig, (ax, ax_r) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True,
-                                   gridspec_kw=dict(height_ratios=[2, 1]), constrained_layout=True)
+    fig, (ax, ax_r) = plt.subplots(
+        2,
+        1,
+        figsize=(10, 5.5),
+        sharex=True,
+        gridspec_kw=dict(height_ratios=[2, 1]),
+        constrained_layout=True,
+    )
     ax.plot(t, y, lw=0.4, color="0.6", label="data")
     ax.plot(t, model, lw=0.9, color="C0", label="fit")
     for x in (t_on, t_off):
@@ -84,8 +90,13 @@ def fit_overview_figure(rows: list[dict], pp_rows: list[dict], params: dict):
     ax1.set(ylabel="residual rms / noise rms", title="fit quality per run")
     if pp_rows:
         x = np.arange(len(pp_rows))
-        ax2.errorbar(x, [r["measured_deg"] for r in pp_rows],
-                     yerr=[r["measured_err_deg"] for r in pp_rows], fmt="ko", label="measured")
+        ax2.errorbar(
+            x,
+            [r["measured_deg"] for r in pp_rows],
+            yerr=[r["measured_err_deg"] for r in pp_rows],
+            fmt="ko",
+            label="measured",
+        )
         ax2.plot(x, [r["uncalibrated_deg"] for r in pp_rows], "s", color="C3", label="uncalibrated")
         ax2.plot(x, [r["calibrated_deg"] for r in pp_rows], "^", color="C0", label="calibrated")
         labels = [f"{r['suspension']} {r['rpm']:g} {r['peak']}" for r in pp_rows]

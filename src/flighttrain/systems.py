@@ -209,7 +209,9 @@ def system_from_dict(desc: Mapping, source: str = "system") -> FlightTrain:
     pat = _vector(thesis.get("pat_vector", (-offset).tolist()), source, "thesis.pat_vector", (3,))
     order = thesis.get("torque_order", "axis")
     if order not in TORQUE_ORDERS:
-        raise _fail(source, "thesis.torque_order", f"unknown value {order!r}", f"use {TORQUE_ORDERS}")
+        raise _fail(
+            source, "thesis.torque_order", f"unknown value {order!r}", f"use {TORQUE_ORDERS}"
+        )
     k = _number(_get(desc, "rayleigh_k", source, ""), source, "rayleigh_k", positive=False)
     g = _number(desc.get("g", 9.8), source, "g")
     system = FlightTrain(
@@ -245,7 +247,8 @@ def with_second_ring(system: FlightTrain, depth: float, mass: float) -> FlightTr
     lengths = np.asarray(system.arm_lengths)
     if len(lengths) == 0 or not 0 < depth < lengths[0]:
         raise FlightTrainError(
-            f"second_ring.depth: must lie inside the top arm (0, {lengths[0] if len(lengths) else 0}) m"
+            "second_ring.depth: must lie inside the top arm "
+            f"(0, {lengths[0] if len(lengths) else 0}) m"
         )
     if mass <= 0:
         raise FlightTrainError(f"second_ring.mass: must be positive, got {mass}")

@@ -108,7 +108,9 @@ class Scenario(eqx.Module):
 
     def shift_motor_times(self, shift) -> Scenario:
         """Every move, and its recorded motor-off, ``shift`` seconds later."""
-        return eqx.tree_at(lambda s: (s.t_on, s.motor_off), self, (self.t_on + shift, self.motor_off + shift))
+        return eqx.tree_at(
+            lambda s: (s.t_on, s.motor_off), self, (self.t_on + shift, self.motor_off + shift)
+        )
 
 
 def make_scenario(name: str, moves: list[dict], t_end: float) -> Scenario:
@@ -123,7 +125,9 @@ def make_scenario(name: str, moves: list[dict], t_end: float) -> Scenario:
             if key not in mv:
                 raise FlightTrainError(f"scenario {name!r}: move {i}: missing {key}")
             if not np.isfinite(mv[key]) or mv[key] < 0:
-                raise FlightTrainError(f"scenario {name!r}: move {i}: {key} must be >= 0, got {mv[key]}")
+                raise FlightTrainError(
+                    f"scenario {name!r}: move {i}: {key} must be >= 0, got {mv[key]}"
+                )
         if mv["t_on"] < last_end:
             raise FlightTrainError(
                 f"scenario {name!r}: move {i} starts at {mv['t_on']} s, before the previous one "
@@ -134,7 +138,8 @@ def make_scenario(name: str, moves: list[dict], t_end: float) -> Scenario:
         rows.append((mv, off))
     if t_end <= last_end:
         raise FlightTrainError(
-            f"scenario {name!r}: end time {t_end} s must come after the last move ends ({last_end} s)"
+            f"scenario {name!r}: end time {t_end} s must come after the last move ends "
+            f"({last_end} s)"
         )
 
     def arr(key):
@@ -172,14 +177,18 @@ def smallscale_scenario(
     [off + 0.5, off + 1] s as Listing A.3 does. The run lasts until off + ``after_off_s``.
     """
     if rpm not in SMALLSCALE_MOTORS:
-        raise FlightTrainError(f"--rpm: the rig's motors are {sorted(SMALLSCALE_MOTORS)} rpm, got {rpm}")
+        raise FlightTrainError(
+            f"--rpm: the rig's motors are {sorted(SMALLSCALE_MOTORS)} rpm, got {rpm}"
+        )
     if decel not in ("at_off", "listing"):
         raise FlightTrainError(f"decel must be 'at_off' or 'listing', got {decel!r}")
     motor = SMALLSCALE_MOTORS[rpm]
     on = motor["on"] if t_on is None else float(t_on)
     off = motor["off"] if t_off is None else float(t_off)
     if off <= on + SMALLSCALE_RAMP_S:
-        raise FlightTrainError(f"motor_off_s ({off}) must come after motor_on_s + 0.5 s ({on + 0.5})")
+        raise FlightTrainError(
+            f"motor_off_s ({off}) must come after motor_on_s + 0.5 s ({on + 0.5})"
+        )
     constant = off - on - SMALLSCALE_RAMP_S if decel == "at_off" else off - on
     torque = triple_to_body((motor["torque"] * torque_factor, 0.0, 0.0))
     move = dict(
@@ -204,7 +213,9 @@ def spb2_scenario(name: str, *, free_s: float = SPB2_FREE_S, telescope_torque_sc
     ``free_s`` of free motion (default one hour).
     """
     if name not in SPB2_SCENARIOS:
-        raise FlightTrainError(f"--scenario: SPB2 scenarios are {sorted(SPB2_SCENARIOS)}, got {name!r}")
+        raise FlightTrainError(
+            f"--scenario: SPB2 scenarios are {sorted(SPB2_SCENARIOS)}, got {name!r}"
+        )
     accel = triple_to_body(SPB2_ACCEL_TRIPLE) * telescope_torque_scale
     const = triple_to_body(SPB2_CONSTANT_TRIPLE) * telescope_torque_scale
     move = dict(

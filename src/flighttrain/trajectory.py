@@ -9,7 +9,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float
 
 from .torque import Scenario
@@ -74,14 +73,16 @@ def _refined_max(y: Float[Array, " K"]) -> Float[Array, ""]:
     return jnp.maximum(jnp.max(y), refined)
 
 
-def window_pp(window_pitch: Float[Array, "... K"]) -> Float[Array, "..."]:
+def window_pp(window_pitch: Float[Array, "... K"]) -> Float[Array, ...]:
     """Peak-to-peak (same unit as the input) of each window."""
     f = lambda w: _refined_max(w) + _refined_max(-w)  # noqa: E731
     flat = window_pitch.reshape(-1, window_pitch.shape[-1])
     return jax.vmap(f)(flat).reshape(window_pitch.shape[:-1])
 
 
-def start_stop_pp_deg(traj: Trajectory) -> tuple[Float[Array, " n_moves"], Float[Array, " n_moves"]]:
+def start_stop_pp_deg(
+    traj: Trajectory,
+) -> tuple[Float[Array, " n_moves"], Float[Array, " n_moves"]]:
     """Start and stop peak-to-peak pitch (deg) of every move.
 
     Start P-P: max minus min of the payload pitch over one period of the dominant pitch
@@ -125,5 +126,3 @@ def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) ->
         solver_steps=int(traj.num_steps),
         solver_rejected_steps=int(traj.num_rejected),
     )
-
-
