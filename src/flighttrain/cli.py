@@ -159,6 +159,230 @@ def modes(
     console.print("* dominant pitch mode (its damped period is the P-P window)")
 
 
+def _read_calibration(path: Path) -> dict:
+    import json
+
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FlightTrainError(f"{path}: cannot read the calibration ({exc.strerror})") from None
+    except ValueError as exc:
+        raise FlightTrainError(f"{path}: not valid JSON ({exc})") from None
+
+
+@app.command("transfer")
+def transfer_command(
+    calibration: Path = typer.Argument(..., help="calibration.json written by `flighttrain fit`"),
+    system: str = typer.Option("spb2", help="target system: spb2 or a system .toml file"),
+    rule: str = typer.Option("all", help="same_k, same_zeta, inertia_scaled, or all"),
+    suspension: str = typer.Option("quad", help="whose calibration transfers: quad or single"),
+    out: Optional[Path] = typer.Option(None, help="output folder"),
+):
+    """Carry a rig calibration to SPB2 under the named transfer rules; write transfer.json."""
+    from . import transfer as tr
+    from .outputs import prepare_out_dir, write_json
+    from .sweep import response_metrics
+    from .torque import spb2_scenario
+
+    rules = list(tr.RULES) if rule == "all" else [tr.check_rule(rule)]
+    if suspension not in ("quad", "single"):
+        raise FlightTrainError(f"--suspension must be quad or single, got {suspension!r}")
+    cal = tr.calibrated(_read_calibration(calibration), suspension, source=str(calibration))
+    out = prepare_out_dir(out or Path("out") / "transfer")
+    with console.status("pitch modes and the transferred systems..."):
+        results = tr.transfer_all(cal, system)
+    is_spb2 = results[rules[0]].system.name.startswith("spb2")
+    table = Table(title=f"{suspension} calibration -> {results[rules[0]].system.name}: "
+                        f"k = {cal.k:.4g} N m s, torque factor {cal.f:.4g}")
+    for col in ("rule", "k (N m s)", "zeta", "start P-P pm6", "stop P-P pm6", "stop P-P p6m90"):
+        table.add_column(col, justify="right" if col != "rule" else "left")
+    payload = dict(calibration=str(calibration), suspension=suspension, rules={})
+    for r in rules:
+        t = results[r]
+        row = t.as_dict()
+        if is_spb2:
+            with console.status(f"nominal SPB2 response ({r})..."):
+                for sc in ("pm6", "p6m90"):
+                    m = response_metrics(t.system, spb2_scenario(sc).scale_torque(t.torque_factor))
+                    row[sc] = {k: float(v) for k, v in m.items()}
+        payload["rules"][r] = row
+        table.add_row(r, f"{t.k_target:.4g}", f"{row['target_pitch_mode']['damping_ratio']:.3g}",
+                      *([f"{row['pm6']['start_pp_deg']:.5f}", f"{row['pm6']['stop_pp_deg']:.5f}",
+                         f"{row['p6m90']['stop_pp_deg']:.5f}"] if is_spb2 else ["-"] * 3))
+    write_json(out / "transfer.json", payload)
+    console.print(table)
+    for r in rules:
+        console.print(f"[bold]{r}[/bold]: {tr.RULES[r].formula}; assumes {tr.RULES[r].assumption}")
+    console.print(f"wrote {out}/transfer.json")
+
+
+@app.command("sweep")
+def sweep_command(
+    system: str = typer.Argument(..., help="quad, single, spb2, or a system .toml file"),
+    param: list[str] = typer.Option([], "--param", help="NAME=START:STOP:N or NAME=v1,v2,... "
+                                    "(repeat for a grid)"),
+    preset: Optional[str] = typer.Option(None, help="built-in sweep: section5.1 (SPB2)"),
+    scenario: Optional[str] = typer.Option(None, help="SPB2 scenario: pm6 or p6m90"),
+    rpm: Optional[int] = typer.Option(None, help="small-scale run by advertised rpm"),
+    mode: str = typer.Option("exact", help="exact or thesis"),
+    batch_size: int = typer.Option(256, help="points per vmapped batch"),
+    threshold: float = typer.Option(0.01, help="absolute settle threshold on |pitch| (deg)"),
+    out: Optional[Path] = typer.Option(None, help="output folder"),
+):
+    """Sweep system/scenario parameters (vmapped, sharded over jax devices); CSV + figures."""
+    import json
+
+    import jax
+    import numpy as np
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from . import sweep as sw
+    from .outputs import prepare_out_dir, write_csv, write_json
+    from .plots import save_figure
+
+    if mode not in ("exact", "thesis"):
+        raise FlightTrainError(f"--mode must be 'exact' or 'thesis', got {mode!r}")
+    if batch_size < 1:
+        raise FlightTrainError(f"--batch-size must be positive, got {batch_size}")
+    if preset not in (None, "section5.1"):
+        raise FlightTrainError(f"--preset: the built-in sweep is section5.1, got {preset!r}")
+    if preset is None and not param:
+        raise FlightTrainError("give at least one --param NAME=START:STOP:N (or --preset section5.1)")
+    axes = [sw.parse_param(p) for p in param]
+    sys_ = _system(system, False)
+    if preset == "section5.1" and not sys_.name.startswith("spb2"):
+        raise FlightTrainError("--preset section5.1 is the thesis's SPB2 sweep: use system spb2")
+    label = preset or (scenario or (f"{rpm}rpm" if rpm else "default"))
+    out = prepare_out_dir(out or Path("out") / f"sweep_{sys_.name}_{label}")
+    tasks: dict = {}
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total} points"), TimeElapsedColumn(),
+                  console=console) as progress:
+        def cb(done, total):
+            if "sweep" not in tasks:
+                tasks["sweep"] = progress.add_task(
+                    f"sweep on {len(jax.devices())} device(s)", total=total)
+            progress.update(tasks["sweep"], completed=done, total=total)
+
+        if preset == "section5.1":
+            res, trends = sw.section51(sys_, mode=mode, batch_size=batch_size, progress=cb)
+        else:
+            sc, label = _scenario(sys_, scenario, rpm, None, "at_off")
+            res = sw.run_sweep(sys_, sc, axes, mode=mode, settle_threshold_deg=threshold,
+                               batch_size=batch_size, progress=cb, scenario_name=label)
+            trends = None
+    write_csv(out / "sweep.csv", res.columns())
+    summary = dict(system=res.system, scenario=res.scenario, mode=res.mode,
+                   axes={n: np.asarray(v).tolist() for n, v in res.axes},
+                   n_points=int(len(next(iter(res.metrics.values())))), n_devices=res.n_devices,
+                   wall_time_s=res.wall_s, engine="exact linear response")
+    if trends is not None:
+        summary["trends"] = trends
+        from .report import section51_figure
+        import base64
+
+        png = base64.b64decode(section51_figure(res, trends))
+        (out / "section51.png").write_bytes(png)
+    write_json(out / "sweep.json", summary)
+    save_figure(_sweep_figure(res), out / "sweep.png")
+    if trends is not None:
+        for key in ("start_pp_deg", "stop_pp_deg"):
+            r2 = {s: round(v["r2"], 5) for s, v in trends["vs_mass"][key].items()}
+            console.print(f"{key} vs telescope mass, R^2 per speed (deg/s): {json.dumps(r2)}")
+    console.print(f"{summary['n_points']} points on {res.n_devices} device(s) in {res.wall_s:.1f} s")
+    console.print(f"wrote {out}/sweep.csv, sweep.json, sweep.png"
+                  + (", section51.png" if trends is not None else ""))
+
+
+def _sweep_figure(res):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = [n for n, _ in res.axes]
+    x_name, x_vals = res.axes[-1]
+    n_x = len(x_vals)
+    groups = len(next(iter(res.metrics.values()))) // n_x
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), constrained_layout=True)
+    for ax, key in zip(axes, ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg")):
+        y = np.asarray(res.metrics[key]).reshape(groups, n_x)
+        for g in range(min(groups, 12)):
+            lab = ", ".join(f"{n}={res.params[n][g * n_x]:.4g}" for n in names[:-1]) or None
+            ax.plot(x_vals, y[g], "o-", ms=3, lw=1, label=lab)
+        ax.set(xlabel=x_name, ylabel=key, title=f"{res.system} {res.scenario}: {key}")
+        if groups > 1:
+            ax.legend(fontsize=6)
+    return fig
+
+
+@app.command("report")
+def report_command(
+    data_dir: Path = typer.Argument(..., help="IMU data folder (manifest.csv + run CSVs)"),
+    out: Optional[Path] = typer.Option(None, help="output folder"),
+    draws: int = typer.Option(1000, help="parameter draws for the propagation (>= 1000)"),
+    seed: int = typer.Option(20251214, help="seed of the parameter draws"),
+    recipe: Optional[Path] = typer.Option(None, help="fit recipe TOML"),
+    engine: Optional[str] = typer.Option(None, help="fit's last stage: diffrax (default) or linear"),
+    diagnose: bool = typer.Option(True, help="run the sim-to-real diagnosis (when installed)"),
+    profile: bool = typer.Option(True, help="profile likelihoods of k and the torque factor"),
+    check: bool = typer.Option(True, help="check the linear fast path against the nonlinear solve"),
+    stages_json: Optional[Path] = typer.Option(None, "--stages-json",
+                                               help="also write the stage times here"),
+):
+    """Fit, diagnose, transfer, propagate, sweep: write report.html and report.json."""
+    import os
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from . import fit as fitmod
+    from .outputs import write_json
+    from .report import build_report
+
+    if draws < 1:
+        raise FlightTrainError(f"--draws must be positive, got {draws}")
+    if engine is not None and engine not in ("diffrax", "linear"):
+        raise FlightTrainError(f"--engine must be diffrax or linear, got {engine!r}")
+    rec = fitmod.load_recipe(recipe) if recipe else None
+    out = out or Path("out") / "report"
+    tasks: dict = {}
+    t0 = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                  console=console, transient=False) as progress:
+        cb = _progress_callback(progress, tasks)
+
+        def status(text):
+            progress.console.print(f"[dim]{time.perf_counter() - t0:6.1f} s[/dim] {text}")
+
+        rep = build_report(data_dir, out, recipe=rec, engine=engine, n_draws=draws, seed=seed,
+                           diagnose=diagnose, profile=profile, check=check, progress=cb,
+                           status=status)
+    if stages_json is not None:
+        stages_json.parent.mkdir(parents=True, exist_ok=True)
+        write_json(stages_json, dict(data_dir=str(data_dir), out=str(out), n_draws=draws,
+                                     stages_s=rep["stages_s"], cpu_count=os.cpu_count(),
+                                     note="diagnosis runs in a subprocess in parallel; "
+                                          "diagnosis_wait is the time spent waiting for it"))
+    table = Table(title="SPB2 start / stop P-P pitch (deg): median [90%]")
+    for col in ("scenario", "rule", "start P-P", "stop P-P", "P(|pitch| > 0.1 deg)"):
+        table.add_column(col)
+    for sc, by_rule in rep["spb2"].items():
+        for r, s in by_rule.items():
+            if r == "all_rules":
+                continue
+            table.add_row(sc, r, _iv_text(s["start_pp_deg"]), _iv_text(s["stop_pp_deg"]),
+                          f"{s['p_exceed_0p1deg']:.3g}")
+    console.print(table)
+    console.print(f"report: {Path(out).resolve() / 'report.html'} (numbers in report.json); "
+                  f"{rep['stages_s']['total']:.0f} s")
+
+
+def _iv_text(d) -> str:
+    return f"{d['median']:.4f} [{d['lo90']:.4f}, {d['hi90']:.4f}]"
+
+
 def _progress_callback(progress, tasks):
     labels = {"adam": "robust start (optax Adam)", "lm": "Levenberg-Marquardt"}
 
@@ -287,8 +511,27 @@ def _error_line(message: str) -> None:
     print("flighttrain: error: " + " ".join(str(message).split()), file=sys.stderr)
 
 
+def _enable_compile_cache() -> None:
+    """Keep XLA compilations across invocations (``~/.cache/flighttrain/jax``): a repeated
+    command skips the compile. ``FLIGHTTRAIN_CACHE=0`` turns it off."""
+    import os
+
+    import jax
+
+    if os.environ.get("FLIGHTTRAIN_CACHE", "1") == "0":
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flighttrain" / "jax"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(base))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app; one line and exit code 2 on bad input."""
+    _enable_compile_cache()
     try:
         app(args=argv, standalone_mode=False)
     except FlightTrainError as exc:

@@ -7,12 +7,14 @@ payload over Table 4.3's), shared or per suspension as the recipe says, plus the
 parameters of any model extensions (`flighttrain.effects`). Nuisance parameters per run:
 the pitch offset $b_r$, the initial free oscillation in each pitch-plane mode (cos and
 sin amplitudes at t = 0), and shifts of the hand-noted motor-on and motor-off times
-(bounded, ±0.5 s by default). The noise level $\sigma_r$ is measured on the quiet
-seconds before motor-on (a fit of offset + pitch-mode sinusoids there) and weights the
-run: the loss is $\tfrac12\sum_r\sum_i (m_r(t_i) - y_{ri})^2/\sigma_r^2$.
+(bounded, ±0.5 s by default, with a Gaussian prior that reads the bound as 2 sigma, so
+a shift the data cannot see stays near zero instead of wandering to the bound). The
+noise level $\sigma_r$ is measured on the quiet seconds before motor-on (a fit of
+offset + pitch-mode sinusoids there) and weights the run: the loss is
+$\tfrac12\sum_r\sum_i (m_r(t_i) - y_{ri})^2/\sigma_r^2$ plus the shift prior.
 
-Optimisation: a robust start with optax (Adam on a Cauchy loss, then L-BFGS) on the
-fast exact-linear engine, then Levenberg-Marquardt to convergence with Jacobians from
+Optimisation: a robust start with optax (Adam on a Cauchy loss) on the fast
+exact-linear engine, then Levenberg-Marquardt to convergence with Jacobians from
 `jax.jacfwd` through the chosen engine (``diffrax``: the nonlinear solve, forward mode).
 Runs of one suspension are padded and vmapped: one compilation per suspension.
 Uncertainty: Gauss-Newton covariance, and a Newey-West (HAC) sandwich that stays honest
@@ -22,7 +24,6 @@ when the residuals are autocorrelated (a wrong or incomplete model).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -391,6 +392,17 @@ class Layout:
     def size(self) -> int:
         return self.n_global + sum(self.n_runs[s] * self.n_nuisance(s) for s in self.suspensions)
 
+    @property
+    def shift_indices(self) -> tuple[int, ...]:
+        """Positions of every run's motor-time shift parameters in theta."""
+        out, i = [], self.n_global
+        for s in self.suspensions:
+            names = self.nuisance_names[s]
+            for _ in range(self.n_runs[s]):
+                out += [i + j for j, n in enumerate(names) if n.startswith("shift_")]
+                i += len(names)
+        return tuple(out)
+
     def split(self, theta):
         g = theta[: self.n_global]
         sl = self.slices()
@@ -584,9 +596,18 @@ class Problem(eqx.Module):
             out[s] = (pred - self.y[s]) * self.w[s]
         return out
 
+    def prior_residuals(self, theta):
+        """Prior on the motor-time shifts: hand-noted times, +/-bound as a 2 sigma range,
+        as residuals ``2 tanh(u)`` (the shift over half its bound)."""
+        idx = self.layout.shift_indices
+        if not idx:
+            return jnp.zeros((0,))
+        return 2.0 * jnp.tanh(theta[jnp.asarray(idx)])
+
     def loss(self, theta, engine: str):
         res = self.residuals(theta, engine)
-        return 0.5 * sum(jnp.sum(r**2) for r in res.values())
+        prior = self.prior_residuals(theta)
+        return 0.5 * sum(jnp.sum(r**2) for r in res.values()) + 0.5 * jnp.sum(prior**2)
 
 
 def _run_jacobians(problem: Problem, theta, engine: str, susp: str):
@@ -639,7 +660,23 @@ def normal_equations(problem: Problem, theta, engine: str, jac_fns: dict | None 
             jtj[idx, idx] += jn.T @ jn
             jtr[:ng] += jg.T @ ri
             jtr[idx] += jn.T @ ri
+    prior = np.asarray(_prior_jit(problem, jnp.asarray(theta)))
+    if prior.size:
+        j_prior = np.asarray(_prior_jac_jit(problem, jnp.asarray(theta)))
+        loss += 0.5 * float(np.sum(prior**2))
+        jtj += j_prior.T @ j_prior
+        jtr += j_prior.T @ prior
     return loss, jtj, jtr, blocks
+
+
+@eqx.filter_jit
+def _prior_jit(problem, theta):
+    return problem.prior_residuals(theta)
+
+
+@eqx.filter_jit
+def _prior_jac_jit(problem, theta):
+    return jax.jacfwd(problem.prior_residuals)(theta)
 
 
 # ----------------------------------------------------------------------------- results
@@ -817,9 +854,10 @@ def prepare(
 def _vg_jit(problem: Problem, theta, engine: str, robust: bool):
     def loss(theta):
         res = problem.residuals(theta, engine)
+        prior = 0.5 * jnp.sum(problem.prior_residuals(theta) ** 2)
         if robust:  # Cauchy loss: outliers and a far start do not dominate
-            return sum(jnp.sum(jnp.log1p(r**2)) for r in res.values())
-        return 0.5 * sum(jnp.sum(r**2) for r in res.values())
+            return sum(jnp.sum(jnp.log1p(r**2)) for r in res.values()) + prior
+        return 0.5 * sum(jnp.sum(r**2) for r in res.values()) + prior
 
     return jax.value_and_grad(loss)(theta)
 
@@ -848,6 +886,10 @@ def optax_start(
         theta = optax.apply_updates(theta, updates * mask)
         if progress:
             progress("adam", i + 1, recipe.adam_steps)
+    # tanh-bounded shifts pushed to saturation would give Levenberg-Marquardt no gradient
+    idx = jnp.asarray(problem.layout.shift_indices, dtype=int)
+    if idx.size:
+        theta = theta.at[idx].set(jnp.clip(theta[idx], -1.5, 1.5))
     return np.asarray(theta), dict(
         adam_steps=recipe.adam_steps, adam_stride=stride, adam_cauchy_loss=float(value)
     )
@@ -1214,10 +1256,6 @@ def _same_run(a: str, b: str) -> bool:
     return "." in a and "." in b and a.split(".")[0] == b.split(".")[0]
 
 
-def data_fingerprint(dataset: Dataset) -> str:
-    return dataset.fingerprint()
-
-
 def versions() -> dict[str, str]:
     import importlib.metadata as md
 
@@ -1288,10 +1326,6 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
             },
         ),
     )
-
-
-def hash_text(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 # ----------------------------------------------------------------------------- P-P tables

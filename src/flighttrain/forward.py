@@ -204,7 +204,6 @@ def diffrax_pitch(
 ):
     """Payload pitch (rad) of the nonlinear solve at increasing ``ts`` and the
     solver's result code. ``force_fn(system, q, qdot, extra, mode)`` adds qddot."""
-    n_seg = inp.value.shape[0]
     # a Scenario-shaped carrier of the edges: solve() maps segments onto unit phase time
     scenario = _EdgesScenario(inp.edges, inp.value)
 
@@ -224,7 +223,6 @@ def diffrax_pitch(
         extra=extra,
         adjoint=diffrax.ForwardMode() if adjoint is None else adjoint,
     )
-    del n_seg
     return traj.q[:, system.pitch_index], traj.result
 
 
@@ -261,6 +259,7 @@ def linear_pitch_forced(
     gen_force: Callable,
     mode: str = "exact",
     coords: tuple[int, ...] | None = None,
+    n_grid: int | None = None,
 ) -> Float[Array, " N"]:
     r"""Payload pitch (rad) of the linearised flight train plus a nonlinear generalised force.
 
@@ -268,21 +267,27 @@ def linear_pitch_forced(
     force (N m per coordinate), e.g. joint friction or drag; like every term of the
     linearisation it acts through the mass matrix at rest, $\ddot q \mathrel{+}= M_0^{-1}Q$.
     The response is the closed form of `linear_pitch` for the input plus a perturbation
-    $\delta z$ (modal coordinates) that the force drives, integrated on the sample grid
-    ``ts`` (increasing; repeated times allowed) by the second-order exponential
-    time-differencing scheme (ETD2RK: exact for the linear part; the force is
-    interpolated linearly over each sample interval from a predictor step):
-    $$\delta z_{n+1} = e^{\Lambda h}\delta z_n + \varphi_1 B Q_n + \varphi_2 B (Q^*_{n+1} - Q_n)/h.$$
-    Cost: one sequential step per sample (the closed form alone has none). ``coords`` as
-    in `linear_pitch`; the force is evaluated with the other coordinates at rest.
+    $\delta x$ that the force drives, integrated on a uniform grid of ``n_grid`` points
+    from 0 to ``ts[-1]`` (static; default half the samples plus two) by second-order
+    exponential time differencing (ETD2RK: exact for the linear part, the force
+    interpolated linearly over each step from a predictor step),
+    $$\delta x_{k+1} = \Phi \delta x_k + \Gamma_1 Q_k + \Gamma_2 (Q^*_{k+1} - Q_k)/H,$$
+    $\Phi = e^{AH}$, $\Gamma_j = V\varphi_j(\Lambda, H)V^{-1}B$ (real arithmetic), and
+    interpolated linearly to ``ts`` (increasing, repeats allowed). Error: a fraction
+    $(\omega H)^2/12$ of the force's effect (1 % for the 0.67 Hz mode at H = 0.08 s).
+    ``coords`` as in `linear_pitch`; the force sees the other coordinates at rest.
     """
     lin = linearise(system, mode)
     n = lin.n_dof
     x0 = jnp.zeros(2 * n) if y0 is None else jnp.concatenate([y0[0], y0[1]])
-    idx = jnp.arange(n) if coords is None else jnp.asarray(coords)
-    pitch = system.pitch_index if coords is None else coords.index(system.pitch_index)
+    sub = tuple(range(n)) if coords is None else tuple(coords)
+    idx = jnp.asarray(sub)
+    pitch = sub.index(system.pitch_index)
     view = LinearModelView(lin, idx)
     m = view.n_dof
+    embed = np.zeros((n, m))
+    embed[list(sub), np.arange(m)] = 1.0  # static: full vector = embed @ sub-vector
+    embed = jnp.asarray(embed)
     x0 = jnp.concatenate([x0[:n][idx], x0[n:][idx]])
     lam, vecs, vecs_inv, g_modal = modal_decomposition(view)
     mass_inv = jnp.linalg.inv(lin.mass[idx][:, idx])
@@ -298,33 +303,33 @@ def linear_pitch_forced(
 
     z0 = vecs_inv @ x0.astype(vecs.dtype)
     _, z_starts = jax.lax.scan(advance, z0, (durations, f_val, f_slope))
-    t_all = jnp.concatenate([jnp.zeros((1,), ts.dtype), ts])
+    n_grid = ts.shape[0] // 2 + 2 if n_grid is None else n_grid
+    grid = jnp.linspace(0.0, ts[-1], n_grid)
     seg = jnp.clip(
-        jnp.searchsorted(inp.edges, t_all, side="right", method="compare_all") - 1,
+        jnp.searchsorted(inp.edges, grid, side="right", method="compare_all") - 1,
         0,
         durations.shape[0] - 1,
     )
-    e, p1, p2 = _exp_phi(lam, (t_all - inp.edges[seg])[:, None])
-    z_lin = e * z_starts[seg] + p1 * f_val[seg] + p2 * f_slope[seg]  # (N + 1, 2m)
-    h = jnp.diff(t_all)
-    e_h, p1_h, p2_h = _exp_phi(lam, h[:, None])
-    inv_h = jnp.where(h > 0, 1.0 / jnp.where(h > 0, h, 1.0), 0.0)
+    e, p1, p2 = _exp_phi(lam, (grid - inp.edges[seg])[:, None])
+    x_lin = jnp.real((e * z_starts[seg] + p1 * f_val[seg] + p2 * f_slope[seg]) @ vecs.T)
+    step_h = grid[1] - grid[0]
+    e_h, p1_h, p2_h = _exp_phi(lam, step_h)
+    phi = jnp.real((vecs * e_h) @ vecs_inv)
+    gam1 = jnp.real((vecs * p1_h) @ b_force)
+    gam2 = jnp.real((vecs * p2_h) @ b_force) / step_h
 
-    def force(z):
-        x = jnp.real(vecs @ z)
-        q = jnp.zeros(n, x.dtype).at[idx].set(x[:m])
-        qd = jnp.zeros(n, x.dtype).at[idx].set(x[m:])
-        return b_force @ gen_force(q, qd)[idx].astype(vecs.dtype)
+    def force(x):
+        return embed.T @ gen_force(embed @ x[:m], embed @ x[m:])
 
-    def step(dz, xs):
-        zl, zl_next, eh, p1, p2, ih = xs
-        f0 = force(zl + dz)
-        pred = eh * dz + p1 * f0
-        f1 = force(zl_next + pred)
-        dz_next = pred + p2 * (f1 - f0) * ih
-        return dz_next, dz_next
+    def step(dx, xs):
+        xl, xl_next = xs
+        f0 = force(xl + dx)
+        pred = phi @ dx + gam1 @ f0
+        f1 = force(xl_next + pred)
+        dx_next = pred + gam2 @ (f1 - f0)
+        return dx_next, dx_next[pitch]
 
-    _, dz = jax.lax.scan(
-        step, jnp.zeros_like(z0), (z_lin[:-1], z_lin[1:], e_h, p1_h, p2_h, inv_h)
-    )
-    return jnp.real((z_lin[1:] + dz) @ vecs[pitch])
+    _, dpitch = jax.lax.scan(step, jnp.zeros(2 * m), (x_lin[:-1], x_lin[1:]), unroll=8)
+    dpitch = jnp.concatenate([jnp.zeros((1,)), dpitch])
+    base = linear_pitch(system, inp, ts, y0, mode=mode, coords=coords)
+    return base + jnp.interp(ts, grid, dpitch)

@@ -155,7 +155,7 @@ def generalized_torque(system: FlightTrain, q, tau, mode: str = "exact") -> Floa
     return _selection(system).T @ tau
 
 
-_E_Y = np.array([0.0, 1.0, 0.0])
+_E_X, _E_Y, _E_Z = np.eye(3)
 # vee(R^T X)_a = sum_j R[j, _VEE_P[a]] X[j, _VEE_Q[a]]  (the (2,1), (0,2), (1,0) entries)
 _VEE_P = np.array([2, 0, 1])
 _VEE_Q = np.array([1, 2, 0])
@@ -167,32 +167,34 @@ def _fused_positions(system: FlightTrain, q):
     ``euler_yxz`` stacks nine scalars; XLA's CPU backend does not fuse a concatenate of
     more than eight operands, so under `jax.jacfwd` and a second-order `jax.jvp` every
     entry (and every derivative of it) became its own kernel, each recomputing the sines
-    and cosines (~90 kernels and 80 sines per evaluation for SPB2). Here the rotation is
-    assembled from 3-vectors, ``R = [cp b + sp x1, cp x1 - sp b, x2]`` with
-    ``b = Ry e_x``, ``x1 = Ry Rx e_y``, ``x2 = Ry Rx e_z``, which fuses into a few
-    kernels. The tests check it against `positions` through `accelerations_reference`.
+    and cosines (~90 kernels and 80 sines per evaluation for SPB2). Here every vector is
+    a sum of scalars times constant unit vectors (no stacks of scalars):
+    ``R = [cp b + sp x1, cp x1 - sp b, x2]`` with ``b = Ry e_x``, ``a = Ry e_z``,
+    ``x1 = Ry Rx e_y = sf a + cf e_y``, ``x2 = Ry Rx e_z = cf a - sf e_y``, which fuses
+    into a few kernels. The tests check it against `positions` through
+    `accelerations_reference` and the sympy derivation.
     """
     angles, psi = split_coordinates(system.joint_types, q)
-    zero = jnp.zeros((), dtype=q.dtype)
     pos = None
     points = []
     for (phi, theta), length in zip(angles[:-1], system.arm_lengths):
         cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
-        step = -length * jnp.stack([st * cf, -sf, ct * cf])
+        # the arm hangs along the link's -z: -length (Ry Rx e_z)
+        step = -length * (cf * (st * _E_X + ct * _E_Z) - sf * _E_Y)
         pos = step if pos is None else pos + step
         points.append(pos)
     phi, theta = angles[-1]
     cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
     cp, sp = jnp.cos(psi), jnp.sin(psi)
-    a = jnp.stack([st, zero, ct])  # Ry e_z
-    b = jnp.stack([ct, zero, -st])  # Ry e_x
-    x1 = sf * a + cf * _E_Y  # Ry Rx e_y
-    x2 = cf * a - sf * _E_Y  # Ry Rx e_z
-    rot = jnp.stack([cp * b + sp * x1, cp * x1 - sp * b, x2], axis=1)
+    a = st * _E_X + ct * _E_Z
+    b = ct * _E_X - st * _E_Z
+    x1 = sf * a + cf * _E_Y
+    x2 = cf * a - sf * _E_Y
+    r0, r1 = cp * b + sp * x1, cp * x1 - sp * b
     off = system.com_offset
-    com = rot[:, 0] * off[0] + rot[:, 1] * off[1] + rot[:, 2] * off[2]
+    com = r0 * off[0] + r1 * off[1] + x2 * off[2]
     points.append(com if pos is None else pos + com)
-    return jnp.stack(points), rot
+    return jnp.stack(points), jnp.stack([r0, r1, x2], axis=1)
 
 
 def forces(system: FlightTrain, q, qdot, tau, mode: str = "exact"):

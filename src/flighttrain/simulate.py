@@ -116,11 +116,11 @@ def solve(
         jump_ts=jnp.arange(1, n_seg, dtype=float),
     )
 
-    class Dopri8Unrolled(diffrax.Dopri8):
-        """diffrax's Dopri8 (same tableau, FSAL, error estimate and dense output) with its
-        13 stages unrolled instead of run in diffrax's inner while loop; each stage input
-        ``y0 + sum_j a_ij k_j`` is one reduction, so XLA keeps it as one kernel instead of
-        re-deriving it inside every kernel of the vector field."""
+    class Dopri8Lean(diffrax.Dopri8):
+        """diffrax's Dopri8 (same tableau, FSAL, error estimate and dense output) with a
+        leaner stage loop: a plain ``fori_loop`` over the 13 stages of a flat state, each
+        stage input ``y0 + sum_j a_ij k_j`` one reduction over the ``(14, 2n)`` stage
+        buffer. (Unrolling the stages runs ~5% faster but doubles the compile time.)"""
 
         def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
             tab = self.tableau
@@ -133,26 +133,30 @@ def solve(
                 lambda: jnp.where(stale, terms.vf(t0, y0, args), f0),
                 lambda: f0,
             )
+            n_st = tab.num_stages
+            a_low = np.zeros((n_st - 1, n_st))
+            for i, a_i in enumerate(tab.a_lower):
+                a_low[i, : a_i.shape[0]] = a_i
+            a_low = jnp.asarray(a_low, dtype=y0.dtype)
+            c = jnp.asarray(tab.c, dtype=y0.dtype)
+            ks = jnp.zeros((n_st,) + y0.shape, y0.dtype).at[0].set(terms.prod(f0, control))
 
-            def combine(y, coeffs, ks):
-                kk = [(float(c), k) for c, k in zip(coeffs, ks) if c != 0.0]
-                c = np.array([c for c, _ in kk]).reshape((-1,) + (1,) * y.ndim)
-                return y + jnp.sum(c * jnp.stack([k for _, k in kk]), axis=0)
+            def stage(i, carry):
+                ks, _, _ = carry
+                y_i = y0 + jnp.sum(a_low[i][:, None] * ks, axis=0)
+                f_i = terms.vf(t0 + c[i] * dt, y_i, args)
+                return ks.at[i + 1].set(terms.prod(f_i, control)), y_i, f_i
 
-            ks = [terms.prod(f0, control)]
-            for c_i, a_i in zip(tab.c, tab.a_lower):
-                y_i = combine(y0, a_i, ks)
-                f_i = terms.vf(t0 + float(c_i) * dt, y_i, args)
-                ks.append(terms.prod(f_i, control))
-            y1 = y_i  # the last stage is evaluated at the solution (SSAL)
-            y_error = combine(jnp.zeros_like(y0), tab.b_error, ks)
-            dense_info = dict(y0=y0, y1=y1, k=jnp.stack(ks))
-            return y1, y_error, dense_info, (jnp.array(False), f_i), diffrax.RESULTS.successful
+            ks, y1, f1 = lax.fori_loop(0, n_st - 1, stage, (ks, y0, f0))
+            # y1 is the last stage's input (SSAL); f1 = f(t1, y1) is the next step's f0
+            y_error = jnp.sum(jnp.asarray(tab.b_error, dtype=y0.dtype)[:, None] * ks, axis=0)
+            dense_info = dict(y0=y0, y1=y1, k=ks)
+            return y1, y_error, dense_info, (jnp.array(False), f1), diffrax.RESULTS.successful
 
     y0_flat = jnp.concatenate([jnp.asarray(y0[0], dtype=float), jnp.asarray(y0[1], dtype=float)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field(system, mode, torque_fn, force_fn)),
-        Dopri8Unrolled(),
+        Dopri8Lean(),
         t0=0.0,
         t1=float(n_seg),
         dt0=None,
