@@ -138,19 +138,12 @@ def _phi1(lam, dt):
     return jnp.where(small, series, direct)
 
 
-def linear_response(
-    system: FlightTrain,
-    scenario: Scenario,
-    ts: Float[Array, " N"],
-    y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None = None,
-    mode: str = "exact",
-    lin: LinearModel | None = None,
-):
-    """Exact response of the linearised system at times ``ts`` (s, any order).
+def _modal_setup(lin: LinearModel, scenario: Scenario, y0):
+    """Modal decomposition and the modal state at every segment start.
 
-    **Returns:** ``(q, qdot)`` of shape ``(N, n)`` (rad, rad/s).
+    **Returns:** ``(lam, vecs, z_starts, forcing, edges)`` with ``z_starts`` (n_seg, 2n)
+    the modal state at each segment's start and ``forcing`` (n_seg, 2n) ``V^-1 G tau``.
     """
-    lin = linearise(system, mode) if lin is None else lin
     n = lin.n_dof
     lam, vecs, vecs_inv, g_modal = modal_decomposition(lin)
     edges = scenario.edges()
@@ -169,10 +162,42 @@ def linear_response(
         return z_next, z
 
     _, z_starts = jax.lax.scan(advance, z0, (durations, forcing))
-    ts = jnp.asarray(ts, dtype=float)
-    seg = jnp.clip(jnp.searchsorted(edges, ts, side="right") - 1, 0, len(durations) - 1)
+    return lam, vecs, z_starts, forcing, edges
+
+
+def _modal_states(lam, z_starts, forcing, edges, ts):
+    """Modal states ``z`` (N, 2n) at times ``ts`` (s): one complex exponential per time
+    and mode (``exp(lam dt)`` is shared by the free response and `_phi1`)."""
+    n_seg = z_starts.shape[0]
+    seg = jnp.searchsorted(edges, ts, side="right", method="scan") - 1
+    seg = jnp.clip(seg, 0, n_seg - 1)
     dt = (ts - edges[seg])[:, None]
-    z = jnp.exp(lam * dt) * z_starts[seg] + _phi1(lam, dt) * forcing[seg]
+    x = lam * dt
+    e = jnp.exp(x)
+    small = jnp.abs(x) < 1e-3
+    # _phi1(lam, dt) with exp(lam dt) computed once (same values)
+    phi1 = jnp.where(
+        small, dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24), (e - 1.0) / jnp.where(small, 1.0, lam)
+    )
+    return e * z_starts[seg] + phi1 * forcing[seg]
+
+
+def linear_response(
+    system: FlightTrain,
+    scenario: Scenario,
+    ts: Float[Array, " N"],
+    y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None = None,
+    mode: str = "exact",
+    lin: LinearModel | None = None,
+):
+    """Exact response of the linearised system at times ``ts`` (s, any order).
+
+    **Returns:** ``(q, qdot)`` of shape ``(N, n)`` (rad, rad/s).
+    """
+    lin = linearise(system, mode) if lin is None else lin
+    n = lin.n_dof
+    lam, vecs, z_starts, forcing, edges = _modal_setup(lin, scenario, y0)
+    z = _modal_states(lam, z_starts, forcing, edges, jnp.asarray(ts, dtype=float))
     x = jnp.real(z @ vecs.T)
     return x[:, :n], x[:, n:]
 
@@ -192,16 +217,19 @@ def linear_trajectory(
         window_s = dominant_pitch_period(system, mode)
     win_t = window_times(scenario, window_s)
     ts = jnp.asarray(ts, dtype=float)
-    all_t = jnp.concatenate([ts, win_t.reshape(-1)])
-    q, qdot = linear_response(system, scenario, all_t, y0, mode, lin)
-    n_t = ts.shape[0]
+    n = lin.n_dof
+    lam, vecs, z_starts, forcing, edges = _modal_setup(lin, scenario, y0)
+    x = jnp.real(_modal_states(lam, z_starts, forcing, edges, ts) @ vecs.T)
+    # the windows need the pitch only
+    z_win = _modal_states(lam, z_starts, forcing, edges, win_t.reshape(-1))
+    window_pitch = jnp.real(z_win @ vecs[system.pitch_index])
     zero = jnp.zeros((), dtype=jnp.int32)
     return Trajectory(
         t=ts,
-        q=q[:n_t],
-        qdot=qdot[:n_t],
+        q=x[:, :n],
+        qdot=x[:, n:],
         window_t=win_t,
-        window_pitch=q[n_t:, system.pitch_index].reshape(win_t.shape),
+        window_pitch=window_pitch.reshape(win_t.shape),
         num_steps=zero,
         num_rejected=zero,
         result=zero,
