@@ -95,7 +95,9 @@ class Effect(eqx.Module):
         if self.linear_force:
             from .lagrangian import mass_matrix
 
-            return jnp.linalg.solve(mass_matrix(system, q), self.generalised_force(system, q, qdot, p))
+            return jnp.linalg.solve(
+                mass_matrix(system, q), self.generalised_force(system, q, qdot, p)
+            )
         raise NotImplementedError(f"{self.name} has no force")
 
     def generalised_force(self, system, q, qdot, p):
@@ -182,38 +184,65 @@ class Backlash(Effect):
     Physics (thesis 4.4: the single rope's start peaks exceed its stop peaks, "believed
     to be from the gearbox's first engagement being on the acceleration scale of the
     motor's load rpm before the 1:30 gear reducer"; the "bounce when the motor caught
-    back up"). The motor crosses the dead zone ``gap_rad`` (rad, motor side) unloaded, so
-    the payload feels nothing for $d$ = gap / $\omega_m$ ($\omega_m$ the motor speed
-    under load, from the run's telescope speed). The driven side is then struck: an
-    impact pulse of ``contact_s`` (s) carrying $(1+e)H$, $H$ the nominal start impulse
-    (0.5 s x torque), followed by the rebound, $-eH$ over the next ``contact_s``
-    ($e$ = ``restitution``). Total impulse $H$, as for the rectangle it replaces.
-    Start only: at the stop the flanks are already in contact.
-    Parameters: ``gap_rad`` [1e-3, 1] rad (log), ``contact_s`` [0.01, 0.5] s (log),
-    ``restitution`` [0, 0.9]; off at (1e-3, 0.5, 0): the nominal rectangle.
+    back up"). The motor crosses the dead zone unloaded, so the payload feels nothing
+    until the flanks meet; they then strike and rebound, and the bounce train hands the
+    payload its start impulse $H$ (0.5 s x torque) within a few contact times. Form: the
+    start rectangle replaced by one short engagement pulse of the same impulse $H$
+    lasting ``contact_s`` (s): at the pendulum's periods (1.5 to 4 s) the impact and its
+    rebounds are one concentrated pulse, and their split (restitution) is not
+    identifiable from the pitch. The dead-zone delay, gap / motor speed, cannot be told
+    from an error of the hand-noted motor-on time: the fit's motor-on shift takes it up
+    (the diagnosis reports the start-minus-stop shift). Start only: at the stop the
+    flanks are already in contact. Parameter: ``contact_s`` in [5 ms, 0.5 s] (log); off
+    at 0.5 s: the nominal rectangle.
     """
 
     name: ClassVar[str] = "backlash"
-    summary: ClassVar[str] = "start impulse delayed by a dead zone, delivered as a short impact + rebound"
+    summary: ClassVar[str] = "start impulse delivered as one short engagement impact (start only)"
 
     def param_specs(self):
-        return (
-            _spec("gap_rad", 0.05, 1e-3, 1.0, "log", "rad"),
-            _spec("contact_s", 0.1, 0.01, 0.5, "log", "s"),
-            _spec("restitution", 0.3, 0.0, 0.9, "linear", ""),
-        )
+        return (_spec("contact_s", 0.08, 5e-3, 0.5, "log", "s"),)
 
     def off(self):
-        return {"gap_rad": 1e-3, "contact_s": 0.5, "restitution": 0.0}
+        return {"contact_s": 0.5}
 
     def modify_input(self, inp, p, ctx):
         (on, length, v), _ = _pulses(ctx)
-        w, e = p["contact_s"], p["restitution"]
-        t1 = on + p["gap_rad"] / _motor_rad_s(ctx)
-        impulse = v * length
-        inp = add_torque(inp, jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3)))
-        edges = jnp.stack([t1, t1 + w, t1 + 2 * w])
-        value = jnp.stack([(1 + e) * impulse / w, -e * impulse / w])
+        w = p["contact_s"]
+        edges = jnp.stack([on, on + w, on + length])
+        value = jnp.stack([v * (length / w - 1.0), -v])
+        return add_torque(inp, edges, value, jnp.zeros((2, 3)))
+
+
+class GradualStop(Effect):
+    r"""Gradual slow-down of the gear reducer at motor stop (stop only).
+
+    Physics (thesis 4.4: "The lower deceleration peak (motor off) is believed to be a
+    combination of gradual slow down of the gear reducer and the flex of the components
+    due to the weight of the telescope"): when the power is cut the drive coasts down,
+    braked by the worm gear's friction, instead of stopping within the nominal 0.5 s.
+    Form: the stop impulse $-H$ ($H$ = 0.5 s x torque, proportional to the running
+    speed) taken out at a constant braking torque ``brake_nm`` (N m) over
+    $T = 0.5\,\mathrm{s} + H/$``brake_nm``: the faster the motor ran, the longer the
+    run-down. Parameter: ``brake_nm`` in [0.01, 1000] N m (log); off at 1000 N m
+    (T within 1 ms of the nominal 0.5 s).
+    """
+
+    name: ClassVar[str] = "gradual_stop"
+    summary: ClassVar[str] = "stop impulse spread over a friction-limited run-down (stop only)"
+
+    def param_specs(self):
+        return (_spec("brake_nm", 0.5, 0.01, 1000.0, "log", "N m"),)
+
+    def off(self):
+        return {"brake_nm": 1000.0}
+
+    def modify_input(self, inp, p, ctx):
+        _, (off, length, v) = _pulses(ctx)
+        impulse = jnp.abs(v[1]) * length
+        dur = length + impulse / p["brake_nm"]
+        edges = jnp.stack([off, off + length, off + dur])
+        value = jnp.stack([v * (length / dur - 1.0), v * length / dur])
         return add_torque(inp, edges, value, jnp.zeros((2, 3)))
 
 
@@ -232,7 +261,9 @@ class ComShift(Effect):
     """
 
     name: ClassVar[str] = "com_shift"
-    summary: ClassVar[str] = "gravity torque growing with the telescope travel: tilt drifts while it turns"
+    summary: ClassVar[str] = (
+        "gravity torque growing with the telescope travel: tilt drifts while it turns"
+    )
 
     def param_specs(self):
         return (_spec("com_offset_m", 0.0, -0.02, 0.02, "linear", "m"),)
@@ -243,7 +274,13 @@ class ComShift(Effect):
     def modify_input(self, inp, p, ctx):
         (on, _, _), (off, _, _) = _pulses(ctx)
         w_t = jnp.deg2rad(ctx.run.telescope_deg_s)
-        rate = -TELESCOPE_MASS_KG * G * p["com_offset_m"] * math.sin(math.radians(TELESCOPE_START_DEG)) * w_t
+        rate = (
+            -TELESCOPE_MASS_KG
+            * G
+            * p["com_offset_m"]
+            * math.sin(math.radians(TELESCOPE_START_DEG))
+            * w_t
+        )
         unit = jnp.array([0.0, 1.0, 0.0])
         edges = jnp.stack([on, off, ctx.scenario.t_end])
         value = jnp.stack([0.0 * unit, rate * (off - on) * unit])
@@ -373,7 +410,16 @@ class GyroDrift(Effect):
 #: the candidate effects, by name (the order is the diagnosis's)
 LIBRARY: dict[str, type[Effect]] = {
     cls.name: cls
-    for cls in (TorqueRamp, Backlash, ComShift, SensorLowpass, GyroDrift, CoulombFriction, QuadraticDrag)
+    for cls in (
+        TorqueRamp,
+        Backlash,
+        GradualStop,
+        ComShift,
+        SensorLowpass,
+        GyroDrift,
+        CoulombFriction,
+        QuadraticDrag,
+    )
 }
 
 
