@@ -1,0 +1,552 @@
+"""Benchmarks: flighttrain (diffrax, jitted; closed-form linear path) against the peer
+baseline (`benchmarks/peer_scipy.py`: sympy-derived EOM + scipy DOP853).
+
+Run ``python benchmarks/run.py`` (or ``make bench``) from the repository root. It prints a
+table and writes ``benchmarks/results/latest.json``; see ``benchmarks/README.md`` for what
+every number means. Every measurement runs in its own subprocess (so the peak memory of
+each tool is its own ``ru_maxrss``), pinned to one core as the command line does; the
+targets are printed as ratios measured in this run, never asserted.
+
+Options: ``--cases quad,single,pm6,p6m90``, ``--batch-n 1000``, ``--batch-chunk 50``,
+``--peer-batch-n 20``, ``--no-fit``, ``--out PATH``, ``--quick`` (small batch, no fit:
+a smoke test of the runner itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RTOL, ATOL = 1e-10, 1e-12
+SAMPLE_DT = 1.0  # s, output sampling for both tools
+CASES = {
+    # name: (system, scenario description)
+    "quad": ("quad", "smallscale 20 rpm"),
+    "single": ("single", "smallscale 20 rpm"),
+    "pm6": ("spb2", "SPB2 pm6"),
+    "p6m90": ("spb2", "SPB2 p6m90"),
+}
+TARGETS = dict(speedup_diffrax=10.0, compile_s=30.0, batch_speedup=100.0, speedup_linear=1000.0,
+               linear_pp_rel_err=1e-3, agree_max_deg=1e-6)
+# The batch: quad 20 rpm over a Rayleigh k x torque factor grid.
+BATCH_K = (3.0, 15.0, 40)  # N m s: linspace(3, 15, 40)
+BATCH_F = (0.5, 1.5, 25)  # torque factor: linspace(0.5, 1.5, 25)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _peak_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _cpu_busy() -> dict[int, float]:
+    """Busy fraction of every core over 0.3 s, from /proc/stat."""
+
+    def read():
+        out = {}
+        for ln in Path("/proc/stat").read_text().splitlines():
+            if ln.startswith("cpu") and ln[3:4].isdigit():
+                name, *vals = ln.split()
+                v = [int(x) for x in vals]
+                out[int(name[3:])] = (sum(v), v[3] + (v[4] if len(v) > 4 else 0))
+        return out
+
+    a = read()
+    time.sleep(0.3)
+    b = read()
+    return {c: 1.0 - (b[c][1] - a[c][1]) / max(1, b[c][0] - a[c][0]) for c in b if c in a}
+
+
+def _pin():
+    """Pin this process to one core, as the command line does (the single solve runs its
+    XLA loop on one thread and migrating between cores costs ~1.7x), but to the least
+    busy core rather than the first (the machine is shared). Returns the core or None."""
+    if os.environ.get("FLIGHTTRAIN_PIN", "1") == "0" or not hasattr(os, "sched_setaffinity"):
+        return None
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+        busy = _cpu_busy()
+        core = min(allowed, key=lambda c: busy.get(c, 1.0))
+        os.sched_setaffinity(0, {core})
+        return core
+    except (OSError, ValueError):
+        return None
+
+
+def _scenario(case: str):
+    from flighttrain.torque import smallscale_scenario, spb2_scenario
+
+    return smallscale_scenario(20) if CASES[case][0] in ("quad", "single") else spb2_scenario(case)
+
+
+def _times(scenario):
+    import numpy as np
+
+    return np.arange(0.0, float(scenario.t_end), SAMPLE_DT)
+
+
+def _grid():
+    import numpy as np
+
+    k = np.linspace(*BATCH_K)
+    f = np.linspace(*BATCH_F)
+    kk, ff = np.meshgrid(k, f, indexing="ij")
+    return kk.reshape(-1), ff.reshape(-1)
+
+
+def _min_time(fn, repeats: int, budget_s: float = 30.0) -> float:
+    """Smallest wall time (s) of up to ``repeats`` calls, stopping after ``budget_s``."""
+    best = float("inf")
+    start = time.perf_counter()
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+        if time.perf_counter() - start > budget_s:
+            break
+    return best
+
+
+# --------------------------------------------------------------------------- workers
+
+
+def worker_peer(case: str, out: Path) -> dict:
+    import numpy as np
+
+    pinned = _pin()
+    import flighttrain
+    from benchmarks.peer_scipy import derive, simulate_peer
+
+    system = flighttrain.load_system(CASES[case][0])
+    scenario = _scenario(case)
+    ts = _times(scenario)
+    model = derive(system, "exact")
+    res = {}
+
+    def run():
+        res.update(simulate_peer(model, scenario, ts, rtol=RTOL, atol=ATOL))
+
+    run()  # first run (nothing to compile, but warms caches)
+    wall = res["wall_s"]
+    if wall < 2.0:  # short runs: best of five
+        for _ in range(4):
+            run()
+            wall = min(wall, res["wall_s"])
+    np.savez(out / f"peer_{case}.npz", q=res["q"])
+    return dict(peer_s=wall, peer_derive_s=model.derive_s, peer_steps=res["n_steps"],
+                peer_nfev=res["nfev"], peer_ops=model.n_ops, peer_peak_mem_mb=_peak_mb(),
+                pinned=pinned)
+
+
+def worker_flighttrain(case: str, out: Path) -> dict:
+    import numpy as np
+
+    pinned = _pin()
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    import flighttrain
+    from flighttrain.linear import linear_trajectory
+    from flighttrain.simulate import SolverConfig, simulate
+    from flighttrain.trajectory import start_stop_pp_deg
+
+    system = flighttrain.load_system(CASES[case][0])
+    scenario = _scenario(case)
+    ts = _times(scenario)
+    config = SolverConfig(rtol=RTOL, atol=ATOL)
+    holder = {}
+
+    def run():
+        traj = simulate(system, scenario, ts=ts, config=config)
+        jax.block_until_ready(traj.q)
+        holder["traj"] = traj
+
+    t0 = time.perf_counter()
+    run()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run()
+    second = time.perf_counter() - t0
+    diffrax_s = min(second, _min_time(run, 4 if second < 2.0 else 1, budget_s=15.0))
+    traj = holder["traj"]
+    start, stop = (np.asarray(x) for x in start_stop_pp_deg(traj))
+
+    # The linear fast path, jitted over the array leaves (no pytree flattening per call).
+    dyn, static = eqx.partition((system, scenario), eqx.is_array)
+    lin_fn = jax.jit(lambda d, t: linear_trajectory(*eqx.combine(d, static), t))
+    ts_j = jnp.asarray(ts)
+    t0 = time.perf_counter()
+    lin = jax.block_until_ready(lin_fn(dyn, ts_j))
+    lin_first = time.perf_counter() - t0
+    linear_s = _min_time(lambda: jax.block_until_ready(lin_fn(dyn, ts_j)), 200, budget_s=10.0)
+    lstart, lstop = (np.asarray(x) for x in start_stop_pp_deg(lin))
+    pp = np.concatenate([start, stop])
+    lpp = np.concatenate([lstart, lstop])
+    np.savez(out / f"ft_{case}.npz", q=np.asarray(traj.q))
+    return dict(
+        diffrax_s=diffrax_s, diffrax_first_call_s=first, compile_s=first - diffrax_s,
+        steps=int(traj.num_steps), rejected_steps=int(traj.num_rejected),
+        us_per_step=1e6 * diffrax_s / (int(traj.num_steps) + int(traj.num_rejected)),
+        start_pp_deg=float(start[0]), stop_pp_deg=float(stop[-1]),
+        linear_s=linear_s, linear_compile_s=lin_first - linear_s,
+        linear_start_pp_deg=float(lstart[0]), linear_stop_pp_deg=float(lstop[-1]),
+        linear_pp_rel_err=float(np.max(np.abs(lpp - pp) / np.abs(pp))),
+        diffrax_peak_mem_mb=_peak_mb(), pinned=pinned,
+    )
+
+
+def worker_batch(n: int, chunk: int, pin: bool, out: Path) -> dict:
+    """The vmapped nonlinear batch (and the vmapped linear sweep) over the k x factor grid."""
+    import numpy as np
+
+    pinned = _pin() if pin else None
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    import flighttrain
+    from flighttrain.linear import linear_trajectory
+    from flighttrain.simulate import SolverConfig, solve
+    from flighttrain.trajectory import start_stop_pp_deg
+
+    system = flighttrain.load_system("quad")
+    scenario = _scenario("quad")
+    ts = jnp.asarray(_times(scenario))
+    config = SolverConfig(rtol=RTOL, atol=ATOL)
+    kk, ff = _grid()
+    kk, ff = jnp.asarray(kk[:n]), jnp.asarray(ff[:n])
+
+    def one(k, f):
+        traj = solve(system.replace(rayleigh_k=k), scenario.scale_torque(f), ts, config=config)
+        start, stop = start_stop_pp_deg(traj)
+        return start[0], stop[0], traj.num_steps, traj.result, traj.q[:, system.pitch_index]
+
+    def one_linear(k, f):
+        traj = linear_trajectory(system.replace(rayleigh_k=k), scenario.scale_torque(f), ts)
+        start, stop = start_stop_pp_deg(traj)
+        return start[0], stop[0]
+
+    batch = jax.jit(jax.vmap(one))
+    sweep = jax.jit(jax.vmap(one_linear))
+    pad = (-n) % chunk
+    kp = jnp.concatenate([kk, jnp.full(pad, kk[-1])])
+    fp = jnp.concatenate([ff, jnp.full(pad, ff[-1])])
+    t0 = time.perf_counter()
+    jax.block_until_ready(batch(kp[:chunk], fp[:chunk]))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    parts = [batch(kp[i : i + chunk], fp[i : i + chunk]) for i in range(0, n + pad, chunk)]
+    jax.block_until_ready(parts)
+    wall = time.perf_counter() - t0
+    start, stop, steps, result, pitch = (np.concatenate([np.asarray(p[j]) for p in parts])[:n]
+                                         for j in range(5))
+    jax.block_until_ready(sweep(kk, ff))
+    lin_s = _min_time(lambda: jax.block_until_ready(sweep(kk, ff)), 20, budget_s=10.0)
+    lstart, lstop = (np.asarray(x) for x in sweep(kk, ff))
+    lin_err = float(np.max(np.abs(np.concatenate([lstart - start, lstop - stop]))
+                           / np.abs(np.concatenate([start, stop]))))
+    np.savez(out / f"batch_pitch_{'pin' if pin else 'nopin'}.npz", pitch=pitch, start=start, stop=stop)
+    return dict(
+        n=n, chunk=chunk, pinned=pinned, vmapped_s=wall, vmapped_s_per_point=wall / n,
+        vmapped_compile_s=compile_s, steps_min=int(steps.min()), steps_max=int(steps.max()),
+        failed=int(np.sum(result != 0)), vmapped_peak_mem_mb=_peak_mb(),
+        linear_sweep_s_per_point=lin_s / n, linear_sweep_pp_rel_err=lin_err,
+    )
+
+
+def worker_peer_batch(n_grid: int, n_peer: int, out: Path) -> dict:
+    import numpy as np
+
+    pinned = _pin()
+    import flighttrain
+    from benchmarks.peer_scipy import derive, simulate_peer
+
+    system = flighttrain.load_system("quad")
+    scenario = _scenario("quad")
+    ts = _times(scenario)
+    kk, ff = _grid()
+    idx = np.unique(np.linspace(0, n_grid - 1, n_peer).round().astype(int))
+    wall = 0.0
+    derive_s = 0.0
+    pitch = []
+    for i in idx:
+        # the peer substitutes every parameter before differentiating: one derivation
+        # per k (timed separately, excluded from the per-run time)
+        model = derive(system.replace(rayleigh_k=float(kk[i])), "exact")
+        derive_s += model.derive_s
+        res = simulate_peer(model, scenario.scale_torque(float(ff[i])), ts, rtol=RTOL, atol=ATOL)
+        wall += res["wall_s"]
+        pitch.append(res["q"][:, system.pitch_index])
+    np.savez(out / "peer_batch.npz", idx=idx, pitch=np.array(pitch))
+    return dict(peer_runs=len(idx), peer_s=wall, peer_s_per_point=wall / len(idx),
+                peer_derive_s=derive_s, peer_peak_mem_mb=_peak_mb(), pinned=pinned)
+
+
+def worker_fit(out: Path) -> dict:
+    """Time ``flighttrain fit data/imu/smallscale`` (a subprocess; its peak memory is the
+    largest RSS among this wrapper's children)."""
+    import resource
+    import shutil
+
+    exe = shutil.which("flighttrain", path=str(Path(sys.executable).parent)) or "flighttrain"
+    probe = subprocess.run([exe, "fit", "--help"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        return dict(fit_s=None, note="`flighttrain fit --help` failed: no fit command yet")
+    data = ROOT / "data" / "imu" / "smallscale"
+    t0 = time.perf_counter()
+    proc = subprocess.run([exe, "fit", str(data), "--out", str(out / "fit")],
+                          capture_output=True, text=True, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    if proc.returncode != 0:
+        return dict(fit_s=None, note=f"fit exited {proc.returncode}: {proc.stderr.strip()[-300:]}")
+    return dict(fit_s=wall, fit_peak_mem_mb=peak, runs=_count_runs(data))
+
+
+def _count_runs(data: Path) -> int | None:
+    try:
+        lines = (data / "manifest.csv").read_text().strip().splitlines()
+        return len(lines) - 1
+    except OSError:
+        return None
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _spawn(args: list[str], tmp: Path, timeout: float) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", *args, "--tmp", str(tmp)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"worker {args} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
+def _machine() -> dict:
+    import importlib.metadata as md
+
+    def ver(name):
+        try:
+            return md.version(name)
+        except md.PackageNotFoundError:
+            return None
+
+    try:
+        cpu_model = next(
+            ln.split(":", 1)[1].strip()
+            for ln in Path("/proc/cpuinfo").read_text().splitlines()
+            if ln.startswith("model name")
+        )
+    except (OSError, StopIteration):
+        cpu_model = platform.processor()
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    return dict(
+        cpu_count=os.cpu_count(), cpu_model=cpu_model, platform=platform.platform(),
+        python=platform.python_version(), load_avg_at_start=load,
+        versions={p: ver(p) for p in ("flighttrain", "jax", "jaxlib", "diffrax", "equinox",
+                                      "numpy", "scipy", "sympy")},
+    )
+
+
+def _ratio_note(value, target, higher_is_better=True) -> str:
+    if value is None:
+        return "n/a"
+    ok = value >= target if higher_is_better else value <= target
+    if ok:
+        return "met"
+    factor = target / value if higher_is_better else value / target
+    return f"MISSED by {factor:.2f}x"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", nargs="+")
+    ap.add_argument("--tmp")
+    ap.add_argument("--cases", default="quad,single,pm6,p6m90")
+    ap.add_argument("--batch-n", type=int, default=1000)
+    ap.add_argument("--batch-chunk", type=int, default=50)
+    ap.add_argument("--peer-batch-n", type=int, default=20)
+    ap.add_argument("--no-fit", action="store_true")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "latest.json"))
+    a = ap.parse_args(argv)
+
+    if a.worker:
+        kind, *rest = a.worker
+        tmp = Path(a.tmp)
+        if kind == "peer":
+            res = worker_peer(rest[0], tmp)
+        elif kind == "flighttrain":
+            res = worker_flighttrain(rest[0], tmp)
+        elif kind == "batch":
+            res = worker_batch(int(rest[0]), int(rest[1]), rest[2] == "pin", tmp)
+        elif kind == "peer-batch":
+            res = worker_peer_batch(int(rest[0]), int(rest[1]), tmp)
+        elif kind == "fit":
+            res = worker_fit(tmp)
+        else:
+            raise SystemExit(f"unknown worker {kind}")
+        print("RESULT " + json.dumps(res))
+        return 0
+
+    import numpy as np
+
+    if a.quick:
+        a.batch_n, a.peer_batch_n, a.no_fit = 100, 4, True
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    t_start = time.perf_counter()
+    report = dict(
+        settings=dict(rtol=RTOL, atol=ATOL, sample_dt_s=SAMPLE_DT, mode="exact",
+                      timing="wall clock, best of repeats after compilation, one core "
+                             "(flighttrain.runtime.pin_to_one_core) unless noted",
+                      quick=a.quick),
+        targets=TARGETS, machine=_machine(), cases={}, batch={}, fit_s=None, fit={},
+    )
+    with tempfile.TemporaryDirectory(prefix="ftbench_") as tmpd:
+        tmp = Path(tmpd)
+        for case in cases:
+            print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: peer ...", flush=True)
+            peer = _spawn(["peer", case], tmp, timeout=600)
+            print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: flighttrain ...", flush=True)
+            ft = _spawn(["flighttrain", case], tmp, timeout=600)
+            q_peer = np.load(tmp / f"peer_{case}.npz")["q"]
+            q_ft = np.load(tmp / f"ft_{case}.npz")["q"]
+            agree = float(np.rad2deg(np.max(np.abs(q_peer - q_ft))))
+            pinned = dict(peer=peer.pop("pinned"), diffrax=ft.pop("pinned"))
+            row = dict(system=CASES[case][0], scenario=CASES[case][1], **peer, **ft, pinned=pinned)
+            row.update(
+                peak_mem_mb=dict(peer=peer["peer_peak_mem_mb"], diffrax=ft["diffrax_peak_mem_mb"]),
+                speedup_diffrax=peer["peer_s"] / ft["diffrax_s"],
+                speedup_linear=peer["peer_s"] / ft["linear_s"],
+                agree_max_deg=agree,
+                peer_us_per_step=1e6 * peer["peer_s"] / peer["peer_steps"],
+            )
+            report["cases"][case] = row
+
+        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: peer loop ...", flush=True)
+        pb = _spawn(["peer-batch", str(a.batch_n), str(a.peer_batch_n)], tmp, timeout=900)
+        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (pinned) ...", flush=True)
+        bp = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "pin"], tmp, timeout=900)
+        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (unpinned) ...", flush=True)
+        bu = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "nopin"], tmp, timeout=900)
+        peer_pitch = np.load(tmp / "peer_batch.npz")
+        ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]
+        batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
+        best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
+        report["batch"] = dict(
+            system="quad", scenario="smallscale 20 rpm",
+            grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=a.batch_n),
+            peer_s_per_point=pb["peer_s_per_point"], peer_runs=pb["peer_runs"],
+            peer_derive_s_total=pb["peer_derive_s"],
+            vmapped_s_per_point=bp["vmapped_s_per_point"],
+            vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
+            speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
+            speedup_best=pb["peer_s_per_point"] / best,
+            chunk=a.batch_chunk, vmapped_compile_s=bp["vmapped_compile_s"],
+            steps_min=bp["steps_min"], steps_max=bp["steps_max"], failed=bp["failed"],
+            agree_max_deg=batch_agree,
+            linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
+            linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
+            linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
+            peak_mem_mb=dict(peer=pb["peer_peak_mem_mb"], vmapped=bp["vmapped_peak_mem_mb"],
+                             vmapped_unpinned=bu["vmapped_peak_mem_mb"]),
+        )
+        if a.no_fit:
+            report["fit"] = dict(note="skipped (--no-fit)")
+        else:
+            print(f"[{time.perf_counter() - t_start:6.0f} s] fit ...", flush=True)
+            fit = _spawn(["fit"], tmp, timeout=1800)
+            report["fit_s"] = fit.get("fit_s")
+            report["fit"] = fit
+    report["total_s"] = time.perf_counter() - t_start
+    try:
+        report["machine"]["load_avg_at_end"] = os.getloadavg()
+    except OSError:
+        pass
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print()
+    print(format_report(report))
+    print(f"\nwrote {out}")
+    return 0
+
+
+def format_report(r: dict) -> str:
+    t = r["targets"]
+    lines = []
+    hdr = (f"{'case':7s} {'peer s':>8s} {'diffrax s':>9s} {'x':>6s} {'compile s':>9s} "
+           f"{'steps':>6s} {'us/step':>7s} {'peer us/st':>10s} {'linear ms':>9s} {'x':>7s} "
+           f"{'lin P-P err':>11s} {'agree deg':>9s} {'mem MB p/d':>11s}")
+    lines.append(hdr)
+    lines.append("-" * len(hdr))
+    for name, c in r["cases"].items():
+        lines.append(
+            f"{name:7s} {c['peer_s']:8.3f} {c['diffrax_s']:9.4f} {c['speedup_diffrax']:6.1f} "
+            f"{c['compile_s']:9.1f} {c['steps']:6d} {c['us_per_step']:7.1f} "
+            f"{c['peer_us_per_step']:10.1f} {1e3 * c['linear_s']:9.3f} {c['speedup_linear']:7.0f} "
+            f"{c['linear_pp_rel_err']:11.1e} {c['agree_max_deg']:9.1e} "
+            f"{c['peak_mem_mb']['peer']:5.0f}/{c['peak_mem_mb']['diffrax']:<5.0f}"
+        )
+    lines.append("")
+    lines.append("peer derivation (one-off, s): " + ", ".join(
+        f"{n} {c['peer_derive_s']:.2f}" for n, c in r["cases"].items()))
+    b = r.get("batch") or {}
+    if b:
+        lines.append(
+            f"batch ({b['grid']['points']} points, {b['system']} {b['scenario']}, k x torque factor): "
+            f"peer {1e3 * b['peer_s_per_point']:.1f} ms/point ({b['peer_runs']} runs), vmapped "
+            f"{1e3 * b['vmapped_s_per_point']:.2f} ms/point pinned, "
+            f"{1e3 * b['vmapped_unpinned_s_per_point']:.2f} unpinned (chunks of {b['chunk']}; "
+            f"compile {b['vmapped_compile_s']:.1f} s) -> {b['speedup']:.1f}x; agree "
+            f"{b['agree_max_deg']:.1e} deg")
+        lines.append(
+            f"linear sweep (vmapped, same grid): {1e6 * b['linear_sweep_s_per_point']:.1f} us/point "
+            f"-> {b['linear_sweep_speedup']:.0f}x the peer, P-P rel err {b['linear_sweep_pp_rel_err']:.1e}")
+    fit = r.get("fit") or {}
+    if r.get("fit_s") is not None:
+        lines.append(f"fit (flighttrain fit data/imu/smallscale, {fit.get('runs')} runs): "
+                     f"{r['fit_s']:.1f} s, peak {fit.get('fit_peak_mem_mb', float('nan')):.0f} MB")
+    else:
+        lines.append(f"fit: not timed ({fit.get('note', '')})")
+    lines.append("")
+    lines.append("targets (ratios measured in this run):")
+    for name, c in r["cases"].items():
+        lines.append(
+            f"  {name:7s} diffrax >= {t['speedup_diffrax']:.0f}x: {c['speedup_diffrax']:.1f}x "
+            f"{_ratio_note(c['speedup_diffrax'], t['speedup_diffrax'])}; compile < {t['compile_s']:.0f} s: "
+            f"{c['compile_s']:.1f} s {_ratio_note(c['compile_s'], t['compile_s'], False)}; linear >= "
+            f"{t['speedup_linear']:.0f}x: {c['speedup_linear']:.0f}x "
+            f"{_ratio_note(c['speedup_linear'], t['speedup_linear'])}; linear P-P err <= 1e-3: "
+            f"{_ratio_note(c['linear_pp_rel_err'], t['linear_pp_rel_err'], False)}; agreement <= 1e-6 deg: "
+            f"{_ratio_note(c['agree_max_deg'], t['agree_max_deg'], False)}")
+    if b:
+        lines.append(
+            f"  batch   vmapped >= {t['batch_speedup']:.0f}x the peer's throughput: {b['speedup']:.1f}x "
+            f"{_ratio_note(b['speedup'], t['batch_speedup'])} (best of pinned/unpinned "
+            f"{b['speedup_best']:.1f}x)")
+    m = r["machine"]
+    lines.append(f"machine: {m['cpu_count']} cores, {m['cpu_model']}; load avg at start "
+                 f"{m.get('load_avg_at_start')}, end {m.get('load_avg_at_end')}; total {r['total_s']:.0f} s")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
