@@ -42,13 +42,13 @@ Run ``python -m benchmarks.peer_scipy`` for the SPB2 ``pm6`` timing.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import sympy as sp
-from scipy.integrate import solve_ivp
-from scipy.integrate import DOP853
+from scipy.integrate import DOP853, solve_ivp
 
 MODES = ("exact", "thesis")
 
@@ -287,8 +287,14 @@ def _segment_solve(model, a, b, y, tau, t_eval, rtol, atol):
     t_req = np.append(t_eval, b) if (t_eval.size == 0 or t_eval[-1] != b) else t_eval
     _CountingDOP853.n_accepted = 0
     sol = solve_ivp(
-        model.rhs, (a, b), y, method=_CountingDOP853, t_eval=t_req, args=(tau,),
-        rtol=rtol, atol=atol,
+        model.rhs,
+        (a, b),
+        y,
+        method=_CountingDOP853,
+        t_eval=t_req,
+        args=(tau,),
+        rtol=rtol,
+        atol=atol,
     )
     if not sol.success:
         raise RuntimeError(f"solve_ivp failed on [{a}, {b}] s: {sol.message}")
@@ -326,7 +332,9 @@ def simulate_peer(model: PeerModel, scenario, ts, y0=None, rtol=1e-10, atol=1e-1
         sel = (ts >= a) & ((ts <= b) if last else (ts < b))
         if b <= a:
             continue
-        samples, y, fe, st = _segment_solve(model, a, b, y, torques[s].tolist(), ts[sel], rtol, atol)
+        samples, y, fe, st = _segment_solve(
+            model, a, b, y, torques[s].tolist(), ts[sel], rtol, atol
+        )
         out[sel] = samples
         nfev += fe
         n_steps += st

@@ -34,8 +34,14 @@ CASES = {
     "pm6": ("spb2", "SPB2 pm6"),
     "p6m90": ("spb2", "SPB2 p6m90"),
 }
-TARGETS = dict(speedup_diffrax=10.0, compile_s=30.0, batch_speedup=100.0, speedup_linear=1000.0,
-               linear_pp_rel_err=1e-3, agree_max_deg=1e-6)
+TARGETS = dict(
+    speedup_diffrax=10.0,
+    compile_s=30.0,
+    batch_speedup=100.0,
+    speedup_linear=1000.0,
+    linear_pp_rel_err=1e-3,
+    agree_max_deg=1e-6,
+)
 # The batch: quad 20 rpm over a Rayleigh k x torque factor grid.
 BATCH_K = (3.0, 15.0, 40)  # N m s: linspace(3, 15, 40)
 BATCH_F = (0.5, 1.5, 25)  # torque factor: linspace(0.5, 1.5, 25)
@@ -144,9 +150,15 @@ def worker_peer(case: str, out: Path) -> dict:
             run()
             wall = min(wall, res["wall_s"])
     np.savez(out / f"peer_{case}.npz", q=res["q"])
-    return dict(peer_s=wall, peer_derive_s=model.derive_s, peer_steps=res["n_steps"],
-                peer_nfev=res["nfev"], peer_ops=model.n_ops, peer_peak_mem_mb=_peak_mb(),
-                pinned=pinned)
+    return dict(
+        peer_s=wall,
+        peer_derive_s=model.derive_s,
+        peer_steps=res["n_steps"],
+        peer_nfev=res["nfev"],
+        peer_ops=model.n_ops,
+        peer_peak_mem_mb=_peak_mb(),
+        pinned=pinned,
+    )
 
 
 def worker_flighttrain(case: str, out: Path) -> dict:
@@ -196,14 +208,21 @@ def worker_flighttrain(case: str, out: Path) -> dict:
     lpp = np.concatenate([lstart, lstop])
     np.savez(out / f"ft_{case}.npz", q=np.asarray(traj.q))
     return dict(
-        diffrax_s=diffrax_s, diffrax_first_call_s=first, compile_s=first - diffrax_s,
-        steps=int(traj.num_steps), rejected_steps=int(traj.num_rejected),
+        diffrax_s=diffrax_s,
+        diffrax_first_call_s=first,
+        compile_s=first - diffrax_s,
+        steps=int(traj.num_steps),
+        rejected_steps=int(traj.num_rejected),
         us_per_step=1e6 * diffrax_s / (int(traj.num_steps) + int(traj.num_rejected)),
-        start_pp_deg=float(start[0]), stop_pp_deg=float(stop[-1]),
-        linear_s=linear_s, linear_compile_s=lin_first - linear_s,
-        linear_start_pp_deg=float(lstart[0]), linear_stop_pp_deg=float(lstop[-1]),
+        start_pp_deg=float(start[0]),
+        stop_pp_deg=float(stop[-1]),
+        linear_s=linear_s,
+        linear_compile_s=lin_first - linear_s,
+        linear_start_pp_deg=float(lstart[0]),
+        linear_stop_pp_deg=float(lstop[-1]),
         linear_pp_rel_err=float(np.max(np.abs(lpp - pp) / np.abs(pp))),
-        diffrax_peak_mem_mb=_peak_mb(), pinned=pinned,
+        diffrax_peak_mem_mb=_peak_mb(),
+        pinned=pinned,
     )
 
 
@@ -212,7 +231,6 @@ def worker_batch(n: int, chunk: int, pin: bool, out: Path) -> dict:
     import numpy as np
 
     pinned = _pin() if pin else None
-    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
@@ -250,19 +268,34 @@ def worker_batch(n: int, chunk: int, pin: bool, out: Path) -> dict:
     parts = [batch(kp[i : i + chunk], fp[i : i + chunk]) for i in range(0, n + pad, chunk)]
     jax.block_until_ready(parts)
     wall = time.perf_counter() - t0
-    start, stop, steps, result, pitch = (np.concatenate([np.asarray(p[j]) for p in parts])[:n]
-                                         for j in range(5))
+    start, stop, steps, result, pitch = (
+        np.concatenate([np.asarray(p[j]) for p in parts])[:n] for j in range(5)
+    )
     jax.block_until_ready(sweep(kk, ff))
     lin_s = _min_time(lambda: jax.block_until_ready(sweep(kk, ff)), 20, budget_s=10.0)
     lstart, lstop = (np.asarray(x) for x in sweep(kk, ff))
-    lin_err = float(np.max(np.abs(np.concatenate([lstart - start, lstop - stop]))
-                           / np.abs(np.concatenate([start, stop]))))
-    np.savez(out / f"batch_pitch_{'pin' if pin else 'nopin'}.npz", pitch=pitch, start=start, stop=stop)
+    lin_err = float(
+        np.max(
+            np.abs(np.concatenate([lstart - start, lstop - stop]))
+            / np.abs(np.concatenate([start, stop]))
+        )
+    )
+    np.savez(
+        out / f"batch_pitch_{'pin' if pin else 'nopin'}.npz", pitch=pitch, start=start, stop=stop
+    )
     return dict(
-        n=n, chunk=chunk, pinned=pinned, vmapped_s=wall, vmapped_s_per_point=wall / n,
-        vmapped_compile_s=compile_s, steps_min=int(steps.min()), steps_max=int(steps.max()),
-        failed=int(np.sum(result != 0)), vmapped_peak_mem_mb=_peak_mb(),
-        linear_sweep_s_per_point=lin_s / n, linear_sweep_pp_rel_err=lin_err,
+        n=n,
+        chunk=chunk,
+        pinned=pinned,
+        vmapped_s=wall,
+        vmapped_s_per_point=wall / n,
+        vmapped_compile_s=compile_s,
+        steps_min=int(steps.min()),
+        steps_max=int(steps.max()),
+        failed=int(np.sum(result != 0)),
+        vmapped_peak_mem_mb=_peak_mb(),
+        linear_sweep_s_per_point=lin_s / n,
+        linear_sweep_pp_rel_err=lin_err,
     )
 
 
@@ -290,8 +323,14 @@ def worker_peer_batch(n_grid: int, n_peer: int, out: Path) -> dict:
         wall += res["wall_s"]
         pitch.append(res["q"][:, system.pitch_index])
     np.savez(out / "peer_batch.npz", idx=idx, pitch=np.array(pitch))
-    return dict(peer_runs=len(idx), peer_s=wall, peer_s_per_point=wall / len(idx),
-                peer_derive_s=derive_s, peer_peak_mem_mb=_peak_mb(), pinned=pinned)
+    return dict(
+        peer_runs=len(idx),
+        peer_s=wall,
+        peer_s_per_point=wall / len(idx),
+        peer_derive_s=derive_s,
+        peer_peak_mem_mb=_peak_mb(),
+        pinned=pinned,
+    )
 
 
 def worker_fit(out: Path) -> dict:
@@ -306,8 +345,9 @@ def worker_fit(out: Path) -> dict:
         return dict(fit_s=None, note="`flighttrain fit --help` failed: no fit command yet")
     data = ROOT / "data" / "imu" / "smallscale"
     t0 = time.perf_counter()
-    proc = subprocess.run([exe, "fit", str(data), "--out", str(out / "fit")],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(
+        [exe, "fit", str(data), "--out", str(out / "fit")], capture_output=True, text=True, cwd=ROOT
+    )
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     if proc.returncode != 0:
@@ -328,12 +368,14 @@ def _count_runs(data: Path) -> int | None:
 
 def _spawn(args: list[str], tmp: Path, timeout: float) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", *args, "--tmp", str(tmp)]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    )
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=env)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:
         raise RuntimeError(f"worker {args} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return json.loads(lines[-1][len("RESULT "):])
+    return json.loads(lines[-1][len("RESULT ") :])
 
 
 def _machine() -> dict:
@@ -358,10 +400,24 @@ def _machine() -> dict:
     except OSError:
         load = None
     return dict(
-        cpu_count=os.cpu_count(), cpu_model=cpu_model, platform=platform.platform(),
-        python=platform.python_version(), load_avg_at_start=load,
-        versions={p: ver(p) for p in ("flighttrain", "jax", "jaxlib", "diffrax", "equinox",
-                                      "numpy", "scipy", "sympy")},
+        cpu_count=os.cpu_count(),
+        cpu_model=cpu_model,
+        platform=platform.platform(),
+        python=platform.python_version(),
+        load_avg_at_start=load,
+        versions={
+            p: ver(p)
+            for p in (
+                "flighttrain",
+                "jax",
+                "jaxlib",
+                "diffrax",
+                "equinox",
+                "numpy",
+                "scipy",
+                "sympy",
+            )
+        },
     )
 
 
@@ -413,18 +469,30 @@ def main(argv=None) -> int:
     cases = [c.strip() for c in a.cases.split(",") if c.strip()]
     t_start = time.perf_counter()
     report = dict(
-        settings=dict(rtol=RTOL, atol=ATOL, sample_dt_s=SAMPLE_DT, mode="exact",
-                      timing="wall clock, best of repeats after compilation, one core "
-                             "(flighttrain.runtime.pin_to_one_core) unless noted",
-                      quick=a.quick),
-        targets=TARGETS, machine=_machine(), cases={}, batch={}, fit_s=None, fit={},
+        settings=dict(
+            rtol=RTOL,
+            atol=ATOL,
+            sample_dt_s=SAMPLE_DT,
+            mode="exact",
+            timing="wall clock, best of repeats after compilation, one core "
+            "(flighttrain.runtime.pin_to_one_core) unless noted",
+            quick=a.quick,
+        ),
+        targets=TARGETS,
+        machine=_machine(),
+        cases={},
+        batch={},
+        fit_s=None,
+        fit={},
     )
     with tempfile.TemporaryDirectory(prefix="ftbench_") as tmpd:
         tmp = Path(tmpd)
         for case in cases:
             print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: peer ...", flush=True)
             peer = _spawn(["peer", case], tmp, timeout=600)
-            print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: flighttrain ...", flush=True)
+            print(
+                f"[{time.perf_counter() - t_start:6.0f} s] case {case}: flighttrain ...", flush=True
+            )
             ft = _spawn(["flighttrain", case], tmp, timeout=600)
             q_peer = np.load(tmp / f"peer_{case}.npz")["q"]
             q_ft = np.load(tmp / f"ft_{case}.npz")["q"]
@@ -451,22 +519,30 @@ def main(argv=None) -> int:
         batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
         best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
         report["batch"] = dict(
-            system="quad", scenario="smallscale 20 rpm",
+            system="quad",
+            scenario="smallscale 20 rpm",
             grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=a.batch_n),
-            peer_s_per_point=pb["peer_s_per_point"], peer_runs=pb["peer_runs"],
+            peer_s_per_point=pb["peer_s_per_point"],
+            peer_runs=pb["peer_runs"],
             peer_derive_s_total=pb["peer_derive_s"],
             vmapped_s_per_point=bp["vmapped_s_per_point"],
             vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
             speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
             speedup_best=pb["peer_s_per_point"] / best,
-            chunk=a.batch_chunk, vmapped_compile_s=bp["vmapped_compile_s"],
-            steps_min=bp["steps_min"], steps_max=bp["steps_max"], failed=bp["failed"],
+            chunk=a.batch_chunk,
+            vmapped_compile_s=bp["vmapped_compile_s"],
+            steps_min=bp["steps_min"],
+            steps_max=bp["steps_max"],
+            failed=bp["failed"],
             agree_max_deg=batch_agree,
             linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
             linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
             linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
-            peak_mem_mb=dict(peer=pb["peer_peak_mem_mb"], vmapped=bp["vmapped_peak_mem_mb"],
-                             vmapped_unpinned=bu["vmapped_peak_mem_mb"]),
+            peak_mem_mb=dict(
+                peer=pb["peer_peak_mem_mb"],
+                vmapped=bp["vmapped_peak_mem_mb"],
+                vmapped_unpinned=bu["vmapped_peak_mem_mb"],
+            ),
         )
         if a.no_fit:
             report["fit"] = dict(note="skipped (--no-fit)")
@@ -492,9 +568,11 @@ def main(argv=None) -> int:
 def format_report(r: dict) -> str:
     t = r["targets"]
     lines = []
-    hdr = (f"{'case':7s} {'peer s':>8s} {'diffrax s':>9s} {'x':>6s} {'compile s':>9s} "
-           f"{'steps':>6s} {'us/step':>7s} {'peer us/st':>10s} {'linear ms':>9s} {'x':>7s} "
-           f"{'lin P-P err':>11s} {'agree deg':>9s} {'mem MB p/d':>11s}")
+    hdr = (
+        f"{'case':7s} {'peer s':>8s} {'diffrax s':>9s} {'x':>6s} {'compile s':>9s} "
+        f"{'steps':>6s} {'us/step':>7s} {'peer us/st':>10s} {'linear ms':>9s} {'x':>7s} "
+        f"{'lin P-P err':>11s} {'agree deg':>9s} {'mem MB p/d':>11s}"
+    )
     lines.append(hdr)
     lines.append("-" * len(hdr))
     for name, c in r["cases"].items():
@@ -506,8 +584,10 @@ def format_report(r: dict) -> str:
             f"{c['peak_mem_mb']['peer']:5.0f}/{c['peak_mem_mb']['diffrax']:<5.0f}"
         )
     lines.append("")
-    lines.append("peer derivation (one-off, s): " + ", ".join(
-        f"{n} {c['peer_derive_s']:.2f}" for n, c in r["cases"].items()))
+    lines.append(
+        "peer derivation (one-off, s): "
+        + ", ".join(f"{n} {c['peer_derive_s']:.2f}" for n, c in r["cases"].items())
+    )
     b = r.get("batch") or {}
     if b:
         lines.append(
@@ -516,14 +596,18 @@ def format_report(r: dict) -> str:
             f"{1e3 * b['vmapped_s_per_point']:.2f} ms/point pinned, "
             f"{1e3 * b['vmapped_unpinned_s_per_point']:.2f} unpinned (chunks of {b['chunk']}; "
             f"compile {b['vmapped_compile_s']:.1f} s) -> {b['speedup']:.1f}x; agree "
-            f"{b['agree_max_deg']:.1e} deg")
+            f"{b['agree_max_deg']:.1e} deg"
+        )
         lines.append(
             f"linear sweep (vmapped, same grid): {1e6 * b['linear_sweep_s_per_point']:.1f} us/point "
-            f"-> {b['linear_sweep_speedup']:.0f}x the peer, P-P rel err {b['linear_sweep_pp_rel_err']:.1e}")
+            f"-> {b['linear_sweep_speedup']:.0f}x the peer, P-P rel err {b['linear_sweep_pp_rel_err']:.1e}"
+        )
     fit = r.get("fit") or {}
     if r.get("fit_s") is not None:
-        lines.append(f"fit (flighttrain fit data/imu/smallscale, {fit.get('runs')} runs): "
-                     f"{r['fit_s']:.1f} s, peak {fit.get('fit_peak_mem_mb', float('nan')):.0f} MB")
+        lines.append(
+            f"fit (flighttrain fit data/imu/smallscale, {fit.get('runs')} runs): "
+            f"{r['fit_s']:.1f} s, peak {fit.get('fit_peak_mem_mb', float('nan')):.0f} MB"
+        )
     else:
         lines.append(f"fit: not timed ({fit.get('note', '')})")
     lines.append("")
@@ -536,15 +620,19 @@ def format_report(r: dict) -> str:
             f"{t['speedup_linear']:.0f}x: {c['speedup_linear']:.0f}x "
             f"{_ratio_note(c['speedup_linear'], t['speedup_linear'])}; linear P-P err <= 1e-3: "
             f"{_ratio_note(c['linear_pp_rel_err'], t['linear_pp_rel_err'], False)}; agreement <= 1e-6 deg: "
-            f"{_ratio_note(c['agree_max_deg'], t['agree_max_deg'], False)}")
+            f"{_ratio_note(c['agree_max_deg'], t['agree_max_deg'], False)}"
+        )
     if b:
         lines.append(
             f"  batch   vmapped >= {t['batch_speedup']:.0f}x the peer's throughput: {b['speedup']:.1f}x "
             f"{_ratio_note(b['speedup'], t['batch_speedup'])} (best of pinned/unpinned "
-            f"{b['speedup_best']:.1f}x)")
+            f"{b['speedup_best']:.1f}x)"
+        )
     m = r["machine"]
-    lines.append(f"machine: {m['cpu_count']} cores, {m['cpu_model']}; load avg at start "
-                 f"{m.get('load_avg_at_start')}, end {m.get('load_avg_at_end')}; total {r['total_s']:.0f} s")
+    lines.append(
+        f"machine: {m['cpu_count']} cores, {m['cpu_model']}; load avg at start "
+        f"{m.get('load_avg_at_start')}, end {m.get('load_avg_at_end')}; total {r['total_s']:.0f} s"
+    )
     return "\n".join(lines)
 
 
