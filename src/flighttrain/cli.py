@@ -363,6 +363,7 @@ def report_command(
         stages_json.parent.mkdir(parents=True, exist_ok=True)
         write_json(stages_json, dict(data_dir=str(data_dir), out=str(out), n_draws=draws,
                                      stages_s=rep["stages_s"], cpu_count=os.cpu_count(),
+                                     machine=rep.get("machine"),
                                      note="diagnosis runs in a subprocess in parallel; "
                                           "diagnosis_wait is the time spent waiting for it"))
     table = Table(title="SPB2 start / stop P-P pitch (deg): median [90%]")
@@ -487,6 +488,115 @@ def fit_command(
         save_figure(fit_overview_figure(result.runs, pp_rows, result.parameters), out / "overview.png")
     console.print(f"wrote {out}/calibration.json" + (", pp_comparison.md" if pp_rows else "")
                   + (", overview.png and a figure per run" if plots else ""))
+
+
+def _diagnose_progress(progress, tasks):
+    """Progress bars for `diagnose`: one bar per preparation stage, one for all refits
+    (its label follows the candidate being refitted)."""
+
+    def cb(stage, i, n):
+        key = "refits" if stage.startswith("round") else stage
+        if key not in tasks:
+            tasks[key] = progress.add_task(stage, total=n)
+        progress.update(tasks[key], completed=i, total=n, description=stage)
+
+    return cb
+
+
+def _effect_list(effects: Optional[str]) -> Optional[list[str]]:
+    from .effects import LIBRARY
+
+    if effects is None:
+        return None
+    names = [e.strip() for e in effects.split(",") if e.strip()]
+    if not names:
+        raise FlightTrainError("--effects: empty list; give comma-separated names from: "
+                               + ", ".join(LIBRARY))
+    for n in names:
+        if n not in LIBRARY:
+            raise FlightTrainError(f"--effects: unknown effect {n!r}; known: {', '.join(LIBRARY)}")
+    if len(set(names)) != len(names):
+        raise FlightTrainError(f"--effects: a name is repeated in {effects!r}")
+    return names
+
+
+@app.command("diagnose")
+def diagnose_command(
+    data_dir: Optional[Path] = typer.Argument(
+        None, help="IMU data folder (manifest.csv + run CSVs); optional with --pp-table"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default out/diagnosis)"),
+    effects: Optional[str] = typer.Option(
+        None, "--effects", help="comma-separated candidate effects (default: all of the library)"),
+    max_effects: int = typer.Option(2, "--max-effects", help="effects greedy selection may add"),
+    cv: str = typer.Option("linear", "--cv", help="held-out refits: linear (one Gauss-Newton "
+                           "step per fold) or exact (Levenberg-Marquardt per fold)"),
+    pp_table: Optional[Path] = typer.Option(
+        None, "--pp-table", help="also (or only) diagnose a published P-P table (CSV)"),
+    time_col: str = typer.Option("time_s", help="time column of the run files"),
+    pitch_col: str = typer.Option("pitch_deg", help="pitch column of the run files"),
+    time_unit: str = typer.Option("s", help="unit of the time column: s, ms or us"),
+):
+    """Sim-to-real gap: where it lies, which unmodelled effect causes it, how far it shrinks."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from . import diagnose as diag
+    from .outputs import prepare_out_dir, write_json, write_text
+
+    if data_dir is None and pp_table is None:
+        raise FlightTrainError("diagnose: give a DATA_DIR (IMU folder) or --pp-table CSV")
+    names = _effect_list(effects)
+    if max_effects < 1:
+        raise FlightTrainError(f"--max-effects must be at least 1, got {max_effects}")
+    if cv not in ("linear", "exact"):
+        raise FlightTrainError(f"--cv must be linear or exact, got {cv!r}")
+    inputs = tuple(p for p in (data_dir,) if p is not None)
+    pp = None
+    if pp_table is not None:
+        pp = diag.pp_table_diagnosis(pp_table, candidates=names)
+    dataset = _load_data(data_dir, time_col, pitch_col, time_unit) if data_dir is not None else None
+    out = prepare_out_dir(out or Path("out") / "diagnosis", inputs=inputs)
+    written = []
+    if pp is not None:
+        write_json(out / "pp_table_diagnosis.json", pp)
+        write_text(out / "pp_table_diagnosis.md", diag.pp_markdown(pp))
+        written += ["pp_table_diagnosis.json", "pp_table_diagnosis.md"]
+        console.print(diag.pp_markdown(pp))
+    if dataset is not None:
+        for msg in dataset.messages:
+            console.print(f"[yellow]note:[/yellow] {msg}")
+        tasks: dict = {}
+        with Progress(TextColumn("{task.description}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                      console=console, transient=False) as progress:
+            result = diag.diagnose(dataset, candidates=names, max_effects=max_effects, cv=cv,
+                                   progress=_diagnose_progress(progress, tasks))
+        write_json(out / "diagnosis.json", diag.to_json(result))
+        write_text(out / "diagnosis.md", diag.markdown(result))
+        diag.figure(result, out / "diagnosis.png")
+        written += ["diagnosis.json", "diagnosis.md", "diagnosis.png"]
+        wall = result["timing"]["total_s"]
+        table = Table(title=f"candidates against the base model ({wall:.0f} s)")
+        for col in ("rank", "effect", "z rpm-out", "z trial-out", "dBIC", "gap before -> after",
+                    "shrink", "test"):
+            table.add_column(col, no_wrap=col == "effect")
+        for e in result["ranking"]:
+            ho = e["heldout"]
+            table.add_row(str(e["rank"]), e["effect"],
+                          *(f"{ho[s]['z']:.1f}" if s in ho else "-" for s in diag.FOLD_SCHEMES),
+                          f"{e['delta_bic']:.0f}", f"{e['gap_before']:.3f} -> {e['gap_after']:.3f}",
+                          f"{e['shrink_fraction']:.0%}", "passes" if e["passes"] else "fails")
+        console.print(table)
+        hf = result["how_far"]
+        model = " + ".join(hf["model"])
+        console.print(f"verdict: [bold]{result['verdict']}[/bold] (selected: {model}); "
+                      "held-out gap "
+                      f"{hf['before']['gap']:.3f} -> {hf['after']['gap']:.3f} noise units "
+                      f"(shrink {hf['shrink_fraction']:.0%})")
+        carriers = result["where"]["carriers"]
+        if carriers:
+            console.print("where: " + "; ".join(f"{c['suspension']} {c['kind']} {c['name']}"
+                                                for c in carriers[:6]))
+    console.print(f"wrote {out}/: " + ", ".join(written))
 
 
 def pp_markdown(rows: list[dict]) -> str:
