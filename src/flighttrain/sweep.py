@@ -1,0 +1,566 @@
+r"""Parameter sweeps: any system or scenario parameter, grids of several, vmapped and sharded.
+
+A sweep evaluates `response_metrics` (start and stop P-P pitch, max |pitch|, |roll|,
+|yaw|, settle time) at every point of a grid. Points are evaluated with `jax.vmap` in
+fixed-size batches, and each batch is split over all visible jax devices with
+`jax.shard_map` on a one-axis `jax.sharding.Mesh`: every device runs the same vmapped
+function on its slice, so the result does not depend on the number of devices (tested
+with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``). Padding a batch repeats its
+last point; one compilation serves every batch.
+
+Engine: the exact linear response (`flighttrain.linear.linear_trajectory`, closed
+form); for the flight trains here its P-P agrees with the nonlinear solve to ~1e-3
+relative (`flighttrain.uncertainty.nonlinear_check` verifies it in each report run).
+
+**Parameters** (``NAME=START:STOP:N`` or ``NAME=v1,v2,...``; SI units):
+
+- system: ``rayleigh_k``, ``payload_mass``, ``g``, ``inertia_com[i,j]`` (kept
+  symmetric), ``com_offset[i]``, ``arm_lengths[i]``, ``point_masses[i]``;
+- scenario: ``t_on``, ``accel_s``, ``constant_s``, ``decel_s``, ``accel_torque[i]``,
+  ``constant_torque[i]`` (body axes: 0 roll, 1 pitch, 2 yaw; N m), ``torque_scale``
+  (all torques times this), ``free_s`` (free motion after the move);
+- telescope (thesis section 5.1, `telescope_move`): ``telescope_mass`` (kg),
+  ``telescope_speed_deg_s`` (motor speed before the 1:100 gear, deg/s),
+  ``telescope_travel_deg`` (total rotation, deg). The telescope torque then follows
+  from its inertia by Euler's equation (thesis eq. 3.10), and the payload's mass and
+  pitch inertia change with the telescope's mass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Callable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .errors import FlightTrainError
+from .forward import Input, linear_pitch
+from .linear import (
+    dominant_pitch_period,
+    linear_response,
+    linear_trajectory,
+    linearise,
+    modal_decomposition,
+)
+from .systems import FlightTrain
+from .torque import (
+    SPB2_ACCEL_S,
+    SPB2_ACCEL_TRIPLE,
+    SPB2_CONSTANT_TRIPLE,
+    SPB2_SCENARIOS,
+    Scenario,
+    triple_to_body,
+)
+from .trajectory import start_stop_pp_deg
+
+DEFAULT_SETTLE_DEG = 0.01  # a tenth of the 0.1 deg pointing requirement
+SETTLE_FRACTION = 0.1  # settle_time_s: until |pitch| stays below 10% of its maximum
+BURST_S = 20.0  # |pitch| is sampled this long after the first motor-on and last motor-off
+N_BURST = 801  # samples per burst (0.025 s apart: < 0.2% low on a 1.2 s peak)
+METRICS = (
+    "start_pp_deg",
+    "stop_pp_deg",
+    "max_abs_pitch_deg",
+    "max_abs_roll_deg",
+    "max_abs_yaw_deg",
+    "settle_time_s",
+    "settle_time_abs_s",
+)
+
+
+# ----------------------------------------------------------------------------- metrics
+
+
+def response_metrics(
+    system: FlightTrain,
+    scenario: Scenario,
+    *,
+    mode: str = "exact",
+    settle_threshold_deg: float = DEFAULT_SETTLE_DEG,
+    burst_s: float = BURST_S,
+    n_burst: int = N_BURST,
+    angles: bool = True,
+) -> dict[str, jax.Array]:
+    r"""Metrics of one run from the exact linear response (pure; vmap and jit it).
+
+    - ``start_pp_deg``/``stop_pp_deg``: P-P payload pitch over one damped dominant pitch
+      period after the first motor-on / last motor-off (`start_stop_pp_deg`).
+    - ``max_abs_pitch_deg``: the largest |pitch| sampled over ``burst_s`` after the
+      first motor-on and the last motor-off (and in the P-P windows); for SPB2 it falls
+      within 10 s of the event for every k from 3 to 800 N m s (checked over 300 s).
+      ``max_abs_roll_deg``/``max_abs_yaw_deg`` likewise when ``angles``.
+    - ``settle_time_s``: time after the last motor-off until |pitch| can no longer
+      exceed 10% of its maximum (`SETTLE_FRACTION`); ``settle_time_abs_s`` the same
+      for ``settle_threshold_deg``. After the move the response is free decay,
+      $\theta(\tau) = \mathrm{Re}\sum_i c_i z_i e^{\lambda_i\tau}$, bounded by the modal
+      envelope $E(\tau) = \sum_i |c_i z_i| e^{\mathrm{Re}\lambda_i \tau}$; the settle
+      time is where $E$ falls to the threshold (bisection; zero when |pitch| stays
+      below it after motor-off). Conservative: the pitch itself is below $E$.
+    """
+    window_s = dominant_pitch_period(system, mode)
+    frac = jnp.linspace(0.0, 1.0, n_burst)
+    t_end_move = scenario.edges()[-2]
+    ts = jnp.concatenate(
+        [
+            jnp.minimum(scenario.t_on[0] + burst_s * frac, scenario.t_end),
+            jnp.minimum(scenario.motor_off[-1] + burst_s * frac, scenario.t_end),
+        ]
+    )
+    traj = linear_trajectory(system, scenario, t_end_move[None], mode=mode, window_s=window_s)
+    start, stop = start_stop_pp_deg(traj)
+    lin = linearise(system, mode)
+    if angles:
+        q, _ = linear_response(system, scenario, ts, mode=mode, lin=lin)
+        pitch = jnp.rad2deg(q[:, system.pitch_index])
+        out = dict(
+            max_abs_roll_deg=jnp.max(jnp.abs(jnp.rad2deg(q[:, system.roll_index]))),
+            max_abs_yaw_deg=(
+                jnp.zeros(())
+                if system.yaw_index is None
+                else jnp.max(jnp.abs(jnp.rad2deg(q[:, system.yaw_index])))
+            ),
+        )
+    else:  # pitch only: the faster real-arithmetic closed form
+        pitch = jnp.rad2deg(linear_pitch(system, Input.from_scenario(scenario), ts, mode=mode))
+        out = {}
+    win = jnp.rad2deg(traj.window_pitch)
+    max_pitch = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.max(jnp.abs(win)))
+    # settle times from the modal state at the end of the last deceleration
+    lam, vecs, vecs_inv, _ = modal_decomposition(lin)
+    z_f = vecs_inv @ jnp.concatenate([traj.q[0], traj.qdot[0]]).astype(vecs.dtype)
+    amp = jnp.rad2deg(jnp.abs(vecs[system.pitch_index] * z_f))
+    rate = jnp.minimum(jnp.real(lam), 0.0)
+    decel_s = t_end_move - scenario.motor_off[-1]
+    after_off = jnp.max(jnp.abs(pitch[n_burst:]))
+
+    def settle(thr):
+        return _settle_time(amp, rate, thr, decel_s, after_off > thr)
+
+    return dict(
+        start_pp_deg=start[0],
+        stop_pp_deg=stop[-1],
+        max_abs_pitch_deg=max_pitch,
+        settle_time_s=settle(SETTLE_FRACTION * max_pitch),
+        settle_time_abs_s=settle(jnp.asarray(settle_threshold_deg, dtype=float)),
+        **out,
+    )
+
+
+def _settle_time(amp, rate, thr, decel_s, exceeded):
+    """Time after motor-off until the modal envelope ``sum(amp e^{rate tau})`` (deg) of
+    the free decay that starts ``decel_s`` after motor-off stays below ``thr`` (deg)."""
+
+    def envelope(tau):
+        return jnp.sum(amp * jnp.exp(rate * tau))
+
+    horizon = 1e7  # s: beyond any run; a settle time this long means "never"
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = jnp.sqrt(jnp.maximum(lo, 1e-3) * hi)  # geometric: times span decades
+        above = envelope(mid) > thr
+        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
+
+    _, hi = jax.lax.fori_loop(0, 80, bisect, (jnp.zeros(()), jnp.asarray(horizon)))
+    return jnp.where(envelope(0.0) > thr, decel_s + hi, jnp.where(exceeded, decel_s, 0.0))
+
+
+# ----------------------------------------------------------------------------- telescope
+
+
+#: Table 5.1's telescope: 202.74 kg, its acceleration torque at 1.8 deg/s
+TELESCOPE_MASS_KG = 202.74
+TELESCOPE_REF_SPEED_DEG_S = 1.8
+GEAR_RATIO = 100.0
+TELESCOPE_TRAVEL_DEG = 12.0
+#: the thesis's acceleration: "the motor's velocity over 1 second" (section 3.5)
+ACCEL_REF_S = 1.0
+
+
+def telescope_inertia_column() -> np.ndarray:
+    r"""The y column $(I_{xy}, I_{yy}, I_{zy})$ (kg m^2) of the 202.74 kg telescope's
+    inertia about its elevation axis, recovered from Table 5.1 by Euler's equation
+    (thesis eq. 3.10): $\tau = I\dot\omega + \omega\times I\omega$ with $\omega$ about y.
+
+    The acceleration torque (-4.22, 16.3, 0.0219) N m (body roll, pitch, yaw) is
+    $I_{:,y}\,\dot\omega$ with $\dot\omega$ = 1.8 deg/s over 1 s; the constant-velocity
+    torque (-6.91e-8, 0, -1.32e-5) N m is then reproduced, to the table's rounding and
+    with the opposite sign of $\omega\times I\omega$, at the telescope speed
+    1.8/100 deg/s (the thesis applies it so; it is 1e-6 of the acceleration torque).
+    """
+    accel = triple_to_body(SPB2_ACCEL_TRIPLE)
+    return accel / (math.radians(TELESCOPE_REF_SPEED_DEG_S) / ACCEL_REF_S)
+
+
+def telescope_move(mass, speed_deg_s, travel_deg=TELESCOPE_TRAVEL_DEG):
+    r"""Body torques (N m) and constant-velocity time (s) of one telescope move (JAX).
+
+    The telescope's inertia scales with its mass at fixed geometry, $I = (m/m_0) I_0$
+    (`telescope_inertia_column`). Acceleration torque $I_{:,y}\dot\omega$ with
+    $\dot\omega$ = motor speed over 1 s (the thesis's rule); constant-velocity torque
+    $-\omega\times I\omega$ at the telescope speed $\omega$ = motor speed / 100;
+    constant-velocity time = travel / telescope speed (12 deg at 1.8 deg/s: 666.67 s,
+    Table 5.1).
+
+    **Returns:** ``(accel_torque (3,), constant_torque (3,), constant_s)``.
+    """
+    col = jnp.asarray(telescope_inertia_column()) * (mass / TELESCOPE_MASS_KG)
+    w_motor = jnp.deg2rad(speed_deg_s)
+    w_tel = w_motor / GEAR_RATIO
+    accel = col * (w_motor / ACCEL_REF_S)
+    # -(w e_y) x (I w e_y) = -w^2 (I_zy, 0, -I_xy)
+    const = -(w_tel**2) * jnp.stack([col[2], jnp.zeros_like(col[2]), -col[0]])
+    constant_s = travel_deg / jnp.rad2deg(w_tel)
+    return accel, const, constant_s
+
+
+def telescope_check() -> dict:
+    """Table 5.1 against `telescope_move` at 202.74 kg, 1.8 deg/s (body axes, N m, s)."""
+    accel, const, c_s = telescope_move(TELESCOPE_MASS_KG, TELESCOPE_REF_SPEED_DEG_S)
+    return dict(
+        accel=np.asarray(accel),
+        accel_table=triple_to_body(SPB2_ACCEL_TRIPLE),
+        constant=np.asarray(const),
+        constant_table=triple_to_body(SPB2_CONSTANT_TRIPLE),
+        constant_s=float(c_s),
+        constant_s_table=SPB2_SCENARIOS["pm6"],
+    )
+
+
+# ----------------------------------------------------------------------------- parameters
+
+
+_INDEXED = re.compile(r"^([a-z_]+)(?:\[(\d)(?:,(\d))?\])?$")
+SYSTEM_FIELDS = {
+    "rayleigh_k": 0,
+    "payload_mass": 0,
+    "g": 0,
+    "inertia_com": 2,
+    "com_offset": 1,
+    "arm_lengths": 1,
+    "point_masses": 1,
+}
+SCENARIO_FIELDS = {
+    "t_on": 0,
+    "accel_s": 0,
+    "constant_s": 0,
+    "decel_s": 0,
+    "accel_torque": 1,
+    "constant_torque": 1,
+    "torque_scale": 0,
+    "free_s": 0,
+}
+TELESCOPE_FIELDS = ("telescope_mass", "telescope_speed_deg_s", "telescope_travel_deg")
+
+
+def check_param_name(name: str) -> str:
+    """Raise unless ``name`` is a sweepable parameter (see the module docstring)."""
+    m = _INDEXED.match(name.replace(" ", ""))
+    if not m:
+        raise FlightTrainError(f"--param {name!r}: not a parameter name")
+    base, i, j = m.group(1), m.group(2), m.group(3)
+    ndim = 0 if i is None else (1 if j is None else 2)
+    fields = {**SYSTEM_FIELDS, **SCENARIO_FIELDS, **{t: 0 for t in TELESCOPE_FIELDS}}
+    if base not in fields:
+        raise FlightTrainError(
+            f"--param {name!r}: unknown parameter {base!r}; system: {sorted(SYSTEM_FIELDS)}, "
+            f"scenario: {sorted(SCENARIO_FIELDS)}, telescope: {list(TELESCOPE_FIELDS)}"
+        )
+    if ndim != fields[base]:
+        shape = {
+            0: "a scalar: no index",
+            1: "a vector: index it as NAME[i]",
+            2: "a matrix: index it as NAME[i,j]",
+        }[fields[base]]
+        raise FlightTrainError(f"--param {name!r}: {base} is {shape}")
+    if any(x is not None and int(x) > 2 for x in (i, j)):
+        raise FlightTrainError(f"--param {name!r}: index out of range (0, 1 or 2)")
+    return name.replace(" ", "")
+
+
+def parse_param(spec: str) -> tuple[str, np.ndarray]:
+    """``NAME=START:STOP:N`` (N points, inclusive) or ``NAME=v1,v2,...`` -> (name, values)."""
+    if "=" not in spec:
+        raise FlightTrainError(f"--param {spec!r}: use NAME=START:STOP:N or NAME=v1,v2,...")
+    name, rhs = spec.split("=", 1)
+    name = check_param_name(name.strip())
+    try:
+        if ":" in rhs:
+            parts = rhs.split(":")
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
+            values = np.linspace(start, stop, max(n, 0))
+        else:
+            values = np.array([float(v) for v in rhs.split(",") if v.strip()])
+    except ValueError:
+        raise FlightTrainError(
+            f"--param {spec!r}: use NAME=START:STOP:N (numbers, N an integer) or NAME=v1,v2,..."
+        ) from None
+    if ":" in rhs and values.size == 0:
+        raise FlightTrainError(f"--param {spec!r}: N must be at least 1")
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise FlightTrainError(f"--param {spec!r}: needs finite values")
+    return name, values
+
+
+def grid(params: Sequence[tuple[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The full factorial grid of the named values, flattened (first name slowest)."""
+    names = [n for n, _ in params]
+    if len(set(names)) != len(names):
+        raise FlightTrainError(f"--param: a parameter is given twice: {names}")
+    mesh = np.meshgrid(*[v for _, v in params], indexing="ij")
+    return {n: m.reshape(-1) for n, m in zip(names, mesh)}
+
+
+def _set(arr, idx, value):
+    return arr.at[idx].set(value) if idx else jnp.asarray(value, dtype=arr.dtype)
+
+
+def apply_params(system: FlightTrain, scenario: Scenario, point: Mapping[str, jax.Array]):
+    """``(system, scenario)`` with the point's parameters set (pure, traceable).
+
+    Telescope parameters first (they rebuild the first move's torques and duration and
+    add the telescope's mass change to the payload), then ``torque_scale``, then the
+    others; times after a changed duration shift with it, and the end time keeps the
+    free motion (``free_s``, default the base scenario's).
+    """
+    point = dict(point)
+    free_s = point.pop("free_s", scenario.t_end - scenario.edges()[-2])
+    tel = {k: point.pop(k) for k in TELESCOPE_FIELDS if k in point}
+    if tel:
+        mass = tel.get("telescope_mass", TELESCOPE_MASS_KG)
+        speed = tel.get("telescope_speed_deg_s", TELESCOPE_REF_SPEED_DEG_S)
+        travel = tel.get("telescope_travel_deg", TELESCOPE_TRAVEL_DEG)
+        accel, const, c_s = telescope_move(mass, speed, travel)
+        scenario = eqx.tree_at(
+            lambda s: (s.accel_torque, s.constant_torque, s.constant_s),
+            scenario,
+            (
+                scenario.accel_torque.at[0].set(accel),
+                scenario.constant_torque.at[0].set(const),
+                scenario.constant_s.at[0].set(c_s),
+            ),
+        )
+        # the payload carries the telescope: mass and the telescope's inertia column
+        dm = mass - TELESCOPE_MASS_KG
+        col = jnp.asarray(telescope_inertia_column()) * (dm / TELESCOPE_MASS_KG)
+        inertia = system.inertia_com.at[:, 1].add(col).at[1, :].add(col).at[1, 1].add(-col[1])
+        system = system.replace(payload_mass=system.payload_mass + dm, inertia_com=inertia)
+    if "torque_scale" in point:
+        scenario = scenario.scale_torque(point.pop("torque_scale"))
+    sys_changes, sc_changes = {}, {}
+    for name, value in point.items():
+        m = _INDEXED.match(name)
+        base = m.group(1)
+        idx = tuple(int(g) for g in m.groups()[1:] if g is not None)
+        value = jnp.asarray(value, dtype=float)
+        if base in SYSTEM_FIELDS:
+            arr = sys_changes.get(base, getattr(system, base))
+            arr = _set(arr, idx, value)
+            if base == "inertia_com" and idx[0] != idx[1]:
+                arr = arr.at[idx[1], idx[0]].set(value)
+            sys_changes[base] = arr
+        else:
+            arr = sc_changes.get(base, getattr(scenario, base))
+            sc_changes[base] = _set(arr, (0,) + idx, value) if arr.ndim else value
+    if sys_changes:
+        system = system.replace(**sys_changes)
+    if sc_changes:
+        names = list(sc_changes)
+        scenario = eqx.tree_at(
+            lambda s: [getattr(s, n) for n in names], scenario, [sc_changes[n] for n in names]
+        )
+    # keep the recorded motor-off at the start of the deceleration, and the free motion
+    off = scenario.t_on + scenario.accel_s + scenario.constant_s
+    scenario = eqx.tree_at(
+        lambda s: (s.motor_off, s.t_end), scenario, (off, scenario.edges()[-2] + free_s)
+    )
+    return system, scenario
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def _mesh(devices=None) -> Mesh:
+    devices = list(jax.devices()) if devices is None else list(devices)
+    return Mesh(np.array(devices), ("batch",))
+
+
+def evaluate(
+    fn: Callable[[dict], dict],
+    points: Mapping[str, np.ndarray],
+    *,
+    batch_size: int = 256,
+    devices=None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """``fn`` (one point's dict of scalars -> dict of scalars) at every point.
+
+    Batches of ``batch_size`` points (rounded up to a multiple of the device count) are
+    vmapped and sharded over ``devices`` (default: all visible) with `jax.shard_map`;
+    one compilation for all batches. ``progress(done, total)`` after each batch.
+    """
+    names = list(points)
+    cols = {n: np.asarray(points[n], dtype=float).reshape(-1) for n in names}
+    total = len(next(iter(cols.values()))) if cols else 0
+    if total == 0:
+        raise FlightTrainError("sweep: no points to evaluate")
+    if any(len(c) != total for c in cols.values()):
+        raise FlightTrainError("sweep: every parameter needs one value per point")
+    mesh = _mesh(devices)
+    n_dev = mesh.devices.size
+    bs = max(1, min(batch_size, total))
+    bs = -(-bs // n_dev) * n_dev
+    spec = PartitionSpec("batch")
+    sharding = NamedSharding(mesh, spec)
+    mapped = jax.jit(
+        jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)
+    )
+    out: dict[str, list] = {}
+    for start in range(0, total, bs):
+        stop = min(start + bs, total)
+        batch = {}
+        for n in names:
+            chunk = cols[n][start:stop]
+            chunk = np.concatenate([chunk, np.full(bs - len(chunk), chunk[-1])])
+            batch[n] = jax.device_put(chunk, sharding)
+        res = mapped(batch)
+        for k, v in res.items():
+            out.setdefault(k, []).append(np.asarray(v)[: stop - start])
+        if progress:
+            progress(stop, total)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Grid columns and metrics (numpy, one row per point), what was swept, and how."""
+
+    system: str
+    scenario: str
+    mode: str
+    params: dict[str, np.ndarray]
+    metrics: dict[str, np.ndarray]
+    axes: list[tuple[str, np.ndarray]]
+    n_devices: int
+    wall_s: float = 0.0
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {**self.params, **self.metrics}
+
+
+def run_sweep(
+    system: FlightTrain,
+    scenario: Scenario,
+    axes: Sequence[tuple[str, np.ndarray]],
+    *,
+    mode: str = "exact",
+    settle_threshold_deg: float = DEFAULT_SETTLE_DEG,
+    batch_size: int = 256,
+    devices=None,
+    progress: Callable[[int, int], None] | None = None,
+    scenario_name: str = "",
+) -> SweepResult:
+    """`response_metrics` over the full grid of ``axes`` (``[(name, values), ...]``)."""
+    import time
+
+    if mode not in ("exact", "thesis"):
+        raise FlightTrainError(f"--mode must be 'exact' or 'thesis', got {mode!r}")
+    if not axes:
+        raise FlightTrainError("sweep: give at least one --param NAME=START:STOP:N")
+    points = grid([(check_param_name(n), np.asarray(v, float)) for n, v in axes])
+
+    def one(point):
+        s, sc = apply_params(system, scenario, point)
+        return response_metrics(s, sc, mode=mode, settle_threshold_deg=settle_threshold_deg)
+
+    t0 = time.perf_counter()
+    metrics = evaluate(one, points, batch_size=batch_size, devices=devices, progress=progress)
+    return SweepResult(
+        system=system.name,
+        scenario=scenario_name or scenario.name,
+        mode=mode,
+        params=points,
+        metrics=metrics,
+        axes=[(n, np.asarray(v)) for n, v in axes],
+        n_devices=_mesh(devices).devices.size,
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+# ----------------------------------------------------------------------------- section 5.1
+
+
+#: Section 5.1: four telescope masses (one of them the real 202.74 kg; the others are
+#: not given, so 0.5x, 0.75x and 1.25x of it) and three motor speeds (deg/s)
+SECTION51_MASSES = tuple(round(TELESCOPE_MASS_KG * f, 3) for f in (0.5, 0.75, 1.0, 1.25))
+SECTION51_SPEEDS = (0.5, 1.8, 6.0)
+
+
+def linear_fit(x, y) -> dict:
+    """Least-squares line ``y = a + b x`` and its coefficient of determination R^2."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    b, a = np.polyfit(x, y, 1)
+    resid = y - (a + b * x)
+    ss_tot = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(resid**2)) / ss_tot if ss_tot > 0 else 1.0
+    return dict(intercept=float(a), slope=float(b), r2=r2)
+
+
+def section51(
+    system: FlightTrain,
+    *,
+    masses=SECTION51_MASSES,
+    speeds=SECTION51_SPEEDS,
+    mode: str = "exact",
+    batch_size: int = 256,
+    devices=None,
+    progress=None,
+    free_s: float = 3600.0,
+) -> tuple[SweepResult, dict]:
+    """The thesis's section 5.1 sweep: telescope mass x motor speed, 12 deg (+/-6) moves.
+
+    **Returns:** the `SweepResult` and the trend fits: for each speed, start and stop
+    P-P against mass; for each mass, against speed; R^2 of each line (the thesis
+    reports R^2 >= 0.999 for both).
+    """
+    from .torque import spb2_scenario
+
+    base = spb2_scenario("pm6", free_s=free_s)
+    res = run_sweep(
+        system,
+        base,
+        [
+            ("telescope_mass", np.asarray(masses, float)),
+            ("telescope_speed_deg_s", np.asarray(speeds, float)),
+        ],
+        mode=mode,
+        batch_size=batch_size,
+        devices=devices,
+        progress=progress,
+        scenario_name="pm6 (12 deg)",
+    )
+    m = res.params["telescope_mass"].reshape(len(masses), len(speeds))
+    v = res.params["telescope_speed_deg_s"].reshape(len(masses), len(speeds))
+    trends = {"vs_mass": {}, "vs_speed": {}}
+    for key in ("start_pp_deg", "stop_pp_deg"):
+        y = res.metrics[key].reshape(len(masses), len(speeds))
+        trends["vs_mass"][key] = {
+            f"{s:g}": linear_fit(m[:, j], y[:, j]) for j, s in enumerate(speeds)
+        }
+        trends["vs_speed"][key] = {f"{ms:g}": linear_fit(v[i], y[i]) for i, ms in enumerate(masses)}
+        # through the origin: P-P proportional to the torque (mass x speed)?
+        torque = (m * v).reshape(-1)
+        trends[f"{key}_vs_mass_x_speed"] = linear_fit(torque, y.reshape(-1))
+    return res, trends
+
+
+def accel_s_default() -> float:
+    return SPB2_ACCEL_S

@@ -1,0 +1,555 @@
+r"""How sure are we: parameter uncertainty from the fit, and its propagation to SPB2.
+
+**Parameter uncertainty.** The fit (`flighttrain.fit`) gives a Gauss-Newton covariance
+and a Newey-West (HAC) sandwich that stays honest when the residuals are
+autocorrelated (recorder filters, unmodelled effects). Here:
+
+- `laplace_table`: the Laplace (Gauss-Newton / HAC) 90% intervals of every calibrated
+  parameter, log-normal (k and the torque factor are positive and fitted in log space):
+  $[\hat v e^{-z\,s/\hat v},\ \hat v e^{z\,s/\hat v}]$ with $z = 1.645$, $s$ the HAC
+  standard error. On synthetic data from known parameters these intervals cover the
+  truth at their nominal rate (``experiments/coverage.py``).
+- `profile_likelihood`: the loss with one parameter held at each point of a grid and
+  everything else (the other physical parameter, every run's offset, motor-time shifts
+  and initial oscillation) re-optimised. $\Delta = 2(\ell - \ell_{\min})$ is the
+  white-noise profile; with autocorrelated residuals it is too narrow, so the interval
+  uses the *adjusted* profile $\Delta\,s_\mathrm{white}^2/s_\mathrm{HAC}^2$ (Chandler &
+  Bate 2007, a sandwich-scaled likelihood ratio) against $\chi^2_{1,0.9} = 2.706$. A
+  profile that does not reach the threshold on a side within the grid, or is far from
+  quadratic, shows a poorly identified parameter.
+
+**Propagation** (`propagate`): ``n_draws`` (>= 1000) joint draws of (k, f) from the
+Laplace approximation in log space, each carried to SPB2 by a transfer rule
+(`flighttrain.transfer`) and simulated in one vmapped, sharded batch
+(`flighttrain.sweep.evaluate`) with the exact linear response; the same run solves a
+sample of draws with the nonlinear diffrax solve (`nonlinear_check`) and the linear
+fast path is used only where its P-P agrees to < 1%.
+
+**Structural uncertainty** (`structural`): the spread between transfer rules, between
+the two suspensions' calibrations, a calibration refitted with the diagnosed effect
+(when a diagnosis gives one), and the model itself: the thesis's model (Listing A.1
+energy, Listing A.3 torque order) against the exact rigid-body model, which is the
+thesis's most consequential error (``thesis/README.md`` finding 3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import FlightTrainError
+from .systems import FlightTrain
+from .torque import Scenario
+from .transfer import RULES, Calibrated, PitchMode, transfer_k
+
+LEVEL = 0.90
+Z90 = 1.6448536269514722  # standard normal quantile at 0.95
+CHI2_1_90 = 2.705543454095414  # chi^2 quantile, 1 dof, 0.90
+DEFAULT_DRAWS = 1000
+NONLINEAR_TOLERANCE = 0.01  # relative P-P difference allowed for the linear fast path
+THRESHOLD_DEG = 0.1  # EUSO-SPB2's pointing requirement
+
+
+def interval(value: float, stderr: float, z: float = Z90) -> tuple[float, float]:
+    """Log-normal interval ``value * exp(+/- z stderr / value)`` of a positive parameter."""
+    if value <= 0:
+        return (float("nan"), float("nan"))
+    r = z * stderr / value
+    return float(value * math.exp(-r)), float(value * math.exp(r))
+
+
+def quantiles(x, level: float = LEVEL) -> dict[str, float]:
+    """``{"median", "lo90", "hi90", "mean"}`` of samples ``x`` (central interval)."""
+    x = np.asarray(x, dtype=float)
+    a = (1 - level) / 2
+    lo, med, hi = np.quantile(x, [a, 0.5, 1 - a])
+    return dict(median=float(med), lo90=float(lo), hi90=float(hi), mean=float(np.mean(x)))
+
+
+def laplace_table(parameters: Mapping[str, Mapping[str, Any]], z: float = Z90) -> dict:
+    """90% Laplace intervals of every parameter of a calibration (``parameters`` of
+    ``calibration.json`` or of a `FitResult`): HAC (``lo90``/``hi90``) and white-noise
+    Gauss-Newton (``lo90_white``/``hi90_white``), log-normal."""
+    out = {}
+    for name, p in parameters.items():
+        v, s, sw = float(p["value"]), float(p["stderr"]), float(p.get("stderr_white", p["stderr"]))
+        lo, hi = interval(v, s, z)
+        lo_w, hi_w = interval(v, sw, z)
+        out[name] = dict(
+            value=v,
+            stderr=s,
+            stderr_white=sw,
+            lo90=lo,
+            hi90=hi,
+            lo90_white=lo_w,
+            hi90_white=hi_w,
+            unit=p.get("unit", ""),
+        )
+    return out
+
+
+def hac_stderr(result, lag_factor: float = 3.0, engine: str | None = None) -> dict[str, float]:
+    """HAC standard errors of the global parameters of a `FitResult` with the Newey-West
+    bandwidth of each suspension multiplied by ``lag_factor`` (external units).
+
+    The fit's bandwidth (the first lag where the residual autocorrelation falls below
+    0.05) captures ~75% of the long-run variance of noise through the quad recorder's
+    3 Hz low-pass (Bartlett weights shrink the lags it keeps); three times that captures
+    ~93%. One Jacobian evaluation.
+    """
+    from . import fit as fitmod
+
+    eng = engine or result.engine
+    _, jtj, _, blocks = fitmod.normal_equations(result.problem, jnp.asarray(result.theta), eng)
+    free = np.ones(len(result.theta), bool) if result.free is None else np.asarray(result.free)
+    f_idx = np.where(free)[0]
+    inv = np.zeros_like(jtj)
+    inv[np.ix_(f_idx, f_idx)] = np.linalg.pinv(
+        jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True
+    )
+    lags = {
+        s: int(min(max(round(lag_factor * max(v, 1)), 1), 2000))
+        for s, v in result.identifiability["hac_lag_samples"].items()
+    }
+    cov = fitmod.hac_covariance(blocks, result.layout, inv, lags)
+    out = {}
+    for i, spec in enumerate(result.layout.global_specs):
+        d = float(spec.d_external(result.theta[i]))
+        out[spec.name] = float(abs(d) * np.sqrt(max(cov[i, i], 0.0)))
+    return out
+
+
+def draw_calibrated(cal: Calibrated, n: int = DEFAULT_DRAWS, seed: int = 0):
+    """``n`` joint draws of ``(k, f)`` from the Laplace approximation in log space.
+
+    ``log(k), log(f)`` are normal with mean ``log`` of the estimates and covariance
+    ``cov / (v v^T)`` (delta method from the external covariance): positive draws
+    whose median is the estimate and whose central 90% matches `interval`.
+    """
+    v = np.array([cal.k, cal.f])
+    cov_log = np.asarray(cal.cov, dtype=float) / np.outer(v, v)
+    rng = np.random.default_rng(seed)
+    z = rng.multivariate_normal(np.zeros(2), cov_log, size=n, method="eigh")
+    draws = v * np.exp(z)
+    return draws[:, 0], draws[:, 1]
+
+
+# ----------------------------------------------------------------------------- profile
+
+
+def _theta_for(
+    layout_names_full: Sequence[str],
+    theta_full,
+    nuisance_slices_full: dict,
+    sub_layout,
+    suspension: str,
+) -> np.ndarray:
+    """Map a joint fit's internal vector onto a one-suspension layout (same runs)."""
+    theta = np.zeros(sub_layout.size)
+    for i, spec in enumerate(sub_layout.global_specs):
+        name = spec.name
+        per = f"{name}_{suspension}"
+        src = per if per in layout_names_full else name
+        theta[i] = theta_full[list(layout_names_full).index(src)]
+    sl = sub_layout.slices()[suspension]
+    theta[sl] = np.asarray(theta_full)[nuisance_slices_full[suspension]]
+    return theta
+
+
+def profile_likelihood(
+    dataset,
+    result,
+    suspension: str,
+    names: Sequence[str] = ("rayleigh_k", "torque_factor"),
+    *,
+    n_points: int = 7,
+    span: float = 2.5,
+    engine: str = "linear",
+    lm_iter: int = 3,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict:
+    """Profile likelihood of ``names`` (k, torque factor) of one suspension.
+
+    **Arguments:** `dataset` the data the fit used; `result` the `FitResult` (its
+    ``theta`` is the warm start, its errors set the grid and the adjustment);
+    `suspension` whose runs to profile (the suspensions share no parameter in the
+    per-suspension recipe, so its runs alone carry the profile); a log-spaced grid of
+    ``n_points`` over +/- ``span`` HAC standard errors; each point re-optimised by
+    ``lm_iter`` Levenberg-Marquardt steps from its neighbour (``engine`` ``linear``: the
+    exact linear response, within 1e-5 deg of the nonlinear solve for the rig).
+
+    **Returns:** per name: ``grid``, ``delta`` (white-noise $2\\Delta\\ell$),
+    ``delta_adjusted``, the 90% ``interval`` (adjusted) and ``interval_white``, the
+    Laplace interval for comparison, and ``identified`` (False when the adjusted profile
+    does not reach the 90% threshold on both sides within the grid).
+    """
+    from . import fit as fitmod
+
+    recipe = result.recipe
+    if any(recipe.share.get(n) == "shared" for n in names):
+        raise FlightTrainError("profile_likelihood: needs a per-suspension recipe")
+    _, sub_layout, problem, _ = fitmod.prepare(dataset, recipe, suspension, result.effects)
+    slices_full = result.layout.slices()
+    theta_best = _theta_for(
+        result.layout.global_names, result.theta, slices_full, sub_layout, suspension
+    )
+    free_all = np.ones(sub_layout.size, bool)
+    theta_best, loss_best, *_ = fitmod.levenberg_marquardt(
+        problem, theta_best, engine, recipe, max_iter=lm_iter + 2, free=free_all
+    )
+    out = {}
+    n_total = len(names) * n_points
+    done = 0
+    for name in names:
+        i = list(sub_layout.global_names).index(name)
+        spec = sub_layout.global_specs[i]
+        full_name = result.layout.physical_name(name, suspension)
+        p = result.parameters[full_name]
+        value, se, se_w = (
+            float(spec.to_external(theta_best[i])),
+            float(p["stderr"]),
+            float(p["stderr_white"]),
+        )
+        steps = np.linspace(-span, span, n_points)
+        grid_vals = value * np.exp(steps * se / value)
+        losses = np.full(n_points, np.nan)
+        centre = int(np.argmin(np.abs(steps)))
+        free = free_all.copy()
+        free[i] = False
+        # walk outwards from the centre, each point warm-started from its neighbour
+        for order in (range(centre, n_points), range(centre - 1, -1, -1)):
+            theta = theta_best.copy()
+            for j in order:
+                theta[i] = spec.to_internal(grid_vals[j])
+                theta, loss, *_ = fitmod.levenberg_marquardt(
+                    problem, theta, engine, recipe, max_iter=lm_iter, free=free
+                )
+                losses[j] = loss
+                done += 1
+                if progress:
+                    progress("profile", done, n_total)
+        loss_min = min(loss_best, float(np.nanmin(losses)))
+        delta = 2 * (losses - loss_min)
+        adj = delta * (se_w / se) ** 2 if se > 0 else delta
+        lo, hi, closed = _crossings(grid_vals, adj, value, CHI2_1_90)
+        lo_w, hi_w, _ = _crossings(grid_vals, delta, value, CHI2_1_90)
+        curv = _quadratic_check(np.log(grid_vals), adj)
+        out[name] = dict(
+            parameter=full_name,
+            estimate=value,
+            grid=grid_vals.tolist(),
+            delta=delta.tolist(),
+            delta_adjusted=adj.tolist(),
+            interval=[lo, hi],
+            interval_white=[lo_w, hi_w],
+            laplace_interval=list(interval(value, se)),
+            threshold=CHI2_1_90,
+            adjustment=float((se_w / se) ** 2) if se > 0 else 1.0,
+            identified=bool(closed),
+            asymmetry=curv,
+        )
+    return out
+
+
+def _crossings(x, delta, centre, thr):
+    """Where the profile ``delta`` crosses ``thr`` either side of its minimum: linear
+    interpolation of the signed root ``sign(x - x_min) sqrt(delta)`` (exact for a
+    quadratic profile), extrapolated from the outermost points when the grid stops
+    short. ``closed`` says whether both crossings lie inside the grid."""
+    x = np.log(np.asarray(x, float))
+    d = np.maximum(np.asarray(delta, float), 0.0)
+    j = int(np.nanargmin(d))
+    r = np.sign(x - x[j]) * np.sqrt(d)
+    target = math.sqrt(thr)
+    closed = bool(r[0] <= -target and r[-1] >= target)
+    try:
+        lo = (
+            float(np.interp(-target, r[: j + 1], x[: j + 1]))
+            if r[0] <= -target
+            else (x[0] + (-target - r[0]) * (x[1] - x[0]) / (r[1] - r[0]))
+        )
+        hi = (
+            float(np.interp(target, r[j:], x[j:]))
+            if r[-1] >= target
+            else (x[-1] + (target - r[-1]) * (x[-1] - x[-2]) / (r[-1] - r[-2]))
+        )
+    except (ZeroDivisionError, FloatingPointError, IndexError):
+        return float("nan"), float("nan"), False
+    return float(np.exp(lo)), float(np.exp(hi)), closed
+
+
+def _quadratic_check(logx, delta) -> float:
+    """Relative size of the cubic term of the profile in log(x): 0 for a quadratic."""
+    ok = np.isfinite(delta)
+    if ok.sum() < 4:
+        return float("nan")
+    c = np.polyfit(logx[ok] - logx[ok].mean(), delta[ok], 3)
+    span = (logx[ok].max() - logx[ok].min()) / 2
+    quad = abs(c[1]) * span**2
+    return float(abs(c[0]) * span**3 / quad) if quad > 0 else float("inf")
+
+
+# ----------------------------------------------------------------------------- propagation
+
+
+def _metrics_fn(system: FlightTrain, scenario: Scenario, mode: str, settle_deg: float):
+    from .sweep import apply_params, response_metrics
+
+    def one(point):
+        s, sc = apply_params(system, scenario, point)
+        return response_metrics(s, sc, mode=mode, settle_threshold_deg=settle_deg, angles=False)
+
+    return one
+
+
+def propagate_draws(
+    system: FlightTrain,
+    scenario: Scenario,
+    k: np.ndarray,
+    f: np.ndarray,
+    *,
+    mode: str = "exact",
+    settle_threshold_deg: float | None = None,
+    batch_size: int = 512,
+    devices=None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Metrics (`flighttrain.sweep.response_metrics`) of ``system`` with Rayleigh ``k``
+    (N m s) and ``scenario`` with torques times ``f``, one row per draw, in one vmapped,
+    sharded batch (exact linear response)."""
+    from .sweep import DEFAULT_SETTLE_DEG, evaluate
+
+    settle = DEFAULT_SETTLE_DEG if settle_threshold_deg is None else settle_threshold_deg
+    fn = _metrics_fn(system, scenario, mode, settle)
+    return evaluate(
+        fn,
+        {"rayleigh_k": np.asarray(k, float), "torque_scale": np.asarray(f, float)},
+        batch_size=batch_size,
+        devices=devices,
+        progress=progress,
+    )
+
+
+@eqx.filter_jit
+def _nonlinear_pp(system, scenario, ks, fs, ts, config, mode):
+    from .simulate import solve
+    from .trajectory import start_stop_pp_deg
+
+    def one(k, f):
+        traj = solve(
+            system.replace(rayleigh_k=k), scenario.scale_torque(f), ts, mode=mode, config=config
+        )
+        start, stop = start_stop_pp_deg(traj)
+        return start[0], stop[-1], traj.result
+
+    return jax.vmap(one)(ks, fs)
+
+
+def nonlinear_check(
+    system: FlightTrain,
+    scenario: Scenario,
+    k,
+    f,
+    *,
+    mode: str = "exact",
+    linear: Mapping[str, np.ndarray] | None = None,
+    free_s: float = 30.0,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+) -> dict:
+    """Start and stop P-P of draws ``(k, f)`` by the nonlinear diffrax solve (one vmapped
+    batch) against the exact linear response, on the scenario cut to ``free_s`` of free
+    motion after the move (the P-P windows lie within 1.3 s of motor-off). ``linear``:
+    the draws' linear ``start_pp_deg``/``stop_pp_deg`` when already computed (they do
+    not depend on the end time).
+
+    **Returns:** both P-P sets, their largest relative difference ``max_rel_diff`` and
+    ``ok`` (below `NONLINEAR_TOLERANCE`).
+    """
+    from .simulate import SolverConfig
+
+    k = np.atleast_1d(np.asarray(k, float))
+    f = np.atleast_1d(np.asarray(f, float))
+    short = eqx.tree_at(lambda s: s.t_end, scenario, scenario.edges()[-2] + free_s)
+    t0 = time.perf_counter()
+    ts = jnp.asarray([float(short.t_end)])
+    start_nl, stop_nl, codes = _nonlinear_pp(
+        system, short, jnp.asarray(k), jnp.asarray(f), ts, SolverConfig(rtol=rtol, atol=atol), mode
+    )
+    if np.any(np.asarray(codes) != 0):
+        raise FlightTrainError("nonlinear check: the ODE solver failed on a parameter draw")
+    wall = time.perf_counter() - t0
+    lin = (
+        linear
+        if linear is not None
+        else propagate_draws(system, short, k, f, mode=mode, batch_size=len(k))
+    )
+    start_nl, stop_nl = np.asarray(start_nl), np.asarray(stop_nl)
+    rel = np.concatenate(
+        [
+            np.abs(lin["start_pp_deg"] - start_nl) / start_nl,
+            np.abs(lin["stop_pp_deg"] - stop_nl) / stop_nl,
+        ]
+    )
+    return dict(
+        k=k.tolist(),
+        torque_factor=f.tolist(),
+        start_pp_nonlinear_deg=start_nl.tolist(),
+        stop_pp_nonlinear_deg=stop_nl.tolist(),
+        start_pp_linear_deg=lin["start_pp_deg"].tolist(),
+        stop_pp_linear_deg=lin["stop_pp_deg"].tolist(),
+        max_rel_diff=float(rel.max()),
+        tolerance=NONLINEAR_TOLERANCE,
+        ok=bool(rel.max() < NONLINEAR_TOLERANCE),
+        mode=mode,
+        rtol=rtol,
+        nonlinear_wall_s=wall,
+    )
+
+
+def summarise_draws(
+    metrics: Mapping[str, np.ndarray], threshold_deg: float = THRESHOLD_DEG, level: float = LEVEL
+) -> dict:
+    """Median and central 90% of each metric, and the exceedance probabilities:
+    ``p_exceed_0p1deg`` = P(max |pitch| > threshold), ``p_pp_exceed_0p1deg`` =
+    P(max(start, stop P-P) > threshold) (the stricter reading of the requirement)."""
+    out = {k: quantiles(v, level) for k, v in metrics.items()}
+    out["p_exceed_0p1deg"] = float(
+        np.mean(np.asarray(metrics["max_abs_pitch_deg"]) > threshold_deg)
+    )
+    pp = np.maximum(metrics["start_pp_deg"], metrics["stop_pp_deg"])
+    out["p_pp_exceed_0p1deg"] = float(np.mean(pp > threshold_deg))
+    out["n_draws"] = int(len(pp))
+    return out
+
+
+@dataclasses.dataclass
+class Prediction:
+    """Per scenario and rule: summaries (`summarise_draws`), the raw draws, the checks."""
+
+    summary: dict
+    draws: dict
+    checks: dict
+    wall_s: float
+
+
+def propagate(
+    cal: Calibrated,
+    target: FlightTrain,
+    scenarios: Mapping[str, Scenario],
+    modes: tuple[PitchMode, PitchMode],
+    *,
+    rules: Sequence[str] = tuple(RULES),
+    n_draws: int = DEFAULT_DRAWS,
+    seed: int = 0,
+    mode: str = "exact",
+    check: bool = True,
+    batch_size: int = 512,
+    devices=None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> Prediction:
+    """The SPB2 prediction with its parameter uncertainty, per scenario and rule.
+
+    One set of ``n_draws`` Laplace draws of the rig's ``(k, f)`` (`draw_calibrated`),
+    carried to ``target`` by each rule (`flighttrain.transfer.transfer_k`), all rules
+    of a scenario evaluated in one vmapped batch. With ``check``, a sample of three
+    draws (5th, 50th and 95th percentile of k) per scenario under the rules with the
+    smallest and the largest k is solved nonlinearly (`nonlinear_check`); a difference
+    of 1% or more raises, since the fast path would then be wrong.
+    """
+    if n_draws < 1:
+        raise FlightTrainError("n_draws must be positive")
+    t0 = time.perf_counter()
+    k_rig, f = draw_calibrated(cal, n_draws, seed)
+    rig_mode, target_mode = modes
+    k_t = {r: np.asarray(transfer_k(k_rig, r, rig_mode, target_mode)) for r in rules}
+    summary, draws, checks = {}, {"k_rig": k_rig, "torque_factor": f}, {}
+    for sc_name, sc in scenarios.items():
+        ks = np.concatenate([k_t[r] for r in rules])
+        fs = np.tile(f, len(rules))
+        cb = (lambda d, n, s=sc_name: progress(f"propagate {s}", d, n)) if progress else None
+        res = propagate_draws(
+            target, sc, ks, fs, mode=mode, batch_size=batch_size, devices=devices, progress=cb
+        )
+        summary[sc_name], draws[sc_name] = {}, {}
+        for i, r in enumerate(rules):
+            part = {m: v[i * n_draws : (i + 1) * n_draws] for m, v in res.items()}
+            draws[sc_name][r] = part
+            s = summarise_draws(part)
+            s["rayleigh_k"] = quantiles(k_t[r])
+            s["torque_factor"] = quantiles(f)
+            summary[sc_name][r] = s
+        if check:
+            order = np.argsort(k_rig)
+            pick = order[
+                [int(0.05 * (n_draws - 1)), int(0.5 * (n_draws - 1)), int(0.95 * (n_draws - 1))]
+            ]
+            lo_rule = min(rules, key=lambda r: float(np.median(k_t[r])))
+            hi_rule = max(rules, key=lambda r: float(np.median(k_t[r])))
+            idx = np.concatenate(
+                [list(rules).index(r) * n_draws + pick for r in (lo_rule, hi_rule)]
+            )
+            lin = {m: res[m][idx] for m in ("start_pp_deg", "stop_pp_deg")}
+            chk = nonlinear_check(target, sc, ks[idx], fs[idx], mode=mode, linear=lin)
+            chk["rules"] = [lo_rule] * 3 + [hi_rule] * 3
+            checks[sc_name] = chk
+            if not chk["ok"]:
+                raise FlightTrainError(
+                    f"{sc_name}: the linear fast path differs from the nonlinear solve by "
+                    f"{chk['max_rel_diff']:.2%} (> 1%); propagate with the nonlinear solve"
+                )
+    return Prediction(summary=summary, draws=draws, checks=checks, wall_s=time.perf_counter() - t0)
+
+
+def structural(
+    variants: Mapping[str, tuple[Calibrated, str, str]],
+    target: FlightTrain,
+    scenarios: Mapping[str, Scenario],
+    modes_by_suspension: Mapping[str, tuple[PitchMode, PitchMode]],
+    *,
+    n_draws: int = DEFAULT_DRAWS,
+    seed: int = 0,
+    batch_size: int = 512,
+    devices=None,
+) -> dict:
+    """The prediction under alternative assumptions, each with its parameter uncertainty.
+
+    ``variants``: ``{label: (calibration, rule, mode)}`` (mode ``exact`` or ``thesis``).
+    All variants of a scenario are evaluated in one batch per mode.
+    """
+    out = {sc: {} for sc in scenarios}
+    by_mode: dict[str, list] = {}
+    for label, (cal, rule, mode) in variants.items():
+        k_rig, f = draw_calibrated(cal, n_draws, seed)
+        rig_mode, target_mode = modes_by_suspension[cal.suspension]
+        k_t = np.asarray(transfer_k(k_rig, rule, rig_mode, target_mode))
+        by_mode.setdefault(mode, []).append((label, cal, rule, k_t, f))
+    for mode, items in by_mode.items():
+        ks = np.concatenate([it[3] for it in items])
+        fs = np.concatenate([it[4] for it in items])
+        for sc_name, sc in scenarios.items():
+            res = propagate_draws(
+                target, sc, ks, fs, mode=mode, batch_size=batch_size, devices=devices
+            )
+            for i, (label, cal, rule, k_t, f) in enumerate(items):
+                n = len(k_t)
+                part = {m: v[i * n : (i + 1) * n] for m, v in res.items()}
+                s = summarise_draws(part)
+                s.update(
+                    rayleigh_k=quantiles(k_t),
+                    torque_factor=quantiles(f),
+                    rule=rule,
+                    mode=mode,
+                    suspension=cal.suspension,
+                    source=cal.source,
+                )
+                out[sc_name][label] = s
+    return out
