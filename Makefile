@@ -18,8 +18,12 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# Everything from scratch on the small-scale data: fit, diagnosis, transfer, uncertainty,
+# sweeps; the page is out/report/report.html, each stage's time benchmarks/results/.
 report: $(STAMP)
-	$(BIN)/flighttrain simulate spb2 --scenario p6m90 --out out/spb2_p6m90
+	$(BIN)/flighttrain report data/imu/smallscale --out out/report \
+		--stages-json benchmarks/results/report_stages.json
+	@echo "open $(CURDIR)/out/report/report.html"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
