@@ -344,15 +344,26 @@ def worker_fit(out: Path) -> dict:
     if probe.returncode != 0:
         return dict(fit_s=None, note="`flighttrain fit --help` failed: no fit command yet")
     data = ROOT / "data" / "imu" / "smallscale"
+    # from scratch: the persistent compilation cache off, so compilation is timed too
+    env = dict(os.environ, FLIGHTTRAIN_CACHE="0", COLUMNS="120")
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [exe, "fit", str(data), "--out", str(out / "fit")], capture_output=True, text=True, cwd=ROOT
+        [exe, "fit", str(data), "--out", str(out / "fit")],
+        capture_output=True, text=True, cwd=ROOT, env=env,
     )
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     if proc.returncode != 0:
         return dict(fit_s=None, note=f"fit exited {proc.returncode}: {proc.stderr.strip()[-300:]}")
-    return dict(fit_s=wall, fit_peak_mem_mb=peak, runs=_count_runs(data))
+    # keep what the fit found next to its timing (the per-run figures stay behind)
+    keep = ROOT / "benchmarks" / "results" / "fit_smallscale"
+    keep.mkdir(parents=True, exist_ok=True)
+    for name in ("calibration.json", "pp_comparison.md"):
+        if (out / "fit" / name).exists():
+            shutil.copyfile(out / "fit" / name, keep / name)
+    (keep / "fit_stdout.txt").write_text(proc.stdout, encoding="utf-8")
+    return dict(fit_s=wall, fit_peak_mem_mb=peak, runs=_count_runs(data), compile_cache="off",
+                kept=str(keep.relative_to(ROOT)))
 
 
 def _count_runs(data: Path) -> int | None:
