@@ -1,0 +1,212 @@
+"""Sim-to-real gap diagnosis: the effect library and `flighttrain diagnose`.
+
+The blind sets in tests/data/blind_ci are SYNTHETIC (experiments/blind_benchmark.py,
+layout ci, seed 20251214; see that folder's README); what each hides is in
+tests/data/blind_ci_truth.json, outside the folders the tool reads.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flighttrain import diagnose as diag
+from flighttrain import fit as fitmod
+from flighttrain.cli import main
+from flighttrain.effects import LIBRARY
+from flighttrain.imu import load_folder
+
+DATA = Path(__file__).parent / "data"
+BLIND = DATA / "blind_ci"
+TRUTH = {
+    s["set_id"]: s["effect"] for s in json.loads((DATA / "blind_ci_truth.json").read_text())["sets"]
+}
+# the candidates the CI check offers (the full library is the experiment's job): the two
+# hidden effects of the CI sets, each a decoy for the other and for the `none` set
+CANDIDATES = "backlash,com_shift"
+RANKING_KEYS = {
+    "effect",
+    "heldout_rms_before_deg",
+    "heldout_rms_after_deg",
+    "shrink_fraction",
+    "delta_bic",
+    "params",
+}
+
+
+# ----------------------------------------------------------------------------- effects
+
+
+@pytest.fixture(scope="module")
+def small_data():
+    """Two runs of a CI set (10 and 20 rpm, trial 1), binned as the diagnosis does."""
+    ds = load_folder(BLIND / "set_03")
+    keep = [r for r in ds.runs if r.trial == 1]
+    import dataclasses
+
+    return diag.bin_dataset(dataclasses.replace(ds, runs=tuple(keep)), 4)
+
+
+def _predictions(ws, theta):
+    blocks = ws.blocks_at(theta)
+    return {
+        s: ws.batches[s].y + blocks[s][0] * ws.batches[s].sigma[:, None]
+        for s in ws.layout.suspensions
+    }
+
+
+EXACT_OFF = ("backlash", "com_shift", "gyro_drift")
+
+
+@pytest.fixture(scope="module")
+def base_and_exact(small_data):
+    recipe = fitmod.default_recipe()
+    base_ws = diag.Workspace(small_data, [], recipe)
+    exact_ws = diag.Workspace(small_data, [LIBRARY[n]() for n in EXACT_OFF], recipe)
+    return base_ws, exact_ws
+
+
+# Effects whose `off` values sit at a parameter bound rather than at an exact identity,
+# and the largest change (deg) that bound leaves in the prediction of the small data
+# (measured: torque_ramp 7.1e-4 with a 1 ms rise, gradual_stop 5.7e-4 with a 1000 N m
+# brake, sensor_lowpass 1.4e-3 with tau = 1 ms: tau times the pitch rate; friction
+# 2.8e-5 at 1e-5 N m, drag 2.6e-6 at 1e-2 N m s^2; all five off together 2.6e-3). The
+# single rope's noise is 0.029 deg rms per 100 Hz sample.
+BOUND_OFF = {
+    ("torque_ramp", "gradual_stop", "sensor_lowpass", "coulomb_friction", "quadratic_drag"): 3e-3
+}
+
+
+def test_effects_off_reproduce_base_model(base_and_exact, small_data):
+    """Held at their `off` values, backlash (the nominal 0.5 s rectangle), com_shift
+    (zero offset) and gyro_drift (zero drift) predict what the base model predicts to
+    rounding; the bound-limited ones to within their stated size."""
+    base_ws, exact_ws = base_and_exact
+    theta_b = base_ws.with_active(base_ws.theta0, ())
+    base = _predictions(base_ws, theta_b)
+    pred = _predictions(exact_ws, exact_ws.transfer(base_ws, theta_b))
+    for s in base:
+        np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-8)
+    recipe = fitmod.default_recipe()
+    for names, tol in BOUND_OFF.items():
+        ws = diag.Workspace(small_data, [LIBRARY[n]() for n in names], recipe)
+        pred = _predictions(ws, ws.transfer(base_ws, theta_b))
+        for s in base:
+            dev = float(np.max(np.abs(pred[s] - base[s])))
+            assert dev < tol, (names, dev)
+
+
+def test_effects_compose_by_superposition(base_and_exact):
+    """Base + backlash + com_shift: both reshape or add drive torque, so the linear
+    model's change is the sum of the single effects' changes; each is nonzero."""
+    _, ws = base_and_exact
+    names = ("backlash", "com_shift")
+    values = {"contact_s": 0.02, "com_offset_m": 0.003}
+
+    def theta(active):
+        th = ws.with_active(ws.theta0, active)
+        for n in active:
+            for g in ws.effect_globals[n]:
+                spec = ws.layout.global_specs[ws.gidx[g]]
+                th[ws.gidx[g]] = spec.to_internal(values[spec.name])
+        return th
+
+    base = _predictions(ws, theta(()))
+    both = _predictions(ws, theta(names))
+    singles = {n: _predictions(ws, theta((n,))) for n in names}
+    for s in base:
+        for n in names:
+            assert np.max(np.abs(singles[n][s] - base[s])) > 1e-3, n
+        total = sum(singles[n][s] - base[s] for n in names)
+        np.testing.assert_allclose(both[s] - base[s], total, rtol=0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- CLI, blind
+
+
+@pytest.mark.parametrize("set_id", ["set_01", "set_03"])
+def test_cli_blind_verdict(set_id, tmp_path, capsys):
+    """`flighttrain diagnose` on a CI blind set: the verdict is the hidden effect."""
+    out = tmp_path / "diag"
+    code = main(
+        [
+            "diagnose",
+            str(BLIND / set_id),
+            "--out",
+            str(out),
+            "--effects",
+            CANDIDATES,
+            "--max-effects",
+            "1",
+        ]
+    )
+    assert code == 0, capsys.readouterr().err
+    res = json.loads((out / "diagnosis.json").read_text())
+    assert res["verdict"] == TRUTH[set_id]
+    assert {"verdict", "ranking", "where"} <= set(res)
+    assert len(res["ranking"]) == 2
+    for e in res["ranking"]:
+        assert RANKING_KEYS <= set(e)
+        assert e["effect"] in CANDIDATES.split(",")
+    top = res["ranking"][0]
+    if TRUTH[set_id] != "none":
+        assert top["effect"] == TRUTH[set_id] and top["passes"]
+        assert top["shrink_fraction"] > 0.5
+        assert top["heldout_rms_after_deg"] < top["heldout_rms_before_deg"]
+        # the calibration `flighttrain report` reuses: k and factor with errors
+        assert {"value", "stderr"} <= set(top["parameters"]["rayleigh_k"])
+        assert {"value", "stderr"} <= set(top["parameters"]["torque_factor"])
+    else:
+        assert not any(e["passes"] for e in res["ranking"])
+    # where: per phase (overall, per suspension, per suspension and rpm, per run), per
+    # band, per feature, and what carries the gap
+    where = res["where"]
+    assert {
+        "overall",
+        "by_suspension",
+        "by_group",
+        "per_run",
+        "bands",
+        "features",
+        "carriers",
+    } <= set(where)
+    assert set(where["overall"]["phases"]) == set(diag.PHASES)
+    assert (out / "diagnosis.md").read_text().startswith("#")
+    assert (out / "diagnosis.png").stat().st_size > 10_000
+    assert "wrote" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--effects", "backlash,warp_drive"], "unknown effect 'warp_drive'"),
+        (["--effects", ","], "--effects: empty list"),
+        (["--max-effects", "0"], "--max-effects must be at least 1"),
+        (["--cv", "fast"], "--cv must be linear or exact"),
+        (["--time-unit", "h"], "--time-unit must be s, ms or us"),
+        (["--out", str(BLIND / "set_01" / "out")], "lies inside the input folder"),
+    ],
+)
+def test_cli_bad_input_one_line_exit_2(args, fragment, capsys):
+    code = main(["diagnose", str(BLIND / "set_01"), *args])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert fragment in err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("flighttrain: error:")
+    assert not (BLIND / "set_01" / "out").exists()
+
+
+def test_cli_missing_inputs_exit_2(tmp_path, capsys):
+    assert main(["diagnose", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["diagnose", "--out", str(tmp_path / "o")]) == 2
+    assert "give a DATA_DIR" in capsys.readouterr().err
+    bad = tmp_path / "pp.csv"
+    bad.write_text("suspension,advertised_rpm,peak,measured_deg\nsingle,20,start,0.4\n")
+    assert main(["diagnose", "--pp-table", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "lacks columns ['measured_err_deg']" in err and len(err.strip().splitlines()) == 1
