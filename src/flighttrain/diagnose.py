@@ -1111,6 +1111,20 @@ def diagnose(
             ref = reference(tuple(selected), ws, current)
             start = ws.with_active(ref.solution.theta, active, start=(name,))
             sol = ws.solve(active, start, max_iter=30)
+            if sol.chi2 > ref.solution.chi2 and ws.effect_globals[name]:
+                # the start value led the fit astray (in-sample worse than without the
+                # effect): restart at 20 % and 80 % of the effect's (transformed) range;
+                # failing those, the fit from the effect's off value, where it is the
+                # reference and can only gain
+                for frac in (0.2, 0.8):
+                    th = start.copy()
+                    for g in ws.effect_globals[name]:
+                        th[ws.gidx[g]] = math.log(frac / (1.0 - frac))
+                    alt = ws.solve(active, th, max_iter=30)
+                    if alt.chi2 < sol.chi2:
+                        sol = alt
+                if sol.chi2 > ref.solution.chi2:
+                    sol = ws.solve(active, ws.with_active(ref.solution.theta, active), max_iter=10)
             trials[name] = Trial(active, ws, sol, heldout(ws, sol))
             done += 1
             report(f"round {rnd + 1}: {name}", done, n_total)
