@@ -650,6 +650,8 @@ def build_report(
                     (k, np.asarray(v).tolist()) for k, v in sweep.telescope_check().items()
                 ),
                 n_devices=s51.n_devices,
+                rayleigh_k=float(target.rayleigh_k),
+                torque_factor=1.0,
                 csv="sweep_section51.csv",
             ),
             rayleigh_k={
@@ -1505,7 +1507,9 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             "<p>Section 5.1 of the thesis: four telescope masses x three motor speeds, 12 deg "
             "moves, the telescope torque from its inertia by Euler's equation (eq. 3.10; the "
             "inertia recovered from Table 5.1), the payload's mass and pitch inertia changing "
-            f"with the telescope's (evaluated on {s51['n_devices']} jax device(s)). Start P-P is "
+            f"with the telescope's, at the thesis's SPB2 k = {_f(s51['rayleigh_k'])} N m s and the "
+            f"nominal torque (factor {_f(s51['torque_factor'])}), as in the thesis (evaluated on "
+            f"{s51['n_devices']} jax device(s)). Start P-P is "
             f"{_trend_word(s51['min_r2_start_vs_speed'])} in speed (R^2 >= "
             f"{_f(s51['min_r2_start_vs_speed'], 6)}) and {_trend_word(s51['min_r2_start_vs_mass'])}"
             f" in mass (R^2 >= {_f(s51['min_r2_start_vs_mass'], 6)}: the payload's pitch inertia "
