@@ -31,7 +31,7 @@ selection then adds a second effect with the same test against base + winner.
 Held-out refits are linearised by default: one Gauss-Newton step from the full-data fit
 on the training runs' normal equations (the held-out runs' contributions removed), and
 the held-out runs' nuisance refitted by projection, exact to second order in the
-parameter change (the infinitesimal jackknife); ``exact_cv=True`` refits every fold by
+parameter change (the infinitesimal jackknife); ``cv="exact"`` refits every fold by
 Levenberg-Marquardt instead (slower), to check.
 
 **How far.** The gap before and after each effect, held out, per phase and overall, in
@@ -1023,7 +1023,8 @@ def diagnose(
 
     **Returns:** the content of ``diagnosis.json``: ``verdict``, ``selected``,
     ``ranking`` (round 1, against the base model), ``rounds``, ``where``, ``base``,
-    ``test``, ``data`` and ``timing``; arrays for the figures under ``_arrays``.
+    ``test``, ``data`` and ``timing``; the residual spectra for the figure under
+    ``where.spectrum`` (`to_json` drops those arrays).
     """
     t_all = time.perf_counter()
     timing = {}
