@@ -378,13 +378,49 @@ def markdown(result: dict) -> str:
             f"{s['sd_estimate']:.3g} | {s['mean_stderr']:.3g} | "
             f"{'yes' if s['in_band'] else 'NO'} |"
         )
+    rows = result["rows"]
+    conv = [r for r in rows if r["converged"]]
     lines += [
+        "",
+        f"Converged fits (the fit's own criterion within {result['lm_maxiter']} "
+        f"Levenberg-Marquardt steps): {len(conv)} of {len(rows)}"
+        + (
+            " (not converged: seeds "
+            + ", ".join(str(r["seed"]) for r in rows if not r["converged"])
+            + "); coverage over the converged fits only: "
+            + ", ".join(
+                f"{n} {sum(r['parameters'][n]['covered'] for r in conv)}/{len(conv)}"
+                for n in result["summary"]
+            )
+            if len(conv) < len(rows) and conv
+            else ""
+        )
+        + ".",
         "",
         "The HAC (Newey-West) errors account for the autocorrelated residuals "
         "(the quad recorder's low-pass filters its noise); the white-noise Gauss-Newton "
         "errors do not, and under-cover on the quad.",
-        "",
     ]
+    low = [n for n, s in result["summary"].items() if s["coverage"] < result["band"][0]]
+    if low:
+        lines += [
+            "",
+            "**Below the accepted band:** "
+            + ", ".join(
+                f"{n} ({result['summary'][n]['coverage']:.0%}; the spread of the estimates is "
+                f"{result['summary'][n]['sd_estimate'] / result['summary'][n]['mean_stderr']:.2f}x "
+                "the mean HAC stderr)"
+                for n in low
+            )
+            + ". This points to the fit's Newey-West bandwidth being too short for the "
+            "low-passed noise: with 3x the bandwidth "
+            "(`flighttrain.uncertainty.hac_stderr(result, 3.0)`) the "
+            "coverage is "
+            + ", ".join(f"{n} {result['summary'][n]['coverage_hac3']:.0%}" for n in low)
+            + " on the same seeds (a choice made after seeing them: to be confirmed on "
+            "fresh seeds before the report adopts it).",
+        ]
+    lines.append("")
     return "\n".join(lines)
 
 

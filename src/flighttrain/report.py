@@ -1326,8 +1326,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
     parts.append("<h2>The calibration</h2>")
     parts.append(
         f"<p>Fit engine {html.escape(c['engine'])}; converged: {_f(c['converged'])}; "
-        "90% Laplace intervals (log-normal; HAC: Newey-West, honest for autocorrelated "
-        "residuals; white: Gauss-Newton assuming white noise).</p>"
+        "90% Laplace intervals (log-normal; HAC: Newey-West, for autocorrelated "
+        "residuals; white: Gauss-Newton assuming white noise). On synthetic data from known "
+        "parameters the HAC intervals reach their nominal coverage on the single rope but "
+        "under-cover on the quad rope, whose recorder low-passes the noise "
+        "(<code>experiments/results/coverage.md</code>).</p>"
     )
     parts.append(
         _table(

@@ -7,8 +7,10 @@ autocorrelated (recorder filters, unmodelled effects). Here:
 - `laplace_table`: the Laplace (Gauss-Newton / HAC) 90% intervals of every calibrated
   parameter, log-normal (k and the torque factor are positive and fitted in log space):
   $[\hat v e^{-z\,s/\hat v},\ \hat v e^{z\,s/\hat v}]$ with $z = 1.645$, $s$ the HAC
-  standard error. On synthetic data from known parameters these intervals cover the
-  truth at their nominal rate (``experiments/coverage.py``).
+  standard error. On synthetic data from known parameters (``experiments/coverage.py``,
+  50 seeds) they cover the truth 90-96% of the time on the single rope (white noise)
+  but only 78% on the quad rope, whose recorder low-passes the noise: the HAC errors
+  there are 15-27% too small (`hac_stderr` with a 3x bandwidth: 84%).
 - `profile_likelihood`: the loss with one parameter held at each point of a grid and
   everything else (the other physical parameter, every run's offset, motor-time shifts
   and initial oscillation) re-optimised. $\Delta = 2(\ell - \ell_{\min})$ is the
