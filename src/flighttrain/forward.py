@@ -84,6 +84,24 @@ def _exp_phi(lam, dt):
     return e, phi1, phi2
 
 
+def _segment_starts(lam, g_modal, inp: Input, z0):
+    """Modal states at every segment start of ``inp`` from ``z0`` at its first edge.
+
+    **Returns:** ``(z_starts, f_val, f_slope)``, each (S, 2m): the states and the modal
+    forcing (value and slope) per segment.
+    """
+    f_val = inp.value.astype(lam.dtype) @ g_modal.T
+    f_slope = inp.slope.astype(lam.dtype) @ g_modal.T
+
+    def advance(z, xs):
+        dt, fv, fs = xs
+        e, p1, p2 = _exp_phi(lam, dt)
+        return e * z + p1 * fv + p2 * fs, z
+
+    _, z_starts = jax.lax.scan(advance, z0, (jnp.diff(inp.edges), f_val, f_slope))
+    return z_starts, f_val, f_slope
+
+
 def pitch_subspace(system: FlightTrain, mode: str = "exact") -> tuple[int, ...]:
     """Coordinates coupled to the payload pitch at rest (static, from the linearisation).
 
@@ -135,16 +153,7 @@ def linear_pitch(
         pitch = coords.index(system.pitch_index)
     lam, vecs, vecs_inv, g_modal = modal_decomposition(lin)
     z0 = vecs_inv @ x0.astype(vecs.dtype)
-    f_val = inp.value.astype(vecs.dtype) @ g_modal.T  # (S, 2m)
-    f_slope = inp.slope.astype(vecs.dtype) @ g_modal.T
-    durations = jnp.diff(inp.edges)
-
-    def advance(z, xs):
-        dt, fv, fs = xs
-        e, p1, p2 = _exp_phi(lam, dt)
-        return e * z + p1 * fv + p2 * fs, z
-
-    _, z_starts = jax.lax.scan(advance, z0, (durations, f_val, f_slope))
+    z_starts, f_val, f_slope = _segment_starts(lam, g_modal, inp, z0)  # (S, 2m) each
     c = vecs[pitch]  # pitch = Re(sum_i c_i z_i)
     zero = jnp.abs(lam) < 1e-12
     inv = jnp.where(zero, 0.0, 1.0 / jnp.where(zero, 1.0, lam))
@@ -158,7 +167,7 @@ def linear_pitch(
     seg = jnp.clip(
         jnp.searchsorted(inp.edges, ts, side="right", method="compare_all") - 1,
         0,
-        durations.shape[0] - 1,
+        inp.edges.shape[0] - 2,
     )
     dt = ts - inp.edges[seg]
     arg_r, arg_i = jnp.real(lam) * dt[:, None], jnp.imag(lam) * dt[:, None]
@@ -292,23 +301,14 @@ def linear_pitch_forced(
     lam, vecs, vecs_inv, g_modal = modal_decomposition(view)
     mass_inv = jnp.linalg.inv(lin.mass[idx][:, idx])
     b_force = vecs_inv @ jnp.concatenate([jnp.zeros((m, m)), mass_inv], axis=0).astype(vecs.dtype)
-    f_val = inp.value.astype(vecs.dtype) @ g_modal.T
-    f_slope = inp.slope.astype(vecs.dtype) @ g_modal.T
-    durations = jnp.diff(inp.edges)
-
-    def advance(z, xs):
-        dt, fv, fs = xs
-        e, p1, p2 = _exp_phi(lam, dt)
-        return e * z + p1 * fv + p2 * fs, z
-
     z0 = vecs_inv @ x0.astype(vecs.dtype)
-    _, z_starts = jax.lax.scan(advance, z0, (durations, f_val, f_slope))
+    z_starts, f_val, f_slope = _segment_starts(lam, g_modal, inp, z0)
     n_grid = ts.shape[0] // 2 + 2 if n_grid is None else n_grid
     grid = jnp.linspace(0.0, ts[-1], n_grid)
     seg = jnp.clip(
         jnp.searchsorted(inp.edges, grid, side="right", method="compare_all") - 1,
         0,
-        durations.shape[0] - 1,
+        inp.edges.shape[0] - 2,
     )
     e, p1, p2 = _exp_phi(lam, (grid - inp.edges[seg])[:, None])
     x_lin = jnp.real((e * z_starts[seg] + p1 * f_val[seg] + p2 * f_slope[seg]) @ vecs.T)
