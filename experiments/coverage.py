@@ -271,6 +271,82 @@ def truth_start(dataset: Dataset, truths=TRUTH) -> np.ndarray:
     return theta0
 
 
+def assemble(rows, seeds, first_seed, truth, engine, start, wall_s, command=None) -> dict:
+    """The coverage summary of per-seed ``rows`` (what `run` writes)."""
+    names = list(rows[0]["parameters"]) if rows else []
+    summary = {}
+    for n in names:
+        hits = sum(r["parameters"][n]["covered"] for r in rows)
+        hits_w = sum(r["parameters"][n]["covered_white"] for r in rows)
+        hits_3 = sum(r["parameters"][n].get("covered_hac3", False) for r in rows)
+        vals = np.array([r["parameters"][n]["value"] for r in rows])
+        ses = np.array([r["parameters"][n]["stderr"] for r in rows])
+        true = rows[0]["parameters"][n]["truth"]
+        summary[n] = dict(
+            truth=true,
+            coverage=hits / len(rows),
+            coverage_white=hits_w / len(rows),
+            coverage_hac3=hits_3 / len(rows),
+            coverage_ci95=binomial_interval(hits, len(rows)),
+            mean_estimate=float(vals.mean()),
+            sd_estimate=float(vals.std(ddof=1)) if len(vals) > 1 else float("nan"),
+            mean_stderr=float(ses.mean()),
+            in_band=bool(0.80 <= hits / len(rows) <= 0.97),
+        )
+    result = dict(
+        seeds=len(rows),
+        first_seed=first_seed,
+        truth=truth,
+        engine=engine,
+        start=start,
+        lm_maxiter=RECIPE.lm_maxiter,
+        nominal=0.90,
+        band=[0.80, 0.97],
+        summary=summary,
+        rows=rows,
+        wall_s=wall_s,
+        interval="log-normal Laplace interval value*exp(+/-1.645 stderr/value), "
+        "stderr = HAC (Newey-West) from flighttrain.fit",
+    )
+    result["command"] = command or (
+        f"python experiments/coverage.py --seeds {seeds} --first-seed {first_seed}"
+    )
+    return result
+
+
+def merge(paths, out: Path | None) -> dict:
+    """One result from several runs' ``coverage.json`` (e.g. seed ranges run in parallel)."""
+    parts = [json.loads((Path(p) / "coverage.json").read_text()) for p in paths]
+    rows = [r for part in parts for r in part["rows"]]
+    first = parts[0]
+    cmd = "; ".join(
+        part.get("command")
+        or f"python experiments/coverage.py --seeds {part['seeds']} --first-seed {part['first_seed']}"
+        + f" --out {p}"
+        for part, p in zip(parts, paths)
+    ) + (
+        " (in parallel), then python experiments/coverage.py --merge "
+        + " ".join(str(p) for p in paths)
+    )
+    result = assemble(
+        rows,
+        len(rows),
+        min(part["first_seed"] for part in parts),
+        first["truth"],
+        first["engine"],
+        first["start"],
+        sum(part["wall_s"] for part in parts),
+        command=cmd,
+    )
+    result["wall_s_note"] = "sum of the parts' wall times (they ran in parallel)"
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
+        (out / "coverage.md").write_text(markdown(result))
+        figure(result, out / "coverage.png")
+    return result
+
+
 def run(
     seeds: int,
     first_seed: int = 1000,
@@ -310,41 +386,7 @@ def run(
             )
             + f" ({time.perf_counter() - ts:.0f} s)"
         )
-    names = list(rows[0]["parameters"]) if rows else []
-    summary = {}
-    for n in names:
-        hits = sum(r["parameters"][n]["covered"] for r in rows)
-        hits_w = sum(r["parameters"][n]["covered_white"] for r in rows)
-        hits_3 = sum(r["parameters"][n].get("covered_hac3", False) for r in rows)
-        vals = np.array([r["parameters"][n]["value"] for r in rows])
-        ses = np.array([r["parameters"][n]["stderr"] for r in rows])
-        true = rows[0]["parameters"][n]["truth"]
-        summary[n] = dict(
-            truth=true,
-            coverage=hits / len(rows),
-            coverage_white=hits_w / len(rows),
-            coverage_hac3=hits_3 / len(rows),
-            coverage_ci95=binomial_interval(hits, len(rows)),
-            mean_estimate=float(vals.mean()),
-            sd_estimate=float(vals.std(ddof=1)) if len(vals) > 1 else float("nan"),
-            mean_stderr=float(ses.mean()),
-            in_band=bool(0.80 <= hits / len(rows) <= 0.97),
-        )
-    result = dict(
-        seeds=seeds,
-        first_seed=first_seed,
-        truth=truth,
-        engine=engine,
-        start=start,
-        lm_maxiter=RECIPE.lm_maxiter,
-        nominal=0.90,
-        band=[0.80, 0.97],
-        summary=summary,
-        rows=rows,
-        wall_s=time.perf_counter() - t0,
-        interval="log-normal Laplace interval value*exp(+/-1.645 stderr/value), "
-        "stderr = HAC (Newey-West) from flighttrain.fit",
-    )
+    result = assemble(rows, seeds, first_seed, truth, engine, start, time.perf_counter() - t0)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -357,12 +399,14 @@ def markdown(result: dict) -> str:
     lines = [
         "# Interval coverage of the calibration (synthetic data, known parameters)",
         "",
-        f"Generated by `python experiments/coverage.py --seeds {result['seeds']}`: "
+        f"Generated by `{result.get('command', 'python experiments/coverage.py')}`: "
         f"{result['seeds']} seeds, each the 18-run small-scale design (quad + single rope, "
         "4/10/20 rpm x 3 trials) from the exact model with no unmodelled effects and Table 4.4 "
         f"noise (truth engine: {result['truth']}; fit's last stage: {result['engine']}; "
         f"start: {result.get('start', 'default')}). "
-        f"Interval: {result['interval']}. Wall time {result['wall_s']:.0f} s.",
+        f"Interval: {result['interval']}. Wall time {result['wall_s']:.0f} s"
+        + (f" ({result['wall_s_note']})" if result.get("wall_s_note") else "")
+        + ".",
         "",
         "| parameter | truth | coverage of the nominal 90% (HAC) | 95% CI of the coverage | "
         "white-noise GN coverage | HAC, 3x bandwidth | mean estimate | sd of estimates | "
@@ -475,16 +519,20 @@ def main(argv=None) -> int:
         help="fit start: k and factor at the truth, or the robust default start",
     )
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--merge", nargs="+", type=Path, help="merge these runs' output folders")
     args = ap.parse_args(argv)
-    res = run(
-        args.seeds,
-        args.first_seed,
-        args.truth,
-        args.engine,
-        args.out,
-        start=args.start,
-        suspensions=args.suspensions.split(","),
-    )
+    if args.merge:
+        res = merge(args.merge, args.out)
+    else:
+        res = run(
+            args.seeds,
+            args.first_seed,
+            args.truth,
+            args.engine,
+            args.out,
+            start=args.start,
+            suspensions=args.suspensions.split(","),
+        )
     for n, s in res["summary"].items():
         print(
             f"{n}: coverage {s['coverage']:.0%} (95% CI {s['coverage_ci95'][0]:.0%}-"

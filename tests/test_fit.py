@@ -142,3 +142,23 @@ def test_recipe_errors(tmp_path):
         fit.load_recipe(bad)
     rec = fit.load_recipe(Path(__file__).parents[1] / "fitting" / "shared.toml")
     assert rec.share == {"rayleigh_k": "shared", "torque_factor": "shared"}
+
+
+def test_hac_long_run_fft_equals_direct_sum_and_andrews_bandwidth():
+    """The FFT form of the Bartlett long-run sum equals the direct lag loop to 1e-12
+    relative; Andrews' AR(1) bandwidth: 1 for white residuals, grows with rho, capped at N/4."""
+    from flighttrain.fit import _bartlett_long_run, andrews_bandwidth
+
+    rng = np.random.default_rng(3)
+    s = rng.normal(size=(700, 3))
+    s[:, 1] += np.convolve(s[:, 0], np.ones(7) / 7, "same")
+    for big_l in (0, 5, 33, 120, 699):
+        ref = s.T @ s
+        for lag in range(1, big_l + 1):
+            c = s[lag:].T @ s[:-lag]
+            ref += (1 - lag / (big_l + 1)) * (c + c.T)
+        np.testing.assert_allclose(_bartlett_long_run(s, big_l), ref, rtol=1e-12, atol=1e-9)
+    assert andrews_bandwidth(0.0, 20000) == 1
+    widths = [andrews_bandwidth(r, 20000) for r in (0.3, 0.6, 0.9, 0.985)]
+    assert widths == sorted(widths) and widths[-1] == 509  # 1.1447 (alpha N)^(1/3), ceil
+    assert andrews_bandwidth(0.999, 400) == 100

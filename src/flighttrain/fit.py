@@ -24,6 +24,7 @@ when the residuals are autocorrelated (a wrong or incomplete model).
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -749,6 +750,38 @@ def _acf(x: np.ndarray, max_lag: int) -> np.ndarray:
     return np.array([1.0] + [float(np.dot(x[:-k], x[k:])) / denom for k in range(1, max_lag + 1)])
 
 
+def _bartlett_long_run(scores: np.ndarray, big_l: int) -> np.ndarray:
+    """``sum_{|l| <= L} (1 - |l|/(L+1)) sum_t s_{t+l} s_t^T`` of a score series (N, P):
+    the lagged cross-products from one FFT (exact, zero-padded to 2N)."""
+    n_t = scores.shape[0]
+    big_l = int(min(big_l, n_t - 1))
+    m = scores.T @ scores
+    if big_l < 1:
+        return m
+    if big_l <= 32:
+        for lag in range(1, big_l + 1):
+            c = scores[lag:].T @ scores[:-lag]
+            m += (1.0 - lag / (big_l + 1.0)) * (c + c.T)
+        return m
+    spec = np.fft.rfft(scores, n=2 * n_t, axis=0)  # (N+1, P)
+    # c[l]_ab = sum_t s_a[t+l] s_b[t]
+    cross = np.fft.irfft(spec[:, :, None] * np.conj(spec[:, None, :]), n=2 * n_t, axis=0)
+    lags = np.arange(1, big_l + 1)
+    w = 1.0 - lags / (big_l + 1.0)
+    c = np.tensordot(w, cross[1 : big_l + 1], axes=(0, 0))
+    return m + c + c.T
+
+
+def andrews_bandwidth(rho: float, n_samples: int) -> int:
+    """Bartlett-kernel bandwidth (samples) by Andrews' (1991) AR(1) plug-in rule,
+    ``1.1447 (alpha N)^(1/3)`` with ``alpha = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)``,
+    ``rho`` the lag-1 autocorrelation of the residuals; at least 1, at most N/4."""
+    rho = float(np.clip(rho, -0.99, 0.99))
+    alpha = 4 * rho**2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    s_t = 1.1447 * (alpha * max(n_samples, 1)) ** (1.0 / 3.0)
+    return int(min(max(math.ceil(s_t), 1), max(n_samples // 4, 1)))
+
+
 def hac_covariance(blocks: dict, layout: Layout, jtj_inv: np.ndarray, lags: dict[str, int]):
     """Newey-West sandwich ``H^-1 S H^-1`` with Bartlett weights, per-run score series.
 
@@ -764,12 +797,7 @@ def hac_covariance(blocks: dict, layout: Layout, jtj_inv: np.ndarray, lags: dict
         for i in range(layout.n_runs[s]):
             idx = np.r_[np.arange(ng), sl.start + i * p + np.arange(p)]
             scores = j[i] * r[i][:, None]  # (N, G+P)
-            m = scores.T @ scores
-            for lag in range(1, big_l + 1):
-                w = 1.0 - lag / (big_l + 1.0)
-                c = scores[lag:].T @ scores[:-lag]
-                m += w * (c + c.T)
-            meat[np.ix_(idx, idx)] += m
+            meat[np.ix_(idx, idx)] += _bartlett_long_run(scores, big_l)
     return jtj_inv @ meat @ jtj_inv
 
 
@@ -1135,9 +1163,12 @@ def summarise(
             lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
             acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)],
         )
-        below = np.where(mean < 0.05)[0]
-        lags[s] = int(below[0]) if len(below) else 200
-        lags[s] = int(min(max(lags[s], 0), 400))
+        n_valid = [
+            int(mask[i].sum())
+            for i in range(len(mask))
+            if batches[s].runs[i].run_id not in set(excluded)
+        ] or [1]
+        lags[s] = andrews_bandwidth(mean[1], int(np.median(n_valid)))
     cov_hac = hac_covariance(blocks, layout, jtj_inv, lags)
     gn_se = np.sqrt(np.maximum(np.diag(jtj_inv), 0))
     hac_se = np.sqrt(np.maximum(np.diag(cov_hac), 0))
@@ -1290,7 +1321,8 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
             )
         ),
         stderr_method="Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
-        "bandwidth = first lag where the mean residual autocorrelation < 0.05; "
+        "bandwidth by Andrews' (1991) AR(1) plug-in rule on the residuals' lag-1 "
+        "autocorrelation; "
         "stderr_white assumes white noise",
         runs=result.runs,
         residual_autocorrelation=result.residual_acf,

@@ -1328,8 +1328,9 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         f"<p>Fit engine {html.escape(c['engine'])}; converged: {_f(c['converged'])}; "
         "90% Laplace intervals (log-normal; HAC: Newey-West, for autocorrelated "
         "residuals; white: Gauss-Newton assuming white noise). On synthetic data from known "
-        "parameters the HAC intervals reach their nominal coverage on the single rope but "
-        "under-cover on the quad rope, whose recorder low-passes the noise "
+        "parameters (50 seeds) the HAC intervals, with Andrews' AR(1) plug-in bandwidth, "
+        "cover the truth 88-90% of the time on the single rope and 84-90% on the quad rope, "
+        "whose recorder low-passes the noise "
         "(<code>experiments/results/coverage.md</code>).</p>"
     )
     parts.append(

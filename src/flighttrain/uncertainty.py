@@ -7,10 +7,12 @@ autocorrelated (recorder filters, unmodelled effects). Here:
 - `laplace_table`: the Laplace (Gauss-Newton / HAC) 90% intervals of every calibrated
   parameter, log-normal (k and the torque factor are positive and fitted in log space):
   $[\hat v e^{-z\,s/\hat v},\ \hat v e^{z\,s/\hat v}]$ with $z = 1.645$, $s$ the HAC
-  standard error. On synthetic data from known parameters (``experiments/coverage.py``,
-  50 seeds) they cover the truth 90-96% of the time on the single rope (white noise)
-  but only 78% on the quad rope, whose recorder low-passes the noise: the HAC errors
-  there are 15-27% too small (`hac_stderr` with a 3x bandwidth: 84%).
+  standard error. The HAC bandwidth follows Andrews' (1991) AR(1) plug-in rule
+  (`flighttrain.fit.andrews_bandwidth`). On synthetic data from known parameters
+  (``experiments/coverage.py``, 50 fresh seeds) they cover the truth 88-90% of the time
+  on the single rope (white noise) and 84-90% on the quad rope, whose recorder
+  low-passes the noise (the earlier rule, the first lag where the residual
+  autocorrelation fell below 0.05, gave only 78% there).
 - `profile_likelihood`: the loss with one parameter held at each point of a grid and
   everything else (the other physical parameter, every run's offset, motor-time shifts
   and initial oscillation) re-optimised. $\Delta = 2(\ell - \ell_{\min})$ is the
@@ -102,10 +104,9 @@ def hac_stderr(result, lag_factor: float = 3.0, engine: str | None = None) -> di
     """HAC standard errors of the global parameters of a `FitResult` with the Newey-West
     bandwidth of each suspension multiplied by ``lag_factor`` (external units).
 
-    The fit's bandwidth (the first lag where the residual autocorrelation falls below
-    0.05) captures ~75% of the long-run variance of noise through the quad recorder's
-    3 Hz low-pass (Bartlett weights shrink the lags it keeps); three times that captures
-    ~93%. One Jacobian evaluation.
+    The fit's bandwidth is Andrews' AR(1) plug-in (`flighttrain.fit.andrews_bandwidth`);
+    a larger ``lag_factor`` checks how sensitive the errors are to it. One Jacobian
+    evaluation.
     """
     from . import fit as fitmod
 
