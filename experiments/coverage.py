@@ -314,6 +314,16 @@ def assemble(rows, seeds, first_seed, truth, engine, start, wall_s, command=None
     return result
 
 
+def write(result: dict, out: Path | None) -> dict:
+    """Write ``result`` as ``coverage.{json,md,png}`` into ``out`` (nothing when None)."""
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
+        (out / "coverage.md").write_text(markdown(result))
+        figure(result, out / "coverage.png")
+    return result
+
+
 def merge(paths, out: Path | None) -> dict:
     """One result from several runs' ``coverage.json`` (e.g. seed ranges run in parallel)."""
     parts = [json.loads((Path(p) / "coverage.json").read_text()) for p in paths]
@@ -339,12 +349,7 @@ def merge(paths, out: Path | None) -> dict:
         command=cmd,
     )
     result["wall_s_note"] = "sum of the parts' wall times (they ran in parallel)"
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
-        (out / "coverage.md").write_text(markdown(result))
-        figure(result, out / "coverage.png")
-    return result
+    return write(result, out)
 
 
 def run(
@@ -387,12 +392,7 @@ def run(
             + f" ({time.perf_counter() - ts:.0f} s)"
         )
     result = assemble(rows, seeds, first_seed, truth, engine, start, time.perf_counter() - t0)
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
-        (out / "coverage.md").write_text(markdown(result))
-        figure(result, out / "coverage.png")
-    return result
+    return write(result, out)
 
 
 def markdown(result: dict) -> str:
