@@ -25,7 +25,11 @@ magnitudes are drawn from the ranges below, chosen inside what the rig could sho
 large enough to be seen above the IMU noise (the quadratic-drag range lumps the payload's
 swing drag; a rotational drag of the 1 m face alone, ~0.05 N m s^2, moves nothing by
 1e-4 deg). The report states, per set, the hidden effect's largest change of the
-noise-free 20 rpm single-rope record.
+noise-free 20 rpm single-rope record; a draw whose change stays below 3 noise rms of the
+single rope (0.087 deg) is scaled up until it reaches it (`scale_to_threshold`, the
+protocol of the independent sample generator, whose truth files record
+`effect_threshold_deg` and `magnitude_scaled_by`): below that, no diagnosis can tell an
+effect from the noise, and a miss says nothing about the method.
 
 Output: `experiments/results/blind_benchmark.{md,json,png}` (confusion matrix, top-1
 accuracy, false effects on `none` sets, the median shrink of the excess residual and
@@ -213,12 +217,48 @@ def effect_size(truth: dict, layout: dict, systems: dict) -> float:
     return float(np.max(np.abs(out[0] - out[1])))
 
 
+# an effect must change the noise-free record by at least 3 noise rms (of the single rope,
+# the noisier set-up) to be diagnosable at all; a weaker draw is scaled up (the protocol
+# of the independent sample generator: `effect_threshold_deg`, `magnitude_scaled_by`)
+THRESHOLD_NOISE_RMS = 3.0
+# the magnitude parameter of each effect, and the power of the scale it is multiplied by
+# (sensor_lowpass: a lower cutoff is a larger effect)
+MAGNITUDE = {
+    "backlash": ("gap_rad", 1.0),
+    "torque_ramp": ("rise_s", 1.0),
+    "coulomb_friction": ("torque_nm", 1.0),
+    "quadratic_drag": ("coefficient", 1.0),
+    "sensor_lowpass": ("cutoff_hz", -1.0),
+    "com_shift": ("offset_along_m", 1.0),
+}
+
+
+def scale_to_threshold(truth: dict, layout: dict, systems: dict, threshold: float):
+    """Scale ``truth``'s effect magnitude until its `effect_size` reaches ``threshold``
+    (deg; at most 6 tries); returns (size, total scale)."""
+    size = effect_size(truth, layout, systems)
+    total = 1.0
+    if truth["effect"] not in MAGNITUDE:
+        return size, total
+    key, power = MAGNITUDE[truth["effect"]]
+    for _ in range(6):
+        if not (np.isfinite(size) and size < threshold):
+            break
+        factor = min(max(1.25 * threshold / max(size, 1e-6), 1.25), 10.0)
+        truth["effect_params"][key] *= factor**power
+        total *= factor
+        size = effect_size(truth, layout, systems)
+    return size, total
+
+
 def generate(
     out_dir: Path, kinds: list[str], per_effect: int, n_none: int, layout_name: str, seed: int
 ) -> list[dict]:
     layout = LAYOUTS[layout_name]
     rng = np.random.default_rng(seed)
     systems = {s: flighttrain.load_system(s) for s in layout["suspensions"]}
+    susp = "single" if "single" in layout["suspensions"] else layout["suspensions"][0]
+    threshold = THRESHOLD_NOISE_RMS * NOISE[susp]
     sets = []
     for name in kinds:
         for k in range(n_none if name == "none" else per_effect):
@@ -226,8 +266,8 @@ def generate(
             set_id = f"set_{len(sets) + 1:02d}"
             folder = out_dir / set_id
             t0 = time.perf_counter()
+            size, scaled = scale_to_threshold(truth, layout, systems, threshold)
             info = make_set(folder, truth, layout, systems)
-            size = effect_size(truth, layout, systems)
             sets.append(
                 dict(
                     set_id=set_id,
@@ -235,6 +275,8 @@ def generate(
                     layout=layout_name,
                     **truth,
                     effect_max_change_deg=size,
+                    effect_threshold_deg=threshold,
+                    magnitude_scaled_by=scaled,
                     generate_s=time.perf_counter() - t0,
                     **info,
                 )

@@ -59,16 +59,31 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.optimize
 
 from . import fit as fitmod
 from .effects import LIBRARY, Effect
 from .errors import FlightTrainError
+from .filters import butterworth2_gain
 from .imu import Dataset, Run
 from .linear import dominant_pitch_period
 
 _period_jit = eqx.filter_jit(dominant_pitch_period)
 PHASES = ("before_on", "acceleration", "constant", "deceleration", "free_decay")
 Z_CRIT = 3.0
+# the base model puts a delay the data carry (a ramp, a filter, a dead zone) into the
+# motor-time shifts: give them room (+/-1.5 s) and score their plausibility against the
+# hand-noted times' +/-0.5 s (2 sigma) in every held-out score
+SHIFT_BOUND_S = 1.5
+SHIFT_SD_S = 0.25
+
+
+def diagnosis_recipe(**changes) -> fitmod.Recipe:
+    """The base fit of the diagnosis: k and torque factor per suspension, motor-time
+    shifts bounded at ``SHIFT_BOUND_S`` with prior sd ``SHIFT_SD_S``."""
+    return fitmod.default_recipe(
+        **{"name": "diagnose", "shift_bound_s": SHIFT_BOUND_S, "shift_sd_s": SHIFT_SD_S, **changes}
+    )
 FOLD_SCHEMES = ("leave_rpm_out", "leave_trial_out")
 
 
@@ -356,6 +371,121 @@ def quad_form(x: np.ndarray, gam: np.ndarray) -> float:
     return total
 
 
+# ----------------------------------------------------------------------------- recorder noise
+
+NOISE_SEGMENT_S = 2.56  # Welch segments of the quiet seconds before motor-on
+NOISE_BAND_LO_HZ = 2.0  # above the pitch modes' leakage
+NOISE_BAND_HI_FRACTION = 0.8  # of the Nyquist frequency
+
+
+def noise_spectra(dataset: Dataset, guard_s: float) -> list[dict[str, Any]]:
+    """Welch spectra (deg^2/Hz) of the raw samples before motor-on (minus ``guard_s``),
+    pooled over the runs of one suspension, sample rate and declared recorder low-pass:
+    per group its frequencies in the test band, mean periodogram, segment count and the
+    power gain of the declared filter (second-order Butterworth, as the fit models it)."""
+    groups: dict[tuple, dict] = {}
+    for run in dataset.runs:
+        dt = run.median_dt_s
+        if not (np.isfinite(dt) and dt > 0):
+            continue
+        n = int(round(NOISE_SEGMENT_S / dt))
+        x = run.pitch_deg[run.t < run.motor_on_s - guard_s]
+        if n < 32 or len(x) < n:
+            continue
+        key = (run.suspension, n, round(1.0 / dt), run.lowpass_hz)
+        g = groups.setdefault(key, dict(psd=0.0, n_seg=0, runs=[]))
+        w = np.hanning(n)
+        ramp = np.arange(n)
+        for k in range(0, len(x) - n + 1, n // 2):
+            y = x[k : k + n]
+            y = y - np.polyval(np.polyfit(ramp, y, 1), ramp)
+            g["psd"] = g["psd"] + np.abs(np.fft.rfft(y * w)) ** 2 * (2 * dt / np.sum(w**2))
+            g["n_seg"] += 1
+        g["runs"].append(run.run_id)
+    out = []
+    for (susp, n, fs, lp), g in groups.items():
+        f = np.fft.rfftfreq(n, 1.0 / fs)
+        band = (f >= NOISE_BAND_LO_HZ) & (f <= NOISE_BAND_HI_FRACTION * fs / 2)
+        if band.sum() < 8:
+            continue
+        declared = np.ones(band.sum()) if lp is None else butterworth2_gain(f[band], 1 / fs, lp)
+        out.append(
+            dict(
+                suspension=susp,
+                fs_hz=fs,
+                lowpass_hz=lp,
+                freqs_hz=f[band],
+                psd=g["psd"][band] / g["n_seg"],
+                n_seg=g["n_seg"],
+                declared_gain=declared,
+                runs=g["runs"],
+            )
+        )
+    return out
+
+
+def recorder_noise_evidence(spec: dict[str, Any], gain) -> dict[str, float]:
+    """Whittle deviance for an undeclared filter of power gain ``gain`` (on
+    ``spec["freqs_hz"]``) acting on part of the sensor noise before motor-on.
+
+    Reference: white noise through the declared filter plus a white floor (quantisation,
+    noise entering after the filter), S = a D + c; alternative: a fraction ``w`` in
+    [0, 1] of it through ``gain`` as well, S = a D ((1 - w) + w gain) + c; a, c >= 0 and
+    w by maximum likelihood (L-BFGS-B). ``deviance`` = 2 (max log L alt - max log L
+    ref) >= 0, with the half-overlapping segments counted as ``n_seg / 2`` independent
+    ones; 0 when the noise shows no roll-off: the test is one-sided (noise added after a
+    filter is no evidence against it)."""
+    p = np.asarray(spec["psd"], float)
+    d = np.asarray(spec["declared_gain"], float)
+    g = np.asarray(gain, float)
+    k = spec["n_seg"] / 2.0
+    scale = float(np.mean(p))
+    pn = p / scale
+
+    def nll(x, with_w):
+        a, c = math.exp(x[0]), math.exp(x[1])
+        w = x[2] if with_w else 0.0
+        shape = d * ((1.0 - w) + w * g)
+        sp = a * shape + c
+        return float(np.sum(np.log(sp) + pn / sp))
+
+    def fit(with_w, starts):
+        best = None
+        for x0 in starts:
+            bounds = [(-30, 10), (-30, 10)] + ([(0.0, 1.0)] if with_w else [])
+            r = scipy.optimize.minimize(nll, x0, args=(with_w,), method="L-BFGS-B", bounds=bounds)
+            if best is None or r.fun < best.fun:
+                best = r
+        return best
+
+    starts = [[0.0, c0] for c0 in (-12.0, -6.0, -2.0)]
+    ref = fit(False, starts)
+    alt = fit(True, [[*ref.x, w0] for w0 in (0.0, 0.5, 0.95)])
+    dev = 2.0 * k * (ref.fun - alt.fun)
+    return dict(deviance=max(dev, 0.0), fraction_filtered=float(alt.x[2]))
+
+
+def model_noise_evidence(ws: Workspace, theta, active: Sequence[str], spectra) -> dict:
+    """`recorder_noise_evidence` of the recorder gains of the ``active`` effects (their
+    product) at the fitted ``theta``, summed over the noise groups; zero deviance when no
+    active effect filters the noise."""
+    ext = ws.globals_external(theta)
+    total, groups = 0.0, []
+    for spec in spectra:
+        gain, any_gain = np.ones_like(spec["freqs_hz"]), False
+        for name in active:
+            eff = ws.effect(name)
+            gi = eff.recorder_gain(eff.params(ext, spec["suspension"]), spec["freqs_hz"])
+            if gi is not None:
+                gain, any_gain = gain * gi, True
+        if not any_gain:
+            continue
+        ev = recorder_noise_evidence(spec, gain)
+        total += ev["deviance"]
+        groups.append(dict(suspension=spec["suspension"], lowpass_hz=spec["lowpass_hz"], **ev))
+    return dict(deviance=total, groups=groups, tested=bool(groups))
+
+
 # ----------------------------------------------------------------------------- held-out scores
 
 
@@ -381,13 +511,27 @@ def folds(ws: Workspace) -> dict[str, list[tuple[str, list[str]]]]:
 
 @dataclasses.dataclass
 class HeldOut:
-    """Held-out residuals (noise units) of every run under one scheme."""
+    """Held-out residuals (noise units) of every run under one scheme: the samples, and
+    the run's motor-time shift prior at its refitted shifts (``chi2`` holds both)."""
 
     residual: dict[str, np.ndarray]  # run_id -> (N,) masked samples only
     chi2: dict[str, float]
     globals_by_fold: dict[str, dict[str, float]]
     n_refit_folds: int = 0  # folds refitted by Levenberg-Marquardt
     flagged: list = dataclasses.field(default_factory=list)  # folds a linear step may miss
+    prior: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # run_id -> (P,)
+
+
+def shift_prior(ws: Workspace, theta, s: str, i: int) -> tuple[np.ndarray, np.ndarray, list]:
+    """Run ``i`` of suspension ``s``: its shift-prior residuals ``shift / sd`` (P,), their
+    derivatives by the internal shift parameters (P,), and those parameters' columns in
+    the run's (globals, own nuisance) Jacobian."""
+    names = ws.layout.nuisance_names[s]
+    js = [j for j, n in enumerate(names) if n.startswith("shift_")]
+    c = fitmod.shift_prior_scale(ws.recipe)
+    u = np.asarray([theta[ws.nus[s][i, j]] for j in js], float)
+    th = np.tanh(u)
+    return c * th, c * (1.0 - th**2), [ws.layout.n_global + j for j in js]
 
 
 def heldout_linear(ws: Workspace, sol: Solution, fold_list, trust: float = 0.5) -> HeldOut:
@@ -409,8 +553,12 @@ def heldout_linear(ws: Workspace, sol: Solution, fold_list, trust: float = 0.5) 
         b = ws.batches[s]
         for i, run in enumerate(b.runs):
             m = b.mask[i]
-            r = r_all[i][m]
-            jac = j_all[i][m]
+            # the run's samples, then its shift-prior rows (they are part of its score)
+            p, dp, p_cols = shift_prior(ws, sol.theta, s, i)
+            rows = np.zeros((len(p), j_all.shape[-1]))
+            rows[np.arange(len(p)), p_cols] = dp
+            r = np.concatenate([r_all[i][m], p])
+            jac = np.concatenate([j_all[i][m], rows])
             n_cols = [
                 lay.n_global + j for j in range(lay.n_nuisance(s)) if full_free[ws.nus[s][i, j]]
             ]
@@ -419,8 +567,8 @@ def heldout_linear(ws: Workspace, sol: Solution, fold_list, trust: float = 0.5) 
             q = q[:, sv > 1e-10 * max(sv.max(), 1e-300)]
             pg = jg - q @ (q.T @ jg)
             pr = r - q @ (q.T @ r)
-            per_run[run.run_id] = dict(pg=pg, pr=pr, a=pg.T @ pg, b=pg.T @ pr)
-    out_res, out_chi2, gl, flagged = {}, {}, {}, []
+            per_run[run.run_id] = dict(pg=pg, pr=pr, a=pg.T @ pg, b=pg.T @ pr, n=int(m.sum()))
+    out_res, out_chi2, out_prior, gl, flagged = {}, {}, {}, {}, []
     for name, held in fold_list:
         train = [rid for rid in ws.run_ids if rid not in set(held)]
         a = sum(per_run[rid]["a"] for rid in train)
@@ -433,9 +581,10 @@ def heldout_linear(ws: Workspace, sol: Solution, fold_list, trust: float = 0.5) 
         gl[name] = ws.globals_external(th)
         for rid in held:
             e = per_run[rid]["pr"] + per_run[rid]["pg"] @ step
-            out_res[rid] = e
+            n = per_run[rid]["n"]
+            out_res[rid], out_prior[rid] = e[:n], e[n:]
             out_chi2[rid] = float(e @ e)
-    return HeldOut(out_res, out_chi2, gl, flagged=flagged)
+    return HeldOut(out_res, out_chi2, gl, flagged=flagged, prior=out_prior)
 
 
 def refine(ws: Workspace, sol: Solution, ho: HeldOut, fold_list) -> HeldOut:
@@ -450,13 +599,14 @@ def refine(ws: Workspace, sol: Solution, ho: HeldOut, fold_list) -> HeldOut:
         {**ho.globals_by_fold, **ex.globals_by_fold},
         n_refit_folds=ho.n_refit_folds + len(todo),
         flagged=[],
+        prior={**ho.prior, **ex.prior},
     )
 
 
 def heldout_exact(ws: Workspace, sol: Solution, fold_list, max_iter: int = 12) -> HeldOut:
     """Held-out residuals by real refits: Levenberg-Marquardt on the training runs from
     the full fit, then on the held-out runs' nuisance alone with the globals held."""
-    out_res, out_chi2, gl = {}, {}, {}
+    out_res, out_chi2, out_prior, gl = {}, {}, {}, {}
     for name, held in fold_list:
         train = [rid for rid in ws.run_ids if rid not in set(held)]
         tr = ws.solve(sol.active, sol.theta, runs=train, max_iter=max_iter)
@@ -466,9 +616,10 @@ def heldout_exact(ws: Workspace, sol: Solution, fold_list, max_iter: int = 12) -
             s, i = ws.run_loc[rid]
             r, _ = sc.blocks[s]
             e = r[i][ws.batches[s].mask[i]]
-            out_res[rid] = e
-            out_chi2[rid] = float(e @ e)
-    return HeldOut(out_res, out_chi2, gl, n_refit_folds=len(fold_list))
+            p = shift_prior(ws, sc.theta, s, i)[0]
+            out_res[rid], out_prior[rid] = e, p
+            out_chi2[rid] = float(e @ e + p @ p)
+    return HeldOut(out_res, out_chi2, gl, n_refit_folds=len(fold_list), prior=out_prior)
 
 
 def run_param_inflation(ws: Workspace, sol_ref: Solution, name: str, gam: dict) -> dict[str, float]:
@@ -513,19 +664,28 @@ def compare(
     cand: dict[str, HeldOut],
     gam: dict,
     inflation: dict[str, float],
+    noise: tuple[dict, dict] | None = None,
 ) -> dict[str, Any]:
     """Held-out chi^2 gain of a candidate over a reference, per scheme, with its null
-    mean and standard deviation and the z statistic."""
+    mean and standard deviation and the z statistic. ``noise``: the reference's and the
+    candidate's `model_noise_evidence` (the pre-motor noise spectrum is data the
+    mechanics fit does not predict: its deviance adds to every scheme's gain, with null
+    mean 1/2 for the one-sided fraction the candidate adds)."""
     out = {}
+    d_noise, mean_noise = 0.0, 0.0
+    if noise is not None:
+        d_noise = noise[1]["deviance"] - noise[0]["deviance"]
+        mean_noise = 0.5 if noise[1]["tested"] and not noise[0]["tested"] else 0.0
     for scheme in ref:
-        gain = 0.0
-        var = 0.0
-        mean0 = 0.0
+        gain = d_noise
+        var = 4 * abs(d_noise) + 2 * mean_noise
+        mean0 = mean_noise
         for rid, e_ref in ref[scheme].residual.items():
             e_c = cand[scheme].residual[rid]
             s, _ = ws.run_loc[rid]
             gain += ref[scheme].chi2[rid] - cand[scheme].chi2[rid]
             var += 4 * quad_form(e_ref - e_c, gam[s])
+            var += 4 * float(np.sum((ref[scheme].prior[rid] - cand[scheme].prior[rid]) ** 2))
             kap = inflation.get(rid, 0.0)
             mean0 += kap
             var += 2 * kap**2
@@ -1034,7 +1194,7 @@ def diagnose(
             raise FlightTrainError(f"unknown effect {n!r}; known: {', '.join(LIBRARY)}")
     if cv not in ("linear", "exact"):
         raise FlightTrainError(f"cv must be 'linear' or 'exact', got {cv!r}")
-    recipe = recipe or fitmod.default_recipe()
+    recipe = recipe or diagnosis_recipe()
     report = progress or (lambda stage, i, n: None)
     data = bin_dataset(dataset, bin_samples)
     closed = [n for n in names if not LIBRARY[n].has_force]
@@ -1062,6 +1222,7 @@ def diagnose(
     report("base fit", 1, 1)
     timing["base_fit_s"] = time.perf_counter() - t0
     gam = noise_autocovariance(ws_c, base.blocks)
+    spectra = noise_spectra(dataset, recipe.noise_guard_s)
     ph = phases(ws_c, base.theta)
     fold_sets = folds(ws_c)
 
@@ -1135,8 +1296,18 @@ def diagnose(
             for name, tr in trials.items():
                 ref = reference(tuple(selected), tr.ws, current)
                 infl = run_param_inflation(tr.ws, ref.solution, name, gam)
-                cmp = compare(tr.ws, ref.heldout, tr.heldout, gam, infl)
-                out.append(_entry(name, tr.ws, ref, tr, cmp, gam, ph, z_crit))
+                nev = (
+                    model_noise_evidence(tr.ws, ref.solution.theta, ref.active, spectra),
+                    model_noise_evidence(tr.ws, tr.solution.theta, tr.active, spectra),
+                )
+                cmp = compare(tr.ws, ref.heldout, tr.heldout, gam, infl, noise=nev)
+                entry = _entry(name, tr.ws, ref, tr, cmp, gam, ph, z_crit)
+                if nev[1]["tested"]:
+                    entry["recorder_noise"] = dict(
+                        deviance_gain=nev[1]["deviance"] - nev[0]["deviance"],
+                        groups=nev[1]["groups"],
+                    )
+                out.append(entry)
             out.sort(key=lambda e: -e["score"])
             return out
 
@@ -1174,6 +1345,7 @@ def diagnose(
                         ta.heldout[sch].residual[r] - tb.heldout[sch].residual[r],
                         gam[ws_c.run_loc[r][0]],
                     )
+                    + 4 * float(np.sum((ta.heldout[sch].prior[r] - tb.heldout[sch].prior[r]) ** 2))
                     for r in ta.heldout[sch].chi2
                 )
                 margin[sch] = dict(delta_chi2=d, z=d / math.sqrt(max(var, 1e-12)))
@@ -1243,9 +1415,13 @@ def diagnose(
         final=dict(model=["base"] + selected, parameters=final_params),
         test=dict(
             statistic="held-out chi2 gain over the reference (sum over held-out runs, their "
-            "nuisance refitted), minus its null mean (per-run parameters fitted to "
-            "noise), over its null sd (4 d'Cd + 2 kappa^2; C the noise autocovariance "
-            "before motor-on, d the change of the held-out prediction)",
+            "nuisance refitted; each run's chi2 includes its motor-time shift prior, sd "
+            f"{fitmod.shift_sd(recipe):g} s, so a delay the model explains is evidence), "
+            "plus the Whittle deviance of the pre-motor noise spectrum for an effect that "
+            "filters the noise (sensor_lowpass; one-sided, null mean 1/2), minus its null "
+            "mean (per-run parameters fitted to noise), over its null sd (4 d'Cd + 2 "
+            "kappa^2; C the noise autocovariance before motor-on, d the change of the "
+            "held-out prediction)",
             rule=f"z > {z_crit:g} in both schemes ({', '.join(fold_sets)}) and delta BIC < 0",
             z_crit=z_crit,
             schemes={k: [f for f, _ in v] for k, v in fold_sets.items()},
@@ -1568,6 +1744,23 @@ def markdown(result: dict) -> str:
                 f"{_fmt(ppa['start'], '.4f')}/{_fmt(ppa['stop'], '.4f')} | "
                 f"{params} | {'**passes**' if e['passes'] else 'fails'} |"
             )
+        for e in rd["ranking"]:
+            rn = e.get("recorder_noise")
+            if rn:
+                lines += [
+                    "",
+                    f"Recorder noise (spectrum of the samples before motor-on, "
+                    f"{NOISE_BAND_LO_HZ:g} Hz to {NOISE_BAND_HI_FRACTION:g} x Nyquist): "
+                    f"`{e['effect']}` at its fitted filter, Whittle deviance gain "
+                    f"{rn['deviance_gain']:.1f} ("
+                    + ", ".join(
+                        f"{g['suspension']}: {g['deviance']:.1f}, fraction of the noise "
+                        f"filtered {g['fraction_filtered']:.2f}"
+                        for g in rn["groups"]
+                    )
+                    + "); a roll-off of the noise floor is what a filter in the recording "
+                    "chain does to the sensor noise.",
+                ]
         m = rd["margin"]
         if m:
             lines += [

@@ -40,6 +40,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .filters import first_order_lowpass
 from .forward import Input
@@ -90,6 +91,11 @@ class Effect(eqx.Module):
 
     def modify_output(self, out, p, ctx):
         return out
+
+    def recorder_gain(self, p, freqs_hz):
+        """Power gain |H(f)|^2 (shape of ``freqs_hz``) that the effect applies to the sensor
+        noise as well as to the signal: ``None`` when it leaves the noise alone."""
+        return None
 
     def force(self, system, q, qdot, p):
         if self.linear_force:
@@ -378,6 +384,9 @@ class SensorLowpass(Effect):
 
     def modify_output(self, out, p, ctx):
         return first_order_lowpass(out, ctx.run.t, p["tau_s"])
+
+    def recorder_gain(self, p, freqs_hz):
+        return 1.0 / (1.0 + (2 * np.pi * np.asarray(freqs_hz) * float(p["tau_s"])) ** 2)
 
 
 class GyroDrift(Effect):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 
@@ -36,6 +37,20 @@ def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
     states = _affine_scan(mat, vec_x, y, s_init)  # state after each sample
     prev = jnp.concatenate([s_init[None], states[:-1]], axis=0)
     return b0 * y + prev[:, 0]
+
+
+def butterworth2_gain(freqs_hz, dt, cutoff_hz):
+    """Power gain |H(f)|^2 of `butterworth2` (the digital filter, bilinear transform) at
+    ``freqs_hz`` (numpy, any shape) for sample interval ``dt`` (s)."""
+    k = np.tan(np.pi * cutoff_hz * dt)
+    q = np.sqrt(2.0)
+    norm = 1.0 / (1.0 + q * k + k * k)
+    b0 = k * k * norm
+    a1 = 2 * (k * k - 1) * norm
+    a2 = (1 - q * k + k * k) * norm
+    z1 = np.exp(-2j * np.pi * np.asarray(freqs_hz, float) * dt)
+    h = b0 * (1 + 2 * z1 + z1**2) / (1 + a1 * z1 + a2 * z1**2)
+    return np.abs(h) ** 2
 
 
 def _affine_scan(mat, vec_x, xs, s0):

@@ -112,6 +112,7 @@ class Recipe:
     initial_state: str = "pitch_modes"  # "pitch_modes" | "dominant" | "none"
     motor_shift: tuple[str, ...] = ("on", "off")
     shift_bound_s: float = 0.5
+    shift_sd_s: float | None = None  # prior sd of a shift; None: half the bound
     noise_guard_s: float = 0.5
     rtol: float = 1e-8
     atol: float = 1e-10
@@ -131,6 +132,7 @@ class Recipe:
                 self.initial_state,
                 self.motor_shift,
                 self.shift_bound_s,
+                self.shift_sd_s,
                 self.rtol,
                 self.atol,
             )
@@ -150,6 +152,15 @@ def default_recipe(**changes) -> Recipe:
         specs=dict(DEFAULT_SPECS),
     )
     return dataclasses.replace(base, **changes)
+
+
+def _optional_positive(table: dict, key: str, path) -> float | None:
+    if key not in table:
+        return None
+    v = table[key]
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
+        raise FlightTrainError(f"{path}: nuisance.{key}: a positive number of seconds, got {v!r}")
+    return float(v)
 
 
 def load_recipe(path: str | Path) -> Recipe:
@@ -205,6 +216,7 @@ def load_recipe(path: str | Path) -> Recipe:
         initial_state=init,
         motor_shift=shifts,
         shift_bound_s=float(nuis.get("shift_bound_s", 0.5)),
+        shift_sd_s=_optional_positive(nuis, "shift_sd_s", path),
         noise_guard_s=float(desc.get("noise", {}).get("guard_s", 0.5)),
         rtol=float(solver.get("rtol", 1e-8)),
         atol=float(solver.get("atol", 1e-10)),
@@ -576,6 +588,16 @@ def initial_modes(system: FlightTrain, how: str):
 # ----------------------------------------------------------------------------- objective
 
 
+def shift_sd(recipe: Recipe) -> float:
+    """Prior sd (s) of a motor-time shift: ``shift_sd_s``, or half the bound."""
+    return recipe.shift_sd_s if recipe.shift_sd_s is not None else recipe.shift_bound_s / 2
+
+
+def shift_prior_scale(recipe: Recipe) -> float:
+    """``bound / sd`` of the motor-time shift prior (2 when sd is half the bound)."""
+    return float(recipe.shift_bound_s / shift_sd(recipe))
+
+
 class Problem(eqx.Module):
     """Everything a fit evaluates: models and data per suspension."""
 
@@ -598,12 +620,15 @@ class Problem(eqx.Module):
         return out
 
     def prior_residuals(self, theta):
-        """Prior on the motor-time shifts: hand-noted times, +/-bound as a 2 sigma range,
-        as residuals ``2 tanh(u)`` (the shift over half its bound)."""
+        """Gaussian prior on the motor-time shifts (hand-noted times), as residuals
+        ``shift / sd``: ``(bound / sd) tanh(u)``; sd is the recipe's ``shift_sd_s``,
+        by default half the bound (the bound read as 2 sigma)."""
         idx = self.layout.shift_indices
         if not idx:
             return jnp.zeros((0,))
-        return 2.0 * jnp.tanh(theta[jnp.asarray(idx)])
+        return shift_prior_scale(next(iter(self.models.values())).recipe) * jnp.tanh(
+            theta[jnp.asarray(idx)]
+        )
 
     def loss(self, theta, engine: str):
         res = self.residuals(theta, engine)
@@ -1341,6 +1366,7 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
             initial_state=result.recipe.initial_state,
             motor_shift=list(result.recipe.motor_shift),
             shift_bound_s=result.recipe.shift_bound_s,
+            shift_sd_s=shift_sd(result.recipe),
         ),
         effects=[e.name for e in result.effects],
         data=dict(
