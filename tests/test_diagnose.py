@@ -79,15 +79,16 @@ BOUND_OFF = {
 
 
 def test_effects_off_reproduce_base_model(base_and_exact, small_data):
-    """Held at their `off` values, backlash (the nominal 0.5 s rectangle), com_shift
-    (zero offset) and gyro_drift (zero drift) predict what the base model predicts to
-    rounding; the bound-limited ones to within their stated size."""
+    """Held at their `off` values, backlash (the nominal 0.5 s rectangle after a dead-zone
+    delay below 1e-8 s: 3.7e-8 deg measured), com_shift (zero offset) and gyro_drift (zero
+    drift) predict what the base model predicts to 1e-7 deg; the bound-limited ones to
+    within their stated size."""
     base_ws, exact_ws = base_and_exact
     theta_b = base_ws.with_active(base_ws.theta0, ())
     base = _predictions(base_ws, theta_b)
     pred = _predictions(exact_ws, exact_ws.transfer(base_ws, theta_b))
     for s in base:
-        np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-7)
     recipe = fitmod.default_recipe()
     for names, tol in BOUND_OFF.items():
         ws = diag.Workspace(small_data, [LIBRARY[n]() for n in names], recipe)
@@ -102,7 +103,7 @@ def test_effects_compose_by_superposition(base_and_exact):
     model's change is the sum of the single effects' changes; each is nonzero."""
     _, ws = base_and_exact
     names = ("backlash", "com_shift")
-    values = {"contact_s": 0.02, "com_offset_m": 0.003}
+    values = {"contact_s": 0.02, "dead_deg": 3.0, "com_offset_m": 0.003}
 
     def theta(active):
         th = ws.with_active(ws.theta0, active)
@@ -210,3 +211,83 @@ def test_cli_missing_inputs_exit_2(tmp_path, capsys):
     assert main(["diagnose", "--pp-table", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "lacks columns ['measured_err_deg']" in err and len(err.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- recorder noise
+
+
+def _noise_dataset(rng, filt=None, lowpass_hz=None, n_runs=6):
+    """Runs of 20 s of quiet SYNTHETIC noise (0.03 deg rms, quantised to 1e-3 deg) before a
+    motor-on at 20.5 s; ``filt(x)`` colours the noise (a recorder filter)."""
+    import dataclasses
+
+    from flighttrain.imu import Dataset, Run
+
+    runs = []
+    t = np.arange(2100) / 100.0
+    for i in range(n_runs):
+        x = rng.standard_normal(t.size + 300) * 0.03
+        x = (filt(x) if filt else x)[300:]
+        x = np.round(x / 1e-3) * 1e-3
+        runs.append(
+            Run(
+                run_id=f"r{i}", file=f"r{i}.csv", suspension="single", advertised_rpm=10,
+                load_rpm=10, direction="cw", trial=i + 1, motor_on_s=20.5, motor_off_s=40.0,
+                lowpass_hz=lowpass_hz, sample_rate_hz=100, notes="", metadata={}, t=t,
+                pitch_deg=x,
+            )
+        )
+    return dataclasses.replace(Dataset(folder=Path("synthetic"), runs=()), runs=tuple(runs))
+
+
+def _butter(cutoff_hz):
+    from scipy.signal import butter, lfilter
+
+    b, a = butter(2, cutoff_hz, fs=100.0)
+    return lambda x: lfilter(b, a, x)
+
+
+def _rc_gain(tau):
+    return lambda f: 1.0 / (1.0 + (2 * np.pi * f * tau) ** 2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_recorder_noise_evidence_null_white(seed):
+    """White noise: no evidence for a filter, whatever filter is proposed (null mean 1/2:
+    a one-sided test of one fraction), nor for noise left unfiltered by a declared one."""
+    rng = np.random.default_rng(seed)
+    for ds in (_noise_dataset(rng), _noise_dataset(rng, lowpass_hz=3.0)):
+        (spec,) = diag.noise_spectra(ds, guard_s=0.5)
+        for tau in (0.02, 0.1, 0.3):
+            ev = diag.recorder_noise_evidence(spec, _rc_gain(tau)(spec["freqs_hz"]))
+            assert 0.0 <= ev["deviance"] < 6.0, (seed, tau, ev)
+
+
+def test_recorder_noise_evidence_filtered():
+    """Noise through an undeclared 0.8 Hz Butterworth: overwhelming evidence for a
+    low-pass; noise through a declared 3 Hz filter (the thesis's quad recorder): none."""
+    rng = np.random.default_rng(5)
+    (spec,) = diag.noise_spectra(_noise_dataset(rng, _butter(0.8)), guard_s=0.5)
+    ev = diag.recorder_noise_evidence(spec, _rc_gain(0.2)(spec["freqs_hz"]))
+    assert ev["deviance"] > 1000 and ev["fraction_filtered"] > 0.9
+    (spec,) = diag.noise_spectra(_noise_dataset(rng, _butter(3.0), lowpass_hz=3.0), 0.5)
+    ev = diag.recorder_noise_evidence(spec, _rc_gain(0.2)(spec["freqs_hz"]))
+    assert ev["deviance"] < 6.0, ev
+
+
+def test_heldout_scores_include_shift_prior(small_data):
+    """Each held-out run's chi2 is its samples' plus its motor-time shift prior (shift /
+    sd at the refitted shifts), the same by one Gauss-Newton step as by refitting."""
+    ws = diag.Workspace(small_data, [], diag.diagnosis_recipe())
+    sol = ws.solve((), ws.with_active(ws.theta0, ()), max_iter=40)
+    fl = [(rid, [rid]) for rid in ws.run_ids]  # leave each run (one per speed) out
+    lin = diag.heldout_linear(ws, sol, fl)
+    ex = diag.heldout_exact(ws, sol, fl)
+    for ho in (lin, ex):
+        for rid, chi2 in ho.chi2.items():
+            e, p = ho.residual[rid], ho.prior[rid]
+            assert p.shape == (2,)  # motor-on and motor-off shifts
+            assert chi2 == pytest.approx(float(e @ e + p @ p), rel=1e-12)
+    for rid in ex.chi2:
+        assert lin.chi2[rid] == pytest.approx(ex.chi2[rid], rel=2e-3)
+        np.testing.assert_allclose(lin.prior[rid], ex.prior[rid], atol=0.05)

@@ -142,6 +142,23 @@ def test_recipe_errors(tmp_path):
         fit.load_recipe(bad)
     rec = fit.load_recipe(Path(__file__).parents[1] / "fitting" / "shared.toml")
     assert rec.share == {"rayleigh_k": "shared", "torque_factor": "shared"}
+    bad.write_text("[nuisance]\nshift_sd_s = -0.2\n")
+    with pytest.raises(FlightTrainError, match="nuisance.shift_sd_s: a positive number"):
+        fit.load_recipe(bad)
+    bad.write_text("[nuisance]\nshift_bound_s = 1.5\nshift_sd_s = 0.25\n")
+    rec = fit.load_recipe(bad)
+    assert (rec.shift_bound_s, rec.shift_sd_s) == (1.5, 0.25)
+
+
+def test_shift_prior_is_shift_over_sd():
+    """The prior residual of a motor-time shift is shift / sd: sd half the bound by
+    default (the bound read as 2 sigma), or the recipe's shift_sd_s."""
+    for rec, sd in ((fit.default_recipe(), 0.25), (fit.default_recipe(shift_bound_s=1.5,
+                                                                     shift_sd_s=0.3), 0.3)):
+        assert fit.shift_sd(rec) == sd
+        u = 0.7
+        shift = rec.shift_bound_s * np.tanh(u)
+        assert fit.shift_prior_scale(rec) * np.tanh(u) == pytest.approx(shift / sd, rel=1e-12)
 
 
 def test_hac_long_run_fft_equals_direct_sum_and_andrews_bandwidth():

@@ -28,6 +28,19 @@ $z = (\Delta\chi^2 - \sum\kappa_j)/\mathrm{sd} > z_\text{crit}$ (3, one-sided) i
 ``none``. The winner has the largest mean held-out $\Delta\chi^2$; greedy forward
 selection then adds a second effect with the same test against base + winner.
 
+Parameter plausibility is part of the score in two places. (1) Motor-time shifts: the
+base model takes up any delay the data carry (a ramped torque, a recorder filter, a
+dead zone) in its per-run shifts of the hand-noted motor times; the diagnosis gives
+them room (``SHIFT_BOUND_S``) and scores every held-out run's shifts against their
+prior (sd ``SHIFT_SD_S``, the recipe's ``shift_sd_s``): each run's $\chi^2$ is its
+samples' plus $(\text{shift}/\text{sd})^2$, so a candidate whose fitted physics explains
+a delay common to all runs (learnt on the training runs) is rewarded where it predicts.
+(2) The recorder's noise: an effect that filters the recorded signal filters the
+sensor noise too (`Effect.recorder_gain`); the spectrum of the quiet seconds before
+motor-on, which no mechanics can fit, is scored by a one-sided Whittle test
+(`recorder_noise_evidence`) at the candidate's fitted filter, and its deviance adds to
+the held-out gain (null mean 1/2).
+
 Held-out refits are linearised by default: one Gauss-Newton step from the full-data fit
 on the training runs' normal equations (the held-out runs' contributions removed), and
 the held-out runs' nuisance refitted by projection, exact to second order in the

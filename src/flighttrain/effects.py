@@ -194,30 +194,42 @@ class Backlash(Effect):
     until the flanks meet; they then strike and rebound, and the bounce train hands the
     payload its start impulse $H$ (0.5 s x torque) within a few contact times. Form: the
     start rectangle replaced by one short engagement pulse of the same impulse $H$
-    lasting ``contact_s`` (s): at the pendulum's periods (1.5 to 4 s) the impact and its
+    lasting ``contact_s`` (s), delayed by the dead zone's crossing, ``dead_deg`` / the
+    telescope's speed (deg/s): at the pendulum's periods (1.5 to 4 s) the impact and its
     rebounds are one concentrated pulse, and their split (restitution) is not
-    identifiable from the pitch. The dead-zone delay, gap / motor speed, cannot be told
-    from an error of the hand-noted motor-on time: the fit's motor-on shift takes it up
-    (the diagnosis reports the start-minus-stop shift). Start only: at the stop the
-    flanks are already in contact. Parameter: ``contact_s`` in [5 ms, 0.5 s] (log); off
-    at 0.5 s: the nominal rectangle.
+    identifiable from the pitch. The delay is what tells a dead zone from an error of
+    the hand-noted motor-on time: it is the same in every run of one speed, start only,
+    and inversely proportional to the speed (the diagnosis scores the motor-time shifts
+    against their prior, so a candidate that explains them gains). Start only: at the
+    stop the flanks are already in contact. Parameters: ``contact_s`` in [5 ms, 0.5 s]
+    (log), off at 0.5 s: the nominal rectangle; ``dead_deg`` (telescope-side dead
+    angle) in [1e-7, 30] deg (log), off at 1e-7 deg (a delay below 1e-8 s).
     """
 
     name: ClassVar[str] = "backlash"
-    summary: ClassVar[str] = "start impulse delivered as one short engagement impact (start only)"
+    summary: ClassVar[str] = (
+        "start impulse delivered as one short engagement impact after a dead-zone delay "
+        "(start only)"
+    )
 
     def param_specs(self):
-        return (_spec("contact_s", 0.08, 5e-3, 0.5, "log", "s"),)
+        return (
+            _spec("contact_s", 0.08, 5e-3, 0.5, "log", "s"),
+            _spec("dead_deg", 1.0, 1e-7, 30.0, "log", "deg"),
+        )
 
     def off(self):
-        return {"contact_s": 0.5}
+        return {"contact_s": 0.5, "dead_deg": 1e-7}
 
     def modify_input(self, inp, p, ctx):
         (on, length, v), _ = _pulses(ctx)
         w = p["contact_s"]
-        edges = jnp.stack([on, on + w, on + length])
-        value = jnp.stack([v * (length / w - 1.0), -v])
-        return add_torque(inp, edges, value, jnp.zeros((2, 3)))
+        delay = p["dead_deg"] / ctx.run.telescope_deg_s
+        inp = add_torque(inp, jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3)))
+        hit = on + delay
+        return add_torque(
+            inp, jnp.stack([hit, hit + w]), (v * length / w)[None], jnp.zeros((1, 3))
+        )
 
 
 class GradualStop(Effect):

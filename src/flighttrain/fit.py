@@ -7,8 +7,9 @@ payload over Table 4.3's), shared or per suspension as the recipe says, plus the
 parameters of any model extensions (`flighttrain.effects`). Nuisance parameters per run:
 the pitch offset $b_r$, the initial free oscillation in each pitch-plane mode (cos and
 sin amplitudes at t = 0), and shifts of the hand-noted motor-on and motor-off times
-(bounded, ±0.5 s by default, with a Gaussian prior that reads the bound as 2 sigma, so
-a shift the data cannot see stays near zero instead of wandering to the bound). The
+(bounded, ±0.5 s by default, with a Gaussian prior that reads the bound as 2 sigma, or
+of the recipe's ``shift_sd_s``, so a shift the data cannot see stays near zero instead
+of wandering to the bound). The
 noise level $\sigma_r$ is measured on the quiet seconds before motor-on (a fit of
 offset + pitch-mode sinusoids there) and weights the run: the loss is
 $\tfrac12\sum_r\sum_i (m_r(t_i) - y_{ri})^2/\sigma_r^2$ plus the shift prior.
