@@ -1,6 +1,7 @@
 """Blind check of `flighttrain diagnose`: synthetic data sets with ONE hidden effect each.
 
     python experiments/blind_benchmark.py                  # full: 3 sets per effect + 3 with none
+    python experiments/blind_benchmark.py --render         # rewrite the .md/.png from the .json
     python experiments/blind_benchmark.py --layout ci --effects none,backlash,com_shift \\
         --per-effect 1 --write-only tests/data/blind_ci     # the small sets the tests use
 
@@ -11,7 +12,7 @@ the candidate it should be found as (`flighttrain.effects`):
 
 | hidden effect | truth form (generators.py) | candidate form (effects.py) |
 |---|---|---|
-| backlash | dead zone, contact impacts (half-sines), bounces | delayed impact + rebound |
+| backlash | dead zone crossed at motor speed, contact impacts (half-sines), bounces | one engagement pulse after a delay (dead angle / telescope speed) |
 | torque_ramp | raised-cosine edges | linear (trapezoid) edges |
 | coulomb_friction | tanh(qdot / 1e-4), all joints, nonlinear M(q) | arctan(qdot / 2e-4), rest M |
 | quadratic_drag | c w_y abs(w_y) on the payload's body pitch rate | c qdot_i abs(qdot_i) |
@@ -418,9 +419,10 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         "",
         "## Per set",
         "",
-        "| set | hidden | magnitude | max change (deg) | verdict | top (z) | runner-up (z) | "
-        "margin (held-out chi2, z by scheme) | shrink | truth's rank | time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| set | hidden | magnitude | scaled by | max change (deg) | verdict | top (z) | "
+        "runner-up (z) | margin (held-out chi2, z by scheme) | shrink | truth's rank | "
+        "time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s, r in zip(sets, results):
         mag = ", ".join(
@@ -441,7 +443,8 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         )
         shrink = f"{r['shrink_fraction']:.0%}" if r["shrink_fraction"] is not None else "-"
         lines.append(
-            f"| {r['set_id']} | {r['truth']} | {mag or '-'} | {s['effect_max_change_deg']:.4f} | "
+            f"| {r['set_id']} | {r['truth']} | {mag or '-'} | "
+            f"{s.get('magnitude_scaled_by', 1.0):.3g} | {s['effect_max_change_deg']:.4f} | "
             f"**{r['verdict']}** | {r['top']} ({r['z_top']:.1f}) | {r['runner_up']} "
             f"({r['z_runner_up']:.1f}) | {mtxt} | {shrink} | {r['truth_rank']} | "
             f"{r['wall_s']:.0f} |"
@@ -450,7 +453,9 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         "",
         "z: the held-out test statistic (the smaller of the two schemes); a verdict needs "
         "z > 3 in both schemes and delta BIC < 0. Margin: the winner's mean held-out chi2 gain "
-        "minus the runner-up's, and per scheme its z against the noise.",
+        "minus the runner-up's, and per scheme its z against the noise. Scaled by: the factor "
+        "a draw below the threshold (3 noise rms of the single rope) was scaled up by (1: "
+        "as drawn).",
         "",
     ]
     return "\n".join(lines) + "\n"
@@ -517,8 +522,24 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--candidates", default=None, help="comma-separated candidate effects")
     ap.add_argument("--results", type=Path, default=RESULTS)
+    ap.add_argument(
+        "--render",
+        action="store_true",
+        help="only rewrite blind_benchmark.{md,png} from the results' blind_benchmark.json",
+    )
     args = ap.parse_args(argv)
     kinds = args.effects.split(",")
+    if args.render:
+        saved = json.loads((args.results / "blind_benchmark.json").read_text())
+        labels = [k for k in ("none",) + EFFECTS if k in kinds]
+        summ = summarise(saved["results"], labels)
+        md = markdown(saved["sets"], saved["results"], summ, saved["wall_s"], args)
+        if not saved["complete"]:
+            md = md.replace("## Summary", "**PARTIAL.**\n\n## Summary", 1)
+        (args.results / "blind_benchmark.md").write_text(md)
+        figure(summ, saved["results"], args.results / "blind_benchmark.png")
+        print(md)
+        return 0
     t0 = time.perf_counter()
     data_dir = args.write_only or args.data_dir
     sets = generate(data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed)
