@@ -126,7 +126,9 @@ def draw_truth(name: str, rng) -> dict:
     )
 
 
-def make_set(folder: Path, truth: dict, layout: dict, systems: dict) -> dict:
+def make_set(
+    folder: Path, truth: dict, layout: dict, systems: dict, noise_after_filter: bool = False
+) -> dict:
     """Write one data set (imu-format layout); returns the per-run truth info."""
     name = truth["effect"]
     effects = {} if name == "none" else {name: truth["effect_params"]}
@@ -151,6 +153,7 @@ def make_set(folder: Path, truth: dict, layout: dict, systems: dict) -> dict:
                     after_off_s=layout["after_off_s"],
                     noise_rms_deg=NOISE[susp],
                     lowpass_hz=lp,
+                    noise_after_filter=noise_after_filter,
                 )
                 rid = f"{susp}_{rpm:02d}rpm_cw_t{trial}"
                 runs[rid + ".csv"] = (t, rec)
@@ -253,7 +256,13 @@ def scale_to_threshold(truth: dict, layout: dict, systems: dict, threshold: floa
 
 
 def generate(
-    out_dir: Path, kinds: list[str], per_effect: int, n_none: int, layout_name: str, seed: int
+    out_dir: Path,
+    kinds: list[str],
+    per_effect: int,
+    n_none: int,
+    layout_name: str,
+    seed: int,
+    noise_after_filter: bool = False,
 ) -> list[dict]:
     layout = LAYOUTS[layout_name]
     rng = np.random.default_rng(seed)
@@ -268,7 +277,7 @@ def generate(
             folder = out_dir / set_id
             t0 = time.perf_counter()
             size, scaled = scale_to_threshold(truth, layout, systems, threshold)
-            info = make_set(folder, truth, layout, systems)
+            info = make_set(folder, truth, layout, systems, noise_after_filter)
             sets.append(
                 dict(
                     set_id=set_id,
@@ -278,6 +287,7 @@ def generate(
                     effect_max_change_deg=size,
                     effect_threshold_deg=threshold,
                     magnitude_scaled_by=scaled,
+                    noise_after_filter=noise_after_filter,
                     generate_s=time.perf_counter() - t0,
                     **info,
                 )
@@ -388,7 +398,13 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         f"{summ['n_sets']} synthetic sets ({args.layout} layout: "
         f"{LAYOUTS[args.layout]}), seed {args.seed}, one hidden effect each "
         "(generator forms, see `experiments/blind_benchmark.py`); `diagnose` saw only the "
-        f"folders. Total wall time {wall_s / 60:.1f} min on this machine.",
+        f"folders. Total wall time {wall_s / 60:.1f} min on this machine."
+        + (
+            " Recorders add their white noise AFTER their low-pass (`--noise-after-filter`): "
+            "the noise spectrum carries no trace of a filter."
+            if getattr(args, "noise_after_filter", False)
+            else ""
+        ),
         "",
         "## Summary",
         "",
@@ -523,6 +539,12 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", default=None, help="comma-separated candidate effects")
     ap.add_argument("--results", type=Path, default=RESULTS)
     ap.add_argument(
+        "--noise-after-filter",
+        action="store_true",
+        help="recorders add their white noise after their low-pass (declared or hidden): "
+        "the noise spectrum then shows no filter",
+    )
+    ap.add_argument(
         "--render",
         action="store_true",
         help="only rewrite blind_benchmark.{md,png} from the results' blind_benchmark.json",
@@ -542,7 +564,10 @@ def main(argv=None) -> int:
         return 0
     t0 = time.perf_counter()
     data_dir = args.write_only or args.data_dir
-    sets = generate(data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed)
+    sets = generate(
+        data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed,
+        args.noise_after_filter,
+    )
     truth_file = data_dir.parent / f"{data_dir.name}_truth.json"
     truth_file.write_text(
         json.dumps(dict(layout=args.layout, seed=args.seed, sets=sets), indent=1) + "\n"

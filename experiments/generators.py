@@ -549,6 +549,7 @@ def record_run(
     after_off_s: float = 60.0,
     noise_rms_deg: float,
     lowpass_hz: float | None = None,
+    noise_after_filter: bool = False,
 ):
     """One synthetic clockwise run of the small-scale rig, as the phone would record it.
 
@@ -562,7 +563,9 @@ def record_run(
     ``sensor_lowpass`` effect; run from a 3 s pre-roll so its noise is stationary at the
     first sample), then quantisation to 0.001 deg. With a low-pass the
     pre-filter noise is scaled so the recorded background rms is ``noise_rms_deg``
-    (Table 4.4 is an rms of recorded data).
+    (Table 4.4 is an rms of recorded data). ``noise_after_filter``: the white noise is
+    added after the low-pass instead (a recorder whose noise enters downstream of its
+    filter: the noise spectrum then carries no trace of the filter).
 
     **Returns:** ``(t, pitch_deg_recorded, pitch_deg_noise_free, info)``: sample times
     (s), the recorded pitch (deg, quantised), the noise-free recorded pitch (deg: the
@@ -608,7 +611,14 @@ def record_run(
     lp = effects.get("sensor_lowpass")
     drift = effects["gyro_drift"].sample(t, rng) if "gyro_drift" in effects else np.zeros_like(t)
     noise_pre = noise_rms_deg / (lp.noise_gain() if lp is not None else 1.0)
-    if lp is not None:
+    if lp is not None and noise_after_filter:
+        noise = rng.standard_normal(FILTER_PREROLL + t.size)[FILTER_PREROLL:] * noise_rms_deg
+        pre = np.full(FILTER_PREROLL, physical[0])
+        noise_free = lp.apply(physical)
+        filtered = lp.apply(np.concatenate([pre, physical + drift]))[FILTER_PREROLL:]
+        recorded_analog = filtered + noise
+        noise_pre = noise_rms_deg
+    elif lp is not None:
         # the recorder ran before the first sample: a pre-roll of FILTER_PREROLL samples
         # of the (resting) signal plus noise puts the filter in its stationary state
         noise = rng.standard_normal(FILTER_PREROLL + t.size) * noise_pre

@@ -70,11 +70,11 @@ def base_and_exact(small_data):
 # Effects whose `off` values sit at a parameter bound rather than at an exact identity,
 # and the largest change (deg) that bound leaves in the prediction of the small data
 # (measured: torque_ramp 7.1e-4 with a 1 ms rise, gradual_stop 5.7e-4 with a 1000 N m
-# brake, sensor_lowpass 1.4e-3 with tau = 1 ms: tau times the pitch rate; friction
-# 2.8e-5 at 1e-5 N m, drag 2.6e-6 at 1e-2 N m s^2; all five off together 2.6e-3). The
-# single rope's noise is 0.029 deg rms per 100 Hz sample.
+# brake, sensor_lowpass 2.0e-4 with tau = 0.1 ms: its lag 2 zeta tau times the pitch
+# rate; friction 2.8e-5 at 1e-5 N m, drag 2.6e-6 at 1e-2 N m s^2; all five off together
+# 1.4e-3). The single rope's noise is 0.029 deg rms per 100 Hz sample.
 BOUND_OFF = {
-    ("torque_ramp", "gradual_stop", "sensor_lowpass", "coulomb_friction", "quadratic_drag"): 3e-3
+    ("torque_ramp", "gradual_stop", "sensor_lowpass", "coulomb_friction", "quadratic_drag"): 2e-3
 }
 
 

@@ -1286,6 +1286,19 @@ def diagnose(
             ref = reference(tuple(selected), ws, current)
             start = ws.with_active(ref.solution.theta, active, start=(name,))
             sol = ws.solve(active, start, max_iter=30)
+            # effects whose parameters make a multimodal fit name further starts: the best
+            # of all, then polished
+            for values in ws.effect(name).extra_starts():
+                th = start.copy()
+                for g in ws.effect_globals[name]:
+                    spec = ws.layout.global_specs[ws.gidx[g]]
+                    if spec.name in values:
+                        th[ws.gidx[g]] = spec.to_internal(values[spec.name])
+                alt = ws.solve(active, th, max_iter=30)
+                if alt.chi2 < sol.chi2:
+                    sol = alt
+            if ws.effect(name).extra_starts():
+                sol = ws.solve(active, sol.theta, max_iter=30)
             if sol.chi2 > ref.solution.chi2 and ws.effect_globals[name]:
                 # the start value led the fit astray (in-sample worse than without the
                 # effect): restart at 20 % and 80 % of the effect's (transformed) range;

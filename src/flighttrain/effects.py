@@ -40,9 +40,8 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 
-from .filters import first_order_lowpass
+from .filters import second_order_gain, second_order_lowpass
 from .forward import Input
 
 #: Table 4.1: telescope mass (kg); section 4.2: the telescope starts at 84 deg elevation.
@@ -76,6 +75,11 @@ class Effect(eqx.Module):
     def off(self) -> dict[str, float]:
         """Parameter values (external units) at which the effect is absent."""
         return {}
+
+    def extra_starts(self) -> tuple[dict[str, float], ...]:
+        """Further start values (external units) for a fit whose parameters interact
+        (several local optima); the first start is each spec's ``start``."""
+        return ()
 
     def params(self, ext: dict, susp: str, run_values: dict | None = None) -> dict:
         out = {}
@@ -220,6 +224,10 @@ class Backlash(Effect):
 
     def off(self):
         return {"contact_s": 0.5, "dead_deg": 1e-7}
+
+    def extra_starts(self):
+        # a dead zone of several degrees (a quarter second at 4 rpm)
+        return ({"contact_s": 0.08, "dead_deg": 6.0},)
 
     def modify_input(self, inp, p, ctx):
         (on, length, v), _ = _pulses(ctx)
@@ -378,27 +386,41 @@ class SensorLowpass(Effect):
 
     Physics/processing (thesis 4.3: "A low pass filter at 3 Hz was used for the quad
     rope data collection"; a phone app may filter or fuse its orientation output without
-    saying so): the recorded pitch lags and the faster pitch mode is attenuated. Form: a
-    first-order RC filter of time constant ``tau_s`` (s) on the model output,
-    $\tau\,\dot y_f = y - y_f$ (`flighttrain.filters.first_order_lowpass`), applied on
-    top of any recorder filter the manifest names. Parameter: ``tau_s`` in [1 ms, 1 s]
-    (log); off at 1 ms.
+    saying so): the recorded pitch lags and the faster pitch mode is attenuated, and the
+    sensor noise is filtered with it (`recorder_gain`: the diagnosis scores the
+    spectrum of the quiet seconds before motor-on). Form: a continuous second-order
+    low-pass on the model output, $\tau^2\ddot y_f + 2\zeta\tau\dot y_f + y_f = y$
+    (`flighttrain.filters.second_order_lowpass`, exact for a signal linear between
+    samples), applied on top of any recorder filter the manifest names: $\zeta$ of
+    $1/\sqrt2$ is a Butterworth response, a large $\zeta$ a first-order RC of time
+    constant $2\zeta\tau$, so one family covers the recorders' usual filters; the knee's
+    shape is what tells a filter from a ramped torque, whose lag and attenuation are
+    alike at the pendulum's periods. Parameters: ``tau_s`` ($1/(2\pi f_n)$) in
+    [0.1 ms, 1 s] (log), off at 0.1 ms; ``zeta`` in [0.5, 3] (log; a recorder's filter has no
+    resonance to speak of: 0.5 is a 1 dB Chebyshev's), off at $1/\sqrt2$.
     """
 
     name: ClassVar[str] = "sensor_lowpass"
-    summary: ClassVar[str] = "first-order low-pass in the recording chain: lag and attenuation"
+    summary: ClassVar[str] = "second-order low-pass in the recording chain: lag and attenuation"
 
     def param_specs(self):
-        return (_spec("tau_s", 0.05, 1e-3, 1.0, "log", "s"),)
+        return (
+            _spec("tau_s", 0.05, 1e-4, 1.0, "log", "s"),
+            _spec("zeta", 0.8, 0.5, 3.0, "log", ""),
+        )
 
     def off(self):
-        return {"tau_s": 1e-3}
+        return {"tau_s": 1e-4, "zeta": 1 / math.sqrt(2)}
+
+    def extra_starts(self):
+        # a damped knee is a local optimum apart from a first-order-like one
+        return ({"tau_s": 0.2, "zeta": 1.0}, {"tau_s": 0.1, "zeta": 0.55})
 
     def modify_output(self, out, p, ctx):
-        return first_order_lowpass(out, ctx.run.t, p["tau_s"])
+        return second_order_lowpass(out, ctx.run.dt, p["tau_s"], p["zeta"])
 
     def recorder_gain(self, p, freqs_hz):
-        return 1.0 / (1.0 + (2 * np.pi * np.asarray(freqs_hz) * float(p["tau_s"])) ** 2)
+        return second_order_gain(freqs_hz, float(p["tau_s"]), float(p["zeta"]))
 
 
 class GyroDrift(Effect):

@@ -53,11 +53,58 @@ def butterworth2_gain(freqs_hz, dt, cutoff_hz):
     return np.abs(h) ** 2
 
 
+def second_order_lowpass(
+    y: Float[Array, " N"], dt, tau_s, zeta
+) -> Float[Array, " N"]:
+    """Continuous second-order low-pass ``tau^2 y_f'' + 2 zeta tau y_f' + y_f = y`` (natural
+    frequency 1 / (2 pi tau) Hz, damping ratio ``zeta``) on samples ``dt`` (s) apart,
+    exact for a signal linear between samples, starting at rest at ``y[0]``.
+
+    Exact discretisation: the matrix exponential of the filter augmented with the
+    input's value and slope; ``tau -> 0`` is the identity (the lag is ``2 zeta tau``),
+    ``zeta`` of 1/sqrt(2) the Butterworth response, large ``zeta`` a first-order filter of
+    time constant ``2 zeta tau``.
+    """
+    # state (y_f, tau y_f', u, u'): entries of order 1/tau, not 1/tau^2, so the
+    # exponential stays well scaled down to tau << dt
+    w = 1.0 / tau_s
+    zero = 0.0 * w
+    m = jnp.array(
+        [
+            [zero, w, zero, zero],
+            [-w, -2 * zeta * w, w, zero],
+            [zero, zero, zero, 1.0 + zero],
+            [zero, zero, zero, zero],
+        ]
+    )
+    e = jax.scipy.linalg.expm(m * dt)
+    phi = e[:2, :2]
+    g_prev = e[:2, 2] - e[:2, 3] / dt  # weight of y_{n-1}
+    g_now = e[:2, 3] / dt  # weight of y_n
+    y_prev = jnp.concatenate([y[:1], y[:-1]])
+    vecs = g_prev[None, :] * y_prev[:, None] + g_now[None, :] * y[:, None]
+    s0 = jnp.stack([y[0], 0.0 * y[0]])
+    # the first sample is the initial state itself (no step before it)
+    vecs = vecs.at[0].set(s0 - phi @ s0)
+    states = _affine_scan_vecs(phi, vecs, s0)
+    return states[:, 0]
+
+
+def second_order_gain(freqs_hz, tau_s, zeta):
+    """Power gain |H(f)|^2 of `second_order_lowpass` at ``freqs_hz`` (numpy)."""
+    r = 2 * np.pi * np.asarray(freqs_hz, float) * tau_s
+    return 1.0 / ((1.0 - r**2) ** 2 + (2 * zeta * r) ** 2)
+
+
 def _affine_scan(mat, vec_x, xs, s0):
     """States of ``s_n = mat @ s_{n-1} + vec_x * x_n`` for all n (associative scan)."""
-    n = xs.shape[0]
+    return _affine_scan_vecs(mat, vec_x[None, :] * xs[:, None], s0)
+
+
+def _affine_scan_vecs(mat, vecs, s0):
+    """States of ``s_n = mat @ s_{n-1} + vecs[n]`` for all n (associative scan)."""
+    n = vecs.shape[0]
     mats = jnp.broadcast_to(mat, (n, 2, 2))
-    vecs = vec_x[None, :] * xs[:, None]
 
     def combine(left, right):
         m1, v1 = left
