@@ -66,7 +66,8 @@ def verdict_lines(result: dict, truth: dict) -> tuple[list[str], dict]:
             lines.append(
                 f"- **{name}: found** (round {r['round']} winner against {r['reference']}, "
                 f"held-out z {z}, gap {r['gap'][0]:.3f} -> {r['gap'][1]:.3f}, shrink "
-                f"{r['shrink']:.0%}; fitted {p}; truth {truth['effects'][name]})"
+                f"{r['shrink']:.0%}; " + (f"fitted {p}; " if p else "")
+                + f"truth {truth['effects'][name]})"
             )
         else:
             where = "; ".join(
