@@ -1267,6 +1267,18 @@ def diagnose(
                 refs[key] = refined(Trial(active, ws, sol, heldout(ws, sol)))
         return refs[key]
 
+    noise_cache: dict[tuple, dict] = {}
+
+    def noise_of(ws: Workspace, trial: Trial) -> dict:
+        """`model_noise_evidence` of a fitted model, once per model (the reference's is
+        shared by every candidate of a round, and `evaluate` may run more than once)."""
+        key = (id(ws), trial.active, trial.solution.theta.tobytes())
+        if key not in noise_cache:
+            noise_cache[key] = model_noise_evidence(
+                ws, trial.solution.theta, trial.active, spectra
+            )
+        return noise_cache[key]
+
     base_trial = Trial((), ws_c, base, heldout(ws_c, base))
     rounds = []
     selected: list[str] = []
@@ -1322,10 +1334,7 @@ def diagnose(
             for name, tr in trials.items():
                 ref = reference(tuple(selected), tr.ws, current)
                 infl = run_param_inflation(tr.ws, ref.solution, name, gam)
-                nev = (
-                    model_noise_evidence(tr.ws, ref.solution.theta, ref.active, spectra),
-                    model_noise_evidence(tr.ws, tr.solution.theta, tr.active, spectra),
-                )
+                nev = (noise_of(tr.ws, ref), noise_of(tr.ws, tr))
                 cmp = compare(tr.ws, ref.heldout, tr.heldout, gam, infl, noise=nev)
                 entry = _entry(name, tr.ws, ref, tr, cmp, gam, ph, z_crit)
                 if nev[1]["tested"]:
