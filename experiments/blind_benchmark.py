@@ -190,35 +190,40 @@ def make_set(
     return dict(runs=infos)
 
 
-def effect_size(truth: dict, layout: dict, systems: dict) -> float:
-    """Largest change (deg) the hidden effect makes to the noise-free record of the
-    20 rpm (or fastest) single-rope (or first) run."""
+def _fastest_record(truth: dict, layout: dict, systems: dict, with_effect: bool) -> np.ndarray:
+    """The noise-free record (deg) of the 20 rpm (or fastest) single-rope (or first) run,
+    with or without the hidden effect."""
     name = truth["effect"]
-    if name in ("none", "gyro_drift"):
-        return float("nan")
     susp = "single" if "single" in layout["suspensions"] else layout["suspensions"][0]
     rpm = max(layout["rpms"])
-    out = []
-    for effects in ({name: truth["effect_params"]}, {}):
-        lp = MANIFEST_LOWPASS[susp]
-        if name == "sensor_lowpass" and effects:
-            lp = None
-        _, _, noise_free, _ = gen.record_run(
-            systems[susp],
-            rpm,
-            1,
-            rayleigh_k=truth["rayleigh_k"][susp],
-            torque_factor=truth["torque_factor"][susp],
-            effects=effects,
-            seed=truth["seed"],
-            t_on=20.0,
-            t_off=gen.MOTOR_OFF_S[rpm],
-            after_off_s=layout["after_off_s"],
-            noise_rms_deg=NOISE[susp],
-            lowpass_hz=lp,
-        )
-        out.append(noise_free)
-    return float(np.max(np.abs(out[0] - out[1])))
+    effects = {name: truth["effect_params"]} if with_effect else {}
+    lp = None if (name == "sensor_lowpass" and with_effect) else MANIFEST_LOWPASS[susp]
+    _, _, noise_free, _ = gen.record_run(
+        systems[susp],
+        rpm,
+        1,
+        rayleigh_k=truth["rayleigh_k"][susp],
+        torque_factor=truth["torque_factor"][susp],
+        effects=effects,
+        seed=truth["seed"],
+        t_on=20.0,
+        t_off=gen.MOTOR_OFF_S[rpm],
+        after_off_s=layout["after_off_s"],
+        noise_rms_deg=NOISE[susp],
+        lowpass_hz=lp,
+    )
+    return noise_free
+
+
+def effect_size(truth: dict, layout: dict, systems: dict, base: np.ndarray | None = None) -> float:
+    """Largest change (deg) the hidden effect makes to the noise-free record of the
+    20 rpm (or fastest) single-rope (or first) run; ``base``: that record without the
+    effect, when already made."""
+    if truth["effect"] in ("none", "gyro_drift"):
+        return float("nan")
+    if base is None:
+        base = _fastest_record(truth, layout, systems, with_effect=False)
+    return float(np.max(np.abs(_fastest_record(truth, layout, systems, True) - base)))
 
 
 # an effect must change the noise-free record by at least 3 noise rms (of the single rope,
@@ -240,10 +245,11 @@ MAGNITUDE = {
 def scale_to_threshold(truth: dict, layout: dict, systems: dict, threshold: float):
     """Scale ``truth``'s effect magnitude until its `effect_size` reaches ``threshold``
     (deg; at most 6 tries); returns (size, total scale)."""
-    size = effect_size(truth, layout, systems)
-    total = 1.0
     if truth["effect"] not in MAGNITUDE:
-        return size, total
+        return effect_size(truth, layout, systems), 1.0
+    base = _fastest_record(truth, layout, systems, with_effect=False)  # scaling leaves it
+    size = effect_size(truth, layout, systems, base)
+    total = 1.0
     key, power = MAGNITUDE[truth["effect"]]
     for _ in range(6):
         if not (np.isfinite(size) and size < threshold):
@@ -251,7 +257,7 @@ def scale_to_threshold(truth: dict, layout: dict, systems: dict, threshold: floa
         factor = min(max(1.25 * threshold / max(size, 1e-6), 1.25), 10.0)
         truth["effect_params"][key] *= factor**power
         total *= factor
-        size = effect_size(truth, layout, systems)
+        size = effect_size(truth, layout, systems, base)
     return size, total
 
 

@@ -1300,7 +1300,8 @@ def diagnose(
             sol = ws.solve(active, start, max_iter=30)
             # effects whose parameters make a multimodal fit name further starts: the best
             # of all, then polished
-            for values in ws.effect(name).extra_starts():
+            extra = ws.effect(name).extra_starts()
+            for values in extra:
                 th = start.copy()
                 for g in ws.effect_globals[name]:
                     spec = ws.layout.global_specs[ws.gidx[g]]
@@ -1309,7 +1310,7 @@ def diagnose(
                 alt = ws.solve(active, th, max_iter=30)
                 if alt.chi2 < sol.chi2:
                     sol = alt
-            if ws.effect(name).extra_starts():
+            if extra:
                 sol = ws.solve(active, sol.theta, max_iter=30)
             if sol.chi2 > ref.solution.chi2 and ws.effect_globals[name]:
                 # the start value led the fit astray (in-sample worse than without the
