@@ -12,9 +12,31 @@ Row numbers in messages are line numbers of the file as an editor shows them
 The loader never writes to the folder and never alters data silently: it does not
 resample, sort or deduplicate. The one thing it may drop is a row with NaN time or
 pitch (`nan="drop"`), and every such drop is reported in `Dataset.messages` and
-`Run.n_dropped_nan`. Resampling and windowing are separate, explicit helpers
+`Run.n_dropped_nan`; with `outliers="mask"` it also drops the samples the outlier
+screen flags (below), reported the same way. Resampling and windowing are separate, explicit helpers
 ([`resample_uniform`][], [`mask_window`][]) that return new arrays and a note of what
 they did.
+
+**Outlier screen** (`outliers=`, on the pitch column after NaN rows are dropped): a
+sample is an outlier when it departs from the median of its `OUTLIER_WINDOW` = 11
+neighbours (itself included) by more than `OUTLIER_Z` = 20 robust units, or from the
+run's median level by more than `OUTLIER_LEVEL_Z` = 1000 robust units (a block of wild
+samples longer than half the window). A robust unit is 1.4826 times the median absolute
+value of those departures (the standard deviation for Gaussian noise), at least the
+smallest non-zero departure (the recorder's resolution) and at least
+`OUTLIER_SPREAD_FLOOR` = 1 % of the run's 1-99 percentile range (so a sharp real peak
+of a smooth, finely quantised record is not flagged: a flagged sample departs from its
+neighbours by over 20 % of the record's range). White noise exceeds 20 units with
+probability ~1e-88 per sample; a single 1e6 deg sample exceeds it by ~1e7. On the
+bundled synthetic folders the largest clean value is 11 units.
+`"refuse"` (the default) raises naming the file and the rows; `"mask"` drops them with
+a note; `"keep"` does not screen.
+
+**Clock checks:** `motor_on_s` must be >= 0 s on the run's clock, and the motor phase
+`[motor_on_s, motor_off_s]` must hold at least `MIN_MOTOR_SAMPLES` = 10 samples; a run
+whose median sample rate is off the manifest's `sample_rate_hz` by more than a factor of
+two is refused (by 5 % to a factor of two: a note). Those errors name the manifest row
+and column and suggest `--time-unit` when the mismatch is a factor 1000 or 1e6.
 """
 
 from __future__ import annotations
@@ -60,6 +82,12 @@ _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _NUMBER_RE = re.compile(_NUMBER, re.ASCII)
 _NUMBER_LINES_RE = re.compile(rf"{_NUMBER}(?:\n{_NUMBER})*", re.ASCII)
 _MAX_LISTED_ROWS = 20
+OUTLIER_WINDOW = 11
+OUTLIER_Z = 20.0
+OUTLIER_LEVEL_Z = 1000.0
+OUTLIER_SPREAD_FLOOR = 0.01
+OUTLIER_MODES = ("refuse", "mask", "keep")
+MIN_MOTOR_SAMPLES = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +114,7 @@ class Run:
     - `roll_deg`, `yaw_deg`: (deg), shape `(N,)`, or `None` if not recorded.
     - `gyro_dps`: angular rate (deg/s), shape `(N, 3)` as x, y, z, or `None`.
     - `n_dropped_nan`: rows dropped for NaN time or pitch.
+    - `n_outliers_masked`: rows dropped by the outlier screen (`outliers="mask"`).
     """
 
     run_id: str
@@ -107,6 +136,7 @@ class Run:
     yaw_deg: np.ndarray | None = None
     gyro_dps: np.ndarray | None = None
     n_dropped_nan: int = 0
+    n_outliers_masked: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -202,6 +232,7 @@ def load_folder(
     pitch_col: str = "pitch_deg",
     time_unit: str = "s",
     nan: str = "drop",
+    outliers: str = "refuse",
 ) -> Dataset:
     """Load and validate an IMU data folder (layout of `imu-format.md`).
 
@@ -213,6 +244,9 @@ def load_folder(
     - `time_unit`: unit of the time column, `"s"`, `"ms"` or `"us"`; converted to s.
     - `nan`: `"drop"` drops rows with NaN time or pitch and reports them in
       `Dataset.messages` and `Run.n_dropped_nan`; `"error"` rejects such a run.
+    - `outliers`: `"refuse"` rejects a run with outlier samples (the module docstring
+      gives the rule), naming the file and rows; `"mask"` drops them and reports them in
+      `Dataset.messages` and `Run.n_outliers_masked`; `"keep"` does not screen.
 
     **Returns:**
 
@@ -229,6 +263,10 @@ def load_folder(
         )
     if nan not in ("drop", "error"):
         raise FlightTrainError(f"nan must be 'drop' or 'error', not {nan!r}")
+    if outliers not in OUTLIER_MODES:
+        raise FlightTrainError(
+            f"outliers must be one of {', '.join(OUTLIER_MODES)}, not {outliers!r}"
+        )
     if time_col == pitch_col:
         raise FlightTrainError(
             f"time column and pitch column are both {time_col!r}; "
@@ -264,6 +302,8 @@ def load_folder(
             pitch_col=pitch_col,
             time_unit=time_unit,
             nan=nan,
+            outliers=outliers,
+            manifest_row=f"{folder / MANIFEST}: row {row['lineno']}",
         )
         runs.append(run)
         messages.extend(notes)
@@ -531,6 +571,11 @@ def _read_manifest(folder: Path, data: bytes) -> list[dict]:
             )
         trial_x = float(trial_text)
         motor_on_s = number("motor_on_s")
+        if motor_on_s < 0:
+            raise FlightTrainError(
+                f"{where('motor_on_s')}: {cell['motor_on_s']} s is negative; motor times are "
+                "seconds on the run's own clock (>= 0), with rest samples before motor-on"
+            )
         motor_off_s = number("motor_off_s")
         if not motor_off_s > motor_on_s:
             raise FlightTrainError(
@@ -566,6 +611,7 @@ def _read_manifest(folder: Path, data: bytes) -> list[dict]:
                 sample_rate_hz=sample_rate_hz,
                 notes=cell.get("notes", ""),
                 metadata={name: cell[name] for name in extra},
+                lineno=lineno,
             )
         )
     return out
@@ -585,8 +631,15 @@ def _read_run(
     pitch_col: str,
     time_unit: str,
     nan: str,
+    outliers: str = "refuse",
+    manifest_row: str = "manifest.csv",
 ) -> tuple[Run, list[str]]:
-    """Parse and validate one run file; returns the run and the loader's notes on it."""
+    """Parse and validate one run file; returns the run and the loader's notes on it.
+
+    `manifest_row` names the run's manifest row (``"FOLDER/manifest.csv: row N"``) for
+    the clock errors that concern its columns.
+    """
+    row = {k: v for k, v in row.items() if k != "lineno"}
     rel = row["file"]
     header, header_row, rows, linenos = _read_table(data, label)
     for col, flag in ((time_col, "--time-col"), (pitch_col, "--pitch-col")):
@@ -631,6 +684,36 @@ def _read_run(
         t, pitch = t[keep], pitch[keep]
         linenos = [n for n, k in zip(linenos, keep) if k]
 
+    n_masked = 0
+    if outliers != "keep":
+        flagged, z = outlier_samples(pitch)
+        if flagged.size:
+            bad_rows = [linenos[i] for i in flagged]
+            rule = (
+                f"more than {OUTLIER_Z:g} robust units from the median of its "
+                f"{OUTLIER_WINDOW} neighbours or {OUTLIER_LEVEL_Z:g} from the run's level"
+            )
+            if outliers == "refuse":
+                i = int(flagged[np.argmax(z[flagged])])
+                raise FlightTrainError(
+                    f"{label}: row {linenos[i]}, column {pitch_col}: {pitch[i]:.6g} deg is an "
+                    f"outlier ({z[i]:.3g} robust units; {rule}); {flagged.size} such row(s): "
+                    f"{_row_list(bad_rows)}; fix or remove them, or pass --outliers mask to "
+                    "drop them"
+                )
+            keep_o = np.ones(t.size, bool)
+            keep_o[flagged] = False
+            n_masked = int(flagged.size)
+            notes.append(
+                f"{rel}: masked {n_masked} outlier sample(s) of {pitch_col} "
+                f"({_row_list(bad_rows)}; {rule})"
+            )
+            t, pitch = t[keep_o], pitch[keep_o]
+            linenos = [n for n, k in zip(linenos, keep_o) if k]
+            keep_idx = np.flatnonzero(keep)[keep_o]
+            keep = np.zeros(keep.size, bool)
+            keep[keep_idx] = True
+
     # Strictly increasing time: the loader never sorts or deduplicates.
     step = np.diff(t)
     if step.size and not (step > 0).all():
@@ -646,6 +729,7 @@ def _read_run(
             f"{row['motor_off_s']} s in the manifest; the recording must cover the motor stop "
             "(check motor_off_s and --time-unit)"
         )
+    _check_clock(row, t, label, manifest_row, time_col)
     if t[0] > row["motor_on_s"]:
         notes.append(
             f"{rel}: starts at {t[0]:.9g} s, after motor_on_s = {row['motor_on_s']} s "
@@ -686,6 +770,7 @@ def _read_run(
         yaw_deg=None if optional["yaw_deg"] is None else _readonly(optional["yaw_deg"]),
         gyro_dps=None if gyro is None else _readonly(gyro),
         n_dropped_nan=n_dropped,
+        n_outliers_masked=n_masked,
     )
     if run.sample_rate_hz is not None and run.n_samples > 1:
         measured = 1.0 / run.median_dt_s
@@ -695,3 +780,63 @@ def _read_run(
                 f"{run.sample_rate_hz:g} in the manifest"
             )
     return run, notes
+
+
+def outlier_samples(pitch_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The outlier screen of the module docstring on one pitch record.
+
+    **Returns:** `(indices, z)`: the flagged sample indices (sorted) and, for every
+    sample, its largest departure in robust units (the local or the level test scaled to
+    the local test's threshold), shape `(N,)`.
+    """
+    x = np.asarray(pitch_deg, dtype=np.float64)
+    n = x.size
+    if n < OUTLIER_WINDOW:
+        return np.zeros(0, dtype=int), np.zeros(n)
+    h = OUTLIER_WINDOW // 2
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(x, h, mode="edge"), OUTLIER_WINDOW)
+    local = x - np.median(windows, axis=1)
+    level = x - np.median(x)
+    lo, hi = np.percentile(x, [1.0, 99.0])
+    spread = OUTLIER_SPREAD_FLOOR * float(hi - lo)
+    z = np.zeros(n)
+    for dev, thr in ((local, OUTLIER_Z), (level, OUTLIER_LEVEL_Z)):
+        size = np.abs(dev)
+        nonzero = size[size > 0]
+        unit = max(
+            1.4826 * float(np.median(size)),
+            float(nonzero.min()) if nonzero.size else 0.0,
+            spread,
+        )
+        if unit > 0:
+            z = np.maximum(z, size / unit * (OUTLIER_Z / thr))
+    return np.flatnonzero(z > OUTLIER_Z), z
+
+
+def _check_clock(row: dict, t: np.ndarray, label: str, where: str, time_col: str) -> None:
+    """The clock checks of the module docstring (raise naming the manifest row)."""
+    span = row["motor_off_s"] - row["motor_on_s"]
+    n_motor = int(np.count_nonzero((t >= row["motor_on_s"]) & (t <= row["motor_off_s"])))
+    dt = float(np.median(np.diff(t))) if t.size > 1 else math.inf
+    declared = row.get("sample_rate_hz")
+    ratio = (1.0 / dt) / declared if declared and math.isfinite(dt) else 1.0
+    hint = ""
+    for unit, factor in (("ms", 1e-3), ("us", 1e-6)):
+        if abs(math.log10(max(ratio, 1e-300)) - math.log10(factor)) < 0.3:
+            hint = f"; the time column looks like {unit}: pass --time-unit {unit}"
+    if hint == "" and n_motor < MIN_MOTOR_SAMPLES and dt > 0 and span / dt < MIN_MOTOR_SAMPLES:
+        for unit, factor in (("ms", 1e-3), ("us", 1e-6)):
+            if MIN_MOTOR_SAMPLES <= span / (dt * factor) <= 1e5:
+                hint = f"; if {time_col} is in {unit}, pass --time-unit {unit}"
+                break
+    if not 0.5 <= ratio <= 2.0:
+        raise FlightTrainError(
+            f"{where}, column sample_rate_hz: {declared:g} Hz, but {label} has a median "
+            f"sample rate of {1 / dt:.4g} Hz (median spacing {dt:.6g} s){hint}"
+        )
+    if n_motor < MIN_MOTOR_SAMPLES:
+        raise FlightTrainError(
+            f"{where}, columns motor_on_s, motor_off_s: only {n_motor} sample(s) of {label} lie "
+            f"in the motor phase [{row['motor_on_s']}, {row['motor_off_s']}] s (median spacing "
+            f"{dt:.6g} s; at least {MIN_MOTOR_SAMPLES} needed){hint}"
+        )

@@ -1,14 +1,56 @@
-"""Writing results safely: temporary name then rename, never into an input folder."""
+"""Writing results safely: temporary names then rename, never into an input folder.
+
+A command's result set is written into a hidden temporary sibling of its output folder
+(``.NAME.tmp-PID``) and renamed into place only when complete ([`staged_out_dir`][]):
+an output folder holds one complete result set or none, and never files of an earlier
+run. A folder we wrote carries a marker file ([`MARKER`][]); a non-empty folder without
+it is replaced only with ``overwrite=True``.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import signal
+import threading
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
-from .errors import FlightTrainError
+from .errors import FlightTrainError, Interrupted
+
+#: the file that marks an output folder as written by flighttrain
+MARKER = ".flighttrain-output"
+
+
+def check_out_dir(
+    out: str | Path, *, inputs: tuple[str | Path, ...] = (), overwrite: bool = False
+) -> Path:
+    """Validate an output folder without creating anything; returns its absolute path.
+
+    Raises `FlightTrainError` when ``out`` is, or lies inside, one of ``inputs``; when it
+    exists and is not a folder; or when it is a non-empty folder that flighttrain did not
+    write (no [`MARKER`][]) and ``overwrite`` is false.
+    """
+    out = Path(out).resolve()
+    for src in inputs:
+        src = Path(src).resolve()
+        if out == src or src in out.parents or out in src.parents:
+            raise FlightTrainError(
+                f"--out {out}: lies inside (or holds) the input folder {src}; tools never "
+                "write into a data folder, choose another --out"
+            )
+    if out.exists() and not out.is_dir():
+        raise FlightTrainError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and not overwrite and not (out / MARKER).exists() and any(out.iterdir()):
+        raise FlightTrainError(
+            f"--out {out}: a non-empty folder that flighttrain did not write; choose another "
+            "--out or pass --overwrite to replace it"
+        )
+    return out
 
 
 def prepare_out_dir(out: str | Path, *, inputs: tuple[str | Path, ...] = ()) -> Path:
@@ -25,6 +67,78 @@ def prepare_out_dir(out: str | Path, *, inputs: tuple[str | Path, ...] = ()) -> 
         raise FlightTrainError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) for the few renames of a commit; re-raised after them."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda *a: caught.append(a))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
+def _commit(tmp: Path, final: Path) -> None:
+    """Rename ``tmp`` to ``final``, replacing (then deleting) an existing ``final``."""
+    old = final.with_name(f".{final.name}.old-{os.getpid()}")
+    with _sigint_deferred():
+        if final.exists():
+            final.rename(old)
+        try:
+            tmp.rename(final)
+        except OSError:
+            if old.exists():
+                old.rename(final)
+            raise
+    if old.exists():
+        shutil.rmtree(old, ignore_errors=True)
+
+
+@contextmanager
+def staged_out_dir(
+    out: str | Path,
+    *,
+    inputs: tuple[str | Path, ...] = (),
+    overwrite: bool = False,
+    command: str = "",
+) -> Iterator[Path]:
+    """Write a result set atomically: yields a temporary sibling folder of ``out``.
+
+    On normal exit the temporary folder gets the [`MARKER`][] and replaces ``out`` (an
+    earlier result set there is removed, never mixed with the new one). On any exception
+    the temporary folder is deleted and ``out`` is left as it was; Ctrl-C becomes
+    [`flighttrain.errors.Interrupted`][] whose message says so.
+
+    **Arguments:** `out` the output folder; `inputs` folders it must not lie in;
+    `overwrite` replace a non-empty folder flighttrain did not write; `command` a label
+    stored in the marker.
+    """
+    final = check_out_dir(out, inputs=inputs, overwrite=overwrite)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        yield tmp
+        (tmp / MARKER).write_text(
+            json.dumps(dict(command=command, folder=str(final))) + "\n", encoding="utf-8"
+        )
+        _commit(tmp, final)
+    except KeyboardInterrupt:
+        shutil.rmtree(tmp, ignore_errors=True)
+        kept = "its earlier results are unchanged" if final.exists() else "it was not created"
+        raise Interrupted(f"interrupted; nothing written to {final} ({kept})") from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _atomic(path: Path, write) -> Path:
