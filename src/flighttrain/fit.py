@@ -987,6 +987,8 @@ def levenberg_marquardt(
     free = np.ones(len(theta), bool) if free is None else np.asarray(free, bool)
     f_idx = np.where(free)[0]
     lam = 1e-3
+    if progress:
+        progress(f"lm_{engine}", 0, max_iter)
     loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
     history = [loss]
     converged = False
@@ -1022,7 +1024,7 @@ def levenberg_marquardt(
         loss, jtj, jtr, blocks = normal_equations(problem, theta, engine, jac_fns)
         history.append(loss)
         if progress:
-            progress("lm", it, max_iter)
+            progress(f"lm_{engine}", it, max_iter)
     else:
         predicted = gn_decrease(jtj, jtr)
         converged = predicted < GN_TOL
@@ -1276,6 +1278,12 @@ def summarise(
                 )
             )
     grad_norm = float(np.linalg.norm(jtr))
+    at_bound = [n for n, p in params.items() if p["at_bound"]]
+    if at_bound:
+        messages.append(
+            f"{', '.join(at_bound)} ended at a bound: not identified by the data "
+            "(identified: false); a standard error at a bound is not an uncertainty"
+        )
     converged = bool(info.get("lm_converged", False))
     if not converged:
         messages.append(
@@ -1336,6 +1344,7 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
                 unit=p["unit"],
                 bounds=[p["lower"], p["upper"]],
                 at_bound=p["at_bound"],
+                identified=not p["at_bound"],
             )
             for n, p in result.parameters.items()
         },
@@ -1355,6 +1364,7 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
         identifiability=result.identifiability,
         convergence=dict(
             converged=result.converged,
+            identified=not any(p["at_bound"] for p in result.parameters.values()),
             loss=result.loss,
             gradient_norm_internal=result.grad_norm,
             engine=result.engine,
@@ -1371,9 +1381,11 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
         ),
         effects=[e.name for e in result.effects],
         data=dict(
-            folder=str(dataset.folder), sha256=dataset.fingerprint(), n_runs=len(result.runs)
+            folder=str(Path(dataset.folder).resolve()),
+            sha256=dataset.fingerprint(),
+            n_runs=len(result.runs),
         ),
-        messages=result.messages,
+        messages=[*dataset.messages, *result.messages],
         versions=versions(),
         wall_time_s=result.wall_s,
         internal_theta=[float(x) for x in result.theta],

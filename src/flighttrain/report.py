@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -80,16 +80,18 @@ def diagnose_available() -> bool:
         return False
 
 
-def start_diagnosis(data_dir: Path, out: Path):
-    """Start ``flighttrain diagnose DATA_DIR --out OUT`` in a subprocess (runs in parallel
-    with the rest of the report); ``None`` when the module is not there."""
+def start_diagnosis(data_dir: Path, out: Path, args: Sequence[str] = ()):
+    """Start ``flighttrain diagnose DATA_DIR --out OUT ARGS`` in a subprocess (runs in
+    parallel with the rest of the report; its log is ``OUT/../diagnose.log``, beside the
+    folder the command writes atomically); ``None`` when the module is not there."""
     if not diagnose_available():
         return None
-    out.mkdir(parents=True, exist_ok=True)
-    log = open(out / "diagnose.log", "w", encoding="utf-8")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    log = open(out.parent / "diagnose.log", "w", encoding="utf-8")
     env = dict(os.environ, FLIGHTTRAIN_PIN="0")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flighttrain.cli", "diagnose", str(data_dir), "--out", str(out)],
+        [sys.executable, "-m", "flighttrain.cli", "diagnose", str(data_dir), "--out", str(out),
+         *args],
         stdout=log,
         stderr=subprocess.STDOUT,
         env=env,
@@ -127,7 +129,7 @@ def finish_diagnosis(handle, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> dict:
     t_exit = handle["t_exit"] if handle["t_exit"] is not None else time.perf_counter()
     wall = t_exit - handle["t0"]
     path = handle["out"] / "diagnosis.json"
-    tail = (handle["out"] / "diagnose.log").read_text(encoding="utf-8", errors="replace")[-600:]
+    tail = (handle["out"].parent / "diagnose.log").read_text(encoding="utf-8", errors="replace")[-600:]
     if code != 0 or not path.exists():
         why = f"timed out after {timeout_s:g} s" if code is None else f"exited with code {code}"
         return dict(
@@ -482,6 +484,8 @@ def build_report(
     run_figures: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
     status: Callable[[str], None] | None = None,
+    dataset=None,
+    diagnose_args: Sequence[str] = (),
 ) -> dict:
     """Run every stage and write ``report.json``, ``report.html`` and their companions.
 
@@ -491,7 +495,9 @@ def build_report(
     1000 for the report proper); `seed` of the draws; `diagnose`, `profile`, `check`
     (the nonlinear check of the linear fast path), `sweeps`, `run_figures` (a fit figure
     per run): stages that can be left out (the page says so); `progress(stage, i, n)`
-    and `status(text)` callbacks.
+    and `status(text)` callbacks; `dataset` the folder already loaded (with the CLI's
+    column, unit, suspension and outlier options), `diagnose_args` those options for the
+    diagnosis subprocess.
 
     **Returns:** the content of ``report.json``.
     """
@@ -511,12 +517,13 @@ def build_report(
 
     diag_handle = None
     if diagnose:
-        diag_handle = start_diagnosis(data_dir, out / "diagnosis")
+        diag_handle = start_diagnosis(data_dir, out / "diagnosis", diagnose_args)
         if diag_handle is not None:
             say("diagnosis started in a subprocess (flighttrain diagnose)")
 
     say("loading the data")
-    dataset = stages.run("load", load_folder, data_dir)
+    if dataset is None:
+        dataset = stages.run("load", load_folder, data_dir)
     say("fitting k and the torque factor (flighttrain.fit)")
     rec = recipe or fitmod.default_recipe()
     result = stages.run("fit", fitmod.fit, dataset, rec, engine=engine, progress=progress)
