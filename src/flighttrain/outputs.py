@@ -39,9 +39,10 @@ def check_out_dir(
     for src in inputs:
         src = Path(src).resolve()
         if out == src or src in out.parents or out in src.parents:
+            where = "holds" if out in src.parents else "lies inside"
             raise FlightTrainError(
-                f"--out {out}: lies inside (or holds) the input folder {src}; tools never "
-                "write into a data folder, choose another --out"
+                f"--out {out}: {where} the input folder {src}; tools never write into (or "
+                "replace) a data folder, choose another --out"
             )
     if out.exists() and not out.is_dir():
         raise FlightTrainError(f"--out {out}: exists and is not a directory")
