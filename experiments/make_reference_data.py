@@ -27,7 +27,6 @@ import argparse
 import csv
 import itertools
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -44,7 +43,7 @@ from experiments import generators as gen  # noqa: E402
 MASTER_SEED = 20251213
 DATA_DIR = ROOT / "data" / "imu" / "smallscale"
 TRUTH_FILE = ROOT / "data" / "imu" / "smallscale_truth.toml"
-THESIS_PP_SRC = Path("/work/shared/thesis/measured_pp.csv")
+# the thesis's P-P table (Tables 4.6 / 4.8), part of the repository
 THESIS_PP = ROOT / "data" / "thesis" / "measured_pp.csv"
 RESULT_MD = ROOT / "experiments" / "results" / "reference_data_pp.md"
 
@@ -115,7 +114,7 @@ def make_run(suspension: str, rpm: int, trial: int, system=None):
     return fname, gen.run_csv_text(t, rec), row, info
 
 
-def read_measured(path: Path = THESIS_PP_SRC) -> dict:
+def read_measured(path: Path = THESIS_PP) -> dict:
     with open(path, encoding="utf-8") as fh:
         rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
     return {
@@ -343,8 +342,6 @@ def generate() -> list[dict]:
     gen.write_folder(DATA_DIR, runs, rows, readme_text())
     seconds = time.time() - t0
     TRUTH_FILE.write_text(truth_toml(infos), encoding="utf-8")
-    THESIS_PP.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(THESIS_PP_SRC, THESIS_PP)
     table = pp_table(infos, read_measured())
     md = table_markdown(table)
     n_ok = sum(r["within"] for r in table)
