@@ -16,9 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
+from hypothesis import example as hyp_example
 from hypothesis import strategies as st
 
 from flighttrain.errors import FlightTrainError
+from flighttrain import imu
 from flighttrain.imu import Dataset, Run, load_folder, mask_window, resample_uniform
 
 DATA = Path(__file__).parent / "data"
@@ -543,13 +545,86 @@ def test_mask_window(example):
 
 
 # ---------------------------------------------------------------------------------------
+# Outlier screen and clock checks (issue 16)
+
+
+def test_clean_example_has_no_outliers(example):
+    """The documented threshold leaves every sample of the example folder alone."""
+    for run in example.runs:
+        flagged, z = imu.outlier_samples(run.pitch_deg)
+        assert flagged.size == 0 and z.max() < imu.OUTLIER_Z / 2, run.run_id
+
+
+def test_wild_sample_refused_with_file_and_row(folder):
+    _set_run_cell(folder, 3001, "pitch_deg", "1e6")
+    _raises(folder, FIRST, "row 3001, column pitch_deg: 1e+06 deg is an outlier",
+            "1 such row(s): row 3001", "--outliers mask")
+
+
+def test_wild_sample_masked_with_a_note(folder, example):
+    _set_run_cell(folder, 3001, "pitch_deg", "1e6")
+    _set_run_cell(folder, 4001, "pitch_deg", "-250")
+    ds = load_folder(folder, outliers="mask")
+    run, ref = ds.runs[0], example.runs[0]
+    assert run.n_outliers_masked == 2 and run.n_samples == ref.n_samples - 2
+    keep = np.ones(ref.n_samples, bool)
+    keep[[2999, 3999]] = False  # rows 3001, 4001 are samples 2999, 3999 (header = row 1)
+    np.testing.assert_array_equal(run.t, ref.t[keep])
+    assert any("masked 2 outlier sample(s) of pitch_deg (rows 3001, 4001" in m for m in ds.messages)
+    kept = load_folder(folder, outliers="keep").runs[0]
+    assert kept.pitch_deg[2999] == 1e6 and kept.n_outliers_masked == 0
+
+
+def test_block_of_wild_samples_refused_by_the_level_test(folder):
+    """Eight consecutive wild samples (more than half the 11-sample window) pass the
+    local test but not the level test."""
+    for row in range(3001, 3009):
+        _set_run_cell(folder, row, "pitch_deg", "9999")
+    _raises(folder, FIRST, "column pitch_deg: 9999 deg is an outlier", "8 such row(s)")
+
+
+def test_outlier_option_checked():
+    _raises(EXAMPLE, "outliers must be one of refuse, mask, keep", outliers="drop")
+
+
+def test_ms_clock_read_as_seconds_refused_with_hint(folder):
+    lines = _lines(folder / FIRST)
+    out = [lines[0]]
+    for line in lines[1:]:
+        if line:
+            t, p = line.split(",")
+            out.append(f"{_ms(t)},{p}")
+    _write_lines(folder / FIRST, out)
+    _raises(folder, "manifest.csv: row 2, column sample_rate_hz: 100 Hz", FIRST,
+            "median sample rate of 0.1", "--time-unit ms")
+    _set_manifest(folder, 2, "sample_rate_hz", "")
+    _raises(folder, "manifest.csv: row 2, columns motor_on_s, motor_off_s: only", FIRST,
+            "in the motor phase [20.0, 125.0] s", "if time_s is in ms, pass --time-unit ms")
+
+
+def test_sample_rate_off_by_a_little_is_a_note(folder):
+    _set_manifest(folder, 2, "sample_rate_hz", "150")
+    ds = load_folder(folder)
+    assert any("differs from sample_rate_hz = 150" in m for m in ds.messages)
+    _set_manifest(folder, 2, "sample_rate_hz", "250")
+    _raises(folder, "row 2, column sample_rate_hz: 250 Hz")
+
+
+@pytest.mark.parametrize("value", ["-5", "-0.001"])
+def test_manifest_negative_motor_on(folder, value):
+    _set_manifest(folder, 2, "motor_on_s", value)
+    _raises(folder, f"row 2, column motor_on_s: {value} s is negative")
+
+
+# ---------------------------------------------------------------------------------------
 # Malformed run files: only FlightTrainError, never another exception
 
 _MANIFEST = (
     "run_id,file,suspension,advertised_rpm,load_rpm,direction,trial,motor_on_s,motor_off_s\n"
-    "r1,run.csv,quad,4,3.65,cw,1,0.0,0.02\n"
+    "r1,run.csv,quad,4,3.65,cw,1,0.0,1.0\n"
 )
-_VALID = "time_s,pitch_deg\n0.0,0.1\n0.01,0.2\n0.02,-0.1\n0.03,0.0\n"
+# 120 samples, 101 of them in the motor phase [0, 1] s (the loader needs 100 there)
+_VALID = "time_s,pitch_deg\n" + "".join(f"{0.01 * i:.2f},{(-1) ** i * 0.1}\n" for i in range(120))
 _TOKENS = [
     "time_s", "pitch_deg", "0", "0.01", "-1.5", "1e3", "1e999", "nan", "NaN", "", " ",
     "abc", '"', '""', '"1"', ",", ";", "\t", "#", "\r", "\ufeff", "\x00", "é", "inf", "-", ".",
@@ -594,3 +669,73 @@ def test_malformed_run_file_only_flighttrain_error(data):
         assert np.all(np.isfinite(run.t)) and np.all(np.isfinite(run.pitch_deg))
         assert np.all(np.diff(run.t) > 0)
         assert run.t[-1] >= run.motor_off_s
+
+
+# ---------------------------------------------------------------------------------------
+# Malformed manifests: only FlightTrainError, never another exception
+
+_MANIFEST_HEADER = list(
+    "run_id,file,suspension,advertised_rpm,load_rpm,direction,trial,motor_on_s,motor_off_s"
+    ",lowpass_hz,sample_rate_hz,notes".split(",")
+)
+_GOOD_ROW = ["r1", "run.csv", "quad", "4", "3.65", "cw", "1", "0.0", "1.0", "", "100", ""]
+_CELLS = st.one_of(
+    st.sampled_from([
+        "", " ", "0", "-0", "-1", "1", "0.1", "1e308", "1e309", "-1e309", "9" * 400, "1e-400",
+        "nan", "inf", "1_000", "0x10", "١٢", "4.0", "1e3", "run.csv", "../run.csv", "/run.csv",
+        "run.csv\x00", "a" * 300, ".", "..", "quad", "single", "cw", "ccw", "QUAD", '"quad"',
+        '"a,b"', '"', "é", "\ufeff", "#", "\t", "\x00", "\u2028", "r1", "r2",
+    ]),
+    st.text(max_size=12),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(10**30), 10**30).map(str),
+)
+
+
+def _manifest_text(rows, header, drop_col):
+    cols = [c for i, c in enumerate(header) if i != drop_col]
+    lines = [",".join(cols)]
+    for row in rows:
+        lines.append(",".join(c for i, c in enumerate(row) if i != drop_col))
+    return "\n".join(lines) + "\n"
+
+
+_manifest = st.builds(
+    lambda edits, n_rows, drop_col, extra: _manifest_text(
+        [
+            [edits.get((r, i), c) for i, c in enumerate(_GOOD_ROW)] + ([extra] if extra else [])
+            for r in range(n_rows)
+        ],
+        _MANIFEST_HEADER + (["extra"] if extra else []),
+        drop_col,
+    ),
+    st.dictionaries(st.tuples(st.integers(0, 2), st.integers(0, 11)), _CELLS, max_size=4),
+    st.integers(0, 3),
+    st.one_of(st.none(), st.integers(0, 11)),
+    st.one_of(st.none(), _CELLS),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(text=_manifest)
+@hyp_example(text=_manifest_text([["r1", "a" * 300, *_GOOD_ROW[2:]]], _MANIFEST_HEADER, None))
+@hyp_example(text=_manifest_text([["r1", "a/" * 3000 + "x", *_GOOD_ROW[2:]]], _MANIFEST_HEADER, None))
+def test_malformed_manifest_only_flighttrain_error(text):
+    """Manifests with wrong types, missing cells or columns, unicode, huge numbers, odd
+    file names: the folder loads, or `FlightTrainError` names the manifest or a run file."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        (folder / "manifest.csv").write_text(text, encoding="utf-8")
+        (folder / "run.csv").write_text(_VALID)
+        before = _hash_tree(folder)
+        try:
+            ds = load_folder(folder)
+        except FlightTrainError as e:
+            assert "manifest.csv" in str(e) or "run.csv" in str(e), str(e)
+            assert "\n" not in str(e).strip() or "\n" in text
+        else:
+            for run in ds.runs:
+                assert run.suspension in ("quad", "single") and run.direction in ("cw", "ccw")
+                assert math.isfinite(run.motor_on_s) and run.motor_off_s > run.motor_on_s >= 0
+                assert run.advertised_rpm > 0 and run.load_rpm > 0
+        assert _hash_tree(folder) == before

@@ -33,7 +33,8 @@ bundled synthetic folders the largest clean value is 11 units.
 a note; `"keep"` does not screen.
 
 **Clock checks:** `motor_on_s` must be >= 0 s on the run's clock, and the motor phase
-`[motor_on_s, motor_off_s]` must hold at least `MIN_MOTOR_SAMPLES` = 10 samples; a run
+`[motor_on_s, motor_off_s]` must hold at least `MIN_MOTOR_SAMPLES` = 100 samples (enough
+to resolve the response; a millisecond clock read as seconds leaves 2 to 11); a run
 whose median sample rate is off the manifest's `sample_rate_hz` by more than a factor of
 two is refused (by 5 % to a factor of two: a note). Those errors name the manifest row
 and column and suggest `--time-unit` when the mismatch is a factor 1000 or 1e6.
@@ -87,7 +88,7 @@ OUTLIER_Z = 20.0
 OUTLIER_LEVEL_Z = 1000.0
 OUTLIER_SPREAD_FLOOR = 0.01
 OUTLIER_MODES = ("refuse", "mask", "keep")
-MIN_MOTOR_SAMPLES = 10
+MIN_MOTOR_SAMPLES = 100
 
 
 @dataclass(frozen=True, eq=False)
@@ -591,8 +592,15 @@ def _read_manifest(folder: Path, data: bytes) -> list[dict]:
                 "path relative to the folder that holds manifest.csv"
             )
         target = folder / path
-        if not target.is_file():
-            what = "is not a file" if target.exists() else "does not exist"
+        try:
+            is_file, exists = target.is_file(), target.exists()
+        except (OSError, ValueError) as e:  # a name too long, a NUL byte ...
+            raise FlightTrainError(
+                f"{where('file')}: run file {_short(rel)} cannot be looked up "
+                f"({getattr(e, 'strerror', None) or e})"
+            ) from None
+        if not is_file:
+            what = "is not a file" if exists else "does not exist"
             raise FlightTrainError(
                 f"{where('file')}: run file {rel!r} {what} (looked for {target})"
             )
