@@ -284,10 +284,26 @@ def test_heldout_scores_include_shift_prior(small_data):
     lin = diag.heldout_linear(ws, sol, fl)
     ex = diag.heldout_exact(ws, sol, fl)
     for ho in (lin, ex):
-        for rid, chi2 in ho.chi2.items():
-            e, p = ho.residual[rid], ho.prior[rid]
-            assert p.shape == (2,)  # motor-on and motor-off shifts
-            assert chi2 == pytest.approx(float(e @ e + p @ p), rel=1e-12)
+        for rid in ho.chi2:
+            assert ho.prior[rid].shape == (2,)  # motor-on and motor-off shifts
+    # independently of the diagnosis's workspace: the held-out run fitted on its own by
+    # `flighttrain.fit` (its own residuals and prior) with the globals held at the fold's
+    # refitted values. Both minimise the same chi2 over the run's nuisance, each to a
+    # loss (chi2 / 2) within GN_TOL = 1e-3 of the minimum: chi2 agrees to 4e-3 + slack.
+    import dataclasses
+
+    import jax.numpy as jnp
+
     for rid in ex.chi2:
+        one = dataclasses.replace(small_data, runs=(small_data.by_id(rid),))
+        alone = fitmod.fit(one, diag.diagnosis_recipe(), engine="linear",
+                           fixed=ex.globals_by_fold[rid], robust_start=False)
+        theta = jnp.asarray(alone.theta)
+        e2 = float(sum(np.sum(np.asarray(r) ** 2)
+                       for r in alone.problem.residuals(theta, "linear").values()))
+        p_alone = np.asarray(alone.problem.prior_residuals(theta))
+        np.testing.assert_allclose(p_alone, ex.prior[rid], atol=0.02)
+        assert ex.chi2[rid] == pytest.approx(e2 + float(p_alone @ p_alone), abs=0.01), rid
+        assert ex.chi2[rid] - e2 == pytest.approx(float(p_alone @ p_alone), abs=0.01), rid
         assert lin.chi2[rid] == pytest.approx(ex.chi2[rid], rel=2e-3)
         np.testing.assert_allclose(lin.prior[rid], ex.prior[rid], atol=0.05)

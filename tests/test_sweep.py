@@ -128,8 +128,15 @@ def test_evaluate_matches_pointwise_and_batch_size(spb2):
         for k in a:
             np.testing.assert_allclose(a[k][i], float(d[k]), rtol=1e-12, atol=1e-15, err_msg=k)
             np.testing.assert_allclose(b[k][i], a[k][i], rtol=1e-12, atol=1e-15, err_msg=k)
-    # P-P is proportional to the torque in the linear response
-    np.testing.assert_allclose(a["start_pp_deg"][1] / 1.0, 0.04179555, rtol=1e-5)
+    # P-P is proportional to the torque in the linear response: at k = 9 (point 1, torque
+    # scale 1.0) a third and two and a half times the torque scale the P-P by the same
+    scaled = sw.evaluate(fn, {"rayleigh_k": np.array([9.0, 9.0]),
+                              "torque_scale": np.array([1 / 3, 2.5])}, batch_size=2)
+    for key in ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg"):
+        np.testing.assert_allclose(scaled[key], a[key][1] * np.array([1 / 3, 2.5]), rtol=1e-9,
+                                   err_msg=key)
+    # regression value (this code, an earlier run; the same point as test_section51_trend)
+    np.testing.assert_allclose(a["start_pp_deg"][1], 0.04179555, rtol=1e-5)
 
 
 SHARD_SCRIPT = textwrap.dedent("""
