@@ -178,6 +178,25 @@ def test_cli_blind_verdict(set_id, tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
+@pytest.mark.slow
+def test_cli_backlash_near_miss_is_ranked_first(tmp_path, capsys):
+    """set_02 hides backlash at about its detection limit (largest change 0.10 deg of the
+    noise-free 20 rpm record, 3.4 noise rms; see the set's README). The diagnosis must
+    point at it: ranked first with strong in-sample evidence and a held-out gain when a
+    trial is left out. Its verdict is `none` because leaving an rpm out (two speeds, one
+    left) stays below z = 3: the documented near miss, tested as such (not skipped)."""
+    out = tmp_path / "diag"
+    code = main(["diagnose", str(BLIND / "set_02"), "--out", str(out), "--effects", CANDIDATES,
+                 "--max-effects", "1"])
+    assert code == 0, capsys.readouterr().err
+    res = json.loads((out / "diagnosis.json").read_text())
+    assert TRUTH["set_02"] == "backlash"
+    top = res["ranking"][0]
+    assert top["effect"] == "backlash"
+    assert top["delta_bic"] < -10
+    assert top["heldout"]["leave_trial_out"]["z"] > 3
+
+
 # ----------------------------------------------------------------------------- bad input
 
 
