@@ -818,7 +818,9 @@ def diagnose_command(
             write_json(out / "pp_table_diagnosis.json", pp)
             write_text(out / "pp_table_diagnosis.md", diag.pp_markdown(pp))
             written += ["pp_table_diagnosis.json", "pp_table_diagnosis.md"]
-            console.print(diag.pp_markdown(pp))
+            from rich.markdown import Markdown
+
+            console.print(Markdown(diag.pp_markdown(pp)))  # tables as tables, not raw text
         if dataset is not None:
             _print_notes(dataset)
             tasks: dict = {}
