@@ -17,27 +17,8 @@ screen flags (below), reported the same way. Resampling and windowing are separa
 ([`resample_uniform`][], [`mask_window`][]) that return new arrays and a note of what
 they did.
 
-**Outlier screen** (`outliers=`, on the pitch column after NaN rows are dropped): a
-sample is an outlier when it departs from the median of its `OUTLIER_WINDOW` = 11
-neighbours (itself included) by more than `OUTLIER_Z` = 20 robust units, or from the
-run's median level by more than `OUTLIER_LEVEL_Z` = 1000 robust units (a block of wild
-samples longer than half the window). A robust unit is 1.4826 times the median absolute
-value of those departures (the standard deviation for Gaussian noise), at least the
-smallest non-zero departure (the recorder's resolution) and at least
-`OUTLIER_SPREAD_FLOOR` = 1 % of the run's 1-99 percentile range (so a sharp real peak
-of a smooth, finely quantised record is not flagged: a flagged sample departs from its
-neighbours by over 20 % of the record's range). White noise exceeds 20 units with
-probability ~1e-88 per sample; a single 1e6 deg sample exceeds it by ~1e7. On the
-bundled synthetic folders the largest clean value is 11 units.
-`"refuse"` (the default) raises naming the file and the rows; `"mask"` drops them with
-a note; `"keep"` does not screen.
-
-**Clock checks:** `motor_on_s` must be >= 0 s on the run's clock, and the motor phase
-`[motor_on_s, motor_off_s]` must hold at least `MIN_MOTOR_SAMPLES` = 100 samples (enough
-to resolve the response; a millisecond clock read as seconds leaves 2 to 11); a run
-whose median sample rate is off the manifest's `sample_rate_hz` by more than a factor of
-two is refused (by 5 % to a factor of two: a note). Those errors name the manifest row
-and column and suggest `--time-unit` when the mismatch is a factor 1000 or 1e6.
+The outlier screen (`outliers=`) and the clock checks (motor times, samples in the motor
+phase, sample rate against the manifest) are those of [`flighttrain.screen`][].
 """
 
 from __future__ import annotations
@@ -53,6 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FlightTrainError
+from .screen import (
+    OUTLIER_LEVEL_Z,
+    OUTLIER_MODES,
+    OUTLIER_WINDOW,
+    OUTLIER_Z,
+    check_clock,
+    outlier_samples,
+)
 
 __all__ = ["Dataset", "Run", "load_folder", "mask_window", "resample_uniform"]
 
@@ -83,12 +72,6 @@ _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _NUMBER_RE = re.compile(_NUMBER, re.ASCII)
 _NUMBER_LINES_RE = re.compile(rf"{_NUMBER}(?:\n{_NUMBER})*", re.ASCII)
 _MAX_LISTED_ROWS = 20
-OUTLIER_WINDOW = 11
-OUTLIER_Z = 20.0
-OUTLIER_LEVEL_Z = 1000.0
-OUTLIER_SPREAD_FLOOR = 0.01
-OUTLIER_MODES = ("refuse", "mask", "keep")
-MIN_MOTOR_SAMPLES = 100
 
 
 @dataclass(frozen=True, eq=False)
@@ -737,7 +720,7 @@ def _read_run(
             f"{row['motor_off_s']} s in the manifest; the recording must cover the motor stop "
             "(check motor_off_s and --time-unit)"
         )
-    _check_clock(row, t, label, manifest_row, time_col)
+    check_clock(row, t, label, manifest_row, time_col)
     if t[0] > row["motor_on_s"]:
         notes.append(
             f"{rel}: starts at {t[0]:.9g} s, after motor_on_s = {row['motor_on_s']} s "
@@ -789,62 +772,3 @@ def _read_run(
             )
     return run, notes
 
-
-def outlier_samples(pitch_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The outlier screen of the module docstring on one pitch record.
-
-    **Returns:** `(indices, z)`: the flagged sample indices (sorted) and, for every
-    sample, its largest departure in robust units (the local or the level test scaled to
-    the local test's threshold), shape `(N,)`.
-    """
-    x = np.asarray(pitch_deg, dtype=np.float64)
-    n = x.size
-    if n < OUTLIER_WINDOW:
-        return np.zeros(0, dtype=int), np.zeros(n)
-    h = OUTLIER_WINDOW // 2
-    windows = np.lib.stride_tricks.sliding_window_view(np.pad(x, h, mode="edge"), OUTLIER_WINDOW)
-    local = x - np.median(windows, axis=1)
-    level = x - np.median(x)
-    lo, hi = np.percentile(x, [1.0, 99.0])
-    spread = OUTLIER_SPREAD_FLOOR * float(hi - lo)
-    z = np.zeros(n)
-    for dev, thr in ((local, OUTLIER_Z), (level, OUTLIER_LEVEL_Z)):
-        size = np.abs(dev)
-        nonzero = size[size > 0]
-        unit = max(
-            1.4826 * float(np.median(size)),
-            float(nonzero.min()) if nonzero.size else 0.0,
-            spread,
-        )
-        if unit > 0:
-            z = np.maximum(z, size / unit * (OUTLIER_Z / thr))
-    return np.flatnonzero(z > OUTLIER_Z), z
-
-
-def _check_clock(row: dict, t: np.ndarray, label: str, where: str, time_col: str) -> None:
-    """The clock checks of the module docstring (raise naming the manifest row)."""
-    span = row["motor_off_s"] - row["motor_on_s"]
-    n_motor = int(np.count_nonzero((t >= row["motor_on_s"]) & (t <= row["motor_off_s"])))
-    dt = float(np.median(np.diff(t))) if t.size > 1 else math.inf
-    declared = row.get("sample_rate_hz")
-    ratio = (1.0 / dt) / declared if declared and math.isfinite(dt) else 1.0
-    hint = ""
-    for unit, factor in (("ms", 1e-3), ("us", 1e-6)):
-        if abs(math.log10(max(ratio, 1e-300)) - math.log10(factor)) < 0.3:
-            hint = f"; the time column looks like {unit}: pass --time-unit {unit}"
-    if hint == "" and n_motor < MIN_MOTOR_SAMPLES and dt > 0 and span / dt < MIN_MOTOR_SAMPLES:
-        for unit, factor in (("ms", 1e-3), ("us", 1e-6)):
-            if MIN_MOTOR_SAMPLES <= span / (dt * factor) <= 1e5:
-                hint = f"; if {time_col} is in {unit}, pass --time-unit {unit}"
-                break
-    if not 0.5 <= ratio <= 2.0:
-        raise FlightTrainError(
-            f"{where}, column sample_rate_hz: {declared:g} Hz, but {label} has a median "
-            f"sample rate of {1 / dt:.4g} Hz (median spacing {dt:.6g} s){hint}"
-        )
-    if n_motor < MIN_MOTOR_SAMPLES:
-        raise FlightTrainError(
-            f"{where}, columns motor_on_s, motor_off_s: only {n_motor} sample(s) of {label} lie "
-            f"in the motor phase [{row['motor_on_s']}, {row['motor_off_s']}] s (median spacing "
-            f"{dt:.6g} s; at least {MIN_MOTOR_SAMPLES} needed){hint}"
-        )
