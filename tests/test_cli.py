@@ -148,6 +148,7 @@ def _commands():
 # options whose absence means "not given" (an extra input or output), not a hidden default
 OPTIONAL_INPUTS = {"pp_table", "stages_json", "preset", "param"}
 SHARED = ("time_col", "pitch_col", "time_unit", "suspension", "outliers", "overwrite")
+FIT_SHARED = ("allow_bounds", "recipe", "engine")
 
 
 def test_every_option_shows_its_default():
@@ -169,6 +170,9 @@ def test_shared_options_are_one_set():
     opts = {c: {p.name: p for p in cmds[c].params} for c in ("fit", "diagnose", "report")}
     for key in SHARED:
         got = {c: (tuple(o[key].opts), o[key].default, o[key].help) for c, o in opts.items()}
+        assert len(set(got.values())) == 1, (key, got)
+    for key in FIT_SHARED:  # the fit options `report` passes on
+        got = {c: (tuple(o[key].opts), o[key].default) for c, o in opts.items() if c != "diagnose"}
         assert len(set(got.values())) == 1, (key, got)
     thr = {c: {p.name: p for p in cmds[c].params}["threshold"].default
            for c in ("simulate", "sweep")}

@@ -98,6 +98,12 @@ def _outliers_opt():
              "see flighttrain.imu): refuse (name the rows) or mask (drop them, with a note)")
 
 
+def _allow_bounds_opt():
+    return typer.Option(
+        False, "--allow-bounds",
+        help="accept a fit whose k or torque factor ends at a bound (else exit code 3)")
+
+
 def _suspension_opt(default: str = "all"):
     return typer.Option(default, "--suspension", help="runs to use: quad, single or all")
 
@@ -501,6 +507,7 @@ def report_command(
     time_unit: str = _time_unit_opt(),
     suspension: str = _suspension_opt(),
     outliers: str = _outliers_opt(),
+    allow_bounds: bool = _allow_bounds_opt(),
     overwrite: bool = _overwrite_opt(),
 ):
     """Fit, diagnose, transfer, propagate, sweep: write report.html and report.json."""
@@ -554,6 +561,14 @@ def report_command(
     console.print(table)
     console.print(f"report: {final / 'report.html'} (numbers in report.json); "
                   f"{rep['stages_s']['total']:.0f} s")
+    cal = _read_calibration(final / "calibration.json")
+    stuck = [n for n, p in cal["parameters"].items() if p.get("at_bound")]
+    if stuck and not allow_bounds:
+        raise NotIdentified(
+            f"fit did not identify {', '.join(stuck)}: ended at a bound, so the report's "
+            f"predictions rest on it (see {final}/calibration.json); pass --allow-bounds to "
+            "accept"
+        )
 
 
 def _iv_text(d) -> str:
@@ -650,9 +665,7 @@ def fit_command(
     time_unit: str = _time_unit_opt(),
     outliers: str = _outliers_opt(),
     plots: bool = typer.Option(True, help="write a figure per run and an overview"),
-    allow_bounds: bool = typer.Option(
-        False, "--allow-bounds",
-        help="accept a fit whose k or torque factor ends at a bound (else exit code 3)"),
+    allow_bounds: bool = _allow_bounds_opt(),
     overwrite: bool = _overwrite_opt(),
 ):
     """Calibrate Rayleigh k and the torque factor on IMU traces; write calibration.json."""
