@@ -595,6 +595,11 @@ def _progress_callback(progress, tasks):
         done[stage] = i
         progress.update(tasks[stage], completed=i, total=n)
 
+    def finish():  # a stage that converged early ends full: "2/2", not a bar stuck at 2/20
+        for key, task in tasks.items():
+            progress.update(task, total=max(done.get(key, 0), 1), completed=done.get(key, 0))
+
+    cb.finish = finish
     return cb
 
 
@@ -705,8 +710,9 @@ def fit_command(
     tasks: dict = {}
     with staged_out_dir(final, inputs=(data_dir,), overwrite=overwrite, command="fit") as out:
         with _progress() as progress:
-            result = fitmod.fit(dataset, rec, suspension=suspension, engine=engine,
-                                progress=_progress_callback(progress, tasks))
+            cb = _progress_callback(progress, tasks)
+            result = fitmod.fit(dataset, rec, suspension=suspension, engine=engine, progress=cb)
+            cb.finish()
         pp_rows = fitmod.pp_comparison(result)
         cal = fitmod.calibration_dict(result, dataset)
         cal["pp_comparison"] = pp_rows

@@ -129,7 +129,8 @@ def finish_diagnosis(handle, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> dict:
     t_exit = handle["t_exit"] if handle["t_exit"] is not None else time.perf_counter()
     wall = t_exit - handle["t0"]
     path = handle["out"] / "diagnosis.json"
-    tail = (handle["out"].parent / "diagnose.log").read_text(encoding="utf-8", errors="replace")[-600:]
+    log_path = handle["out"].parent / "diagnose.log"
+    tail = log_path.read_text(encoding="utf-8", errors="replace")[-600:]
     if code != 0 or not path.exists():
         why = f"timed out after {timeout_s:g} s" if code is None else f"exited with code {code}"
         return dict(
