@@ -360,3 +360,27 @@ def test_fit_at_a_bound_exits_3_and_says_so(tmp_path, capsys, monkeypatch):
     assert cal["data"]["folder"] == str(data.resolve())
     assert main([*argv, "--allow-bounds"]) == 0
     assert "NOT identified: rayleigh_k" in capsys.readouterr().out
+
+
+def test_ctrl_c_during_the_final_rename_is_held(tmp_path, monkeypatch):
+    """SIGINT while the result folder is renamed into place waits for the renames; the
+    message then says the results are complete (they are)."""
+    import signal
+
+    from flighttrain import outputs
+    from flighttrain.errors import Interrupted
+
+    real_rename = Path.rename
+
+    def rename(self, target):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_rename(self, target)
+
+    out = tmp_path / "o"
+    with pytest.raises(Interrupted, match="results in .* are complete"):
+        with outputs.staged_out_dir(out) as tmp:
+            (tmp / "a.txt").write_text("x")
+            monkeypatch.setattr(Path, "rename", rename)
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path)) == ["o"]
+    assert sorted(os.listdir(out)) == [".flighttrain-output", "a.txt"]

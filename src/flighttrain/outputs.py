@@ -132,7 +132,6 @@ def staged_out_dir(
         (tmp / MARKER).write_text(
             json.dumps(dict(command=command, folder=str(final))) + "\n", encoding="utf-8"
         )
-        _commit(tmp, final)
     except KeyboardInterrupt:
         shutil.rmtree(tmp, ignore_errors=True)
         kept = "its earlier results are unchanged" if final.exists() else "it was not created"
@@ -140,6 +139,13 @@ def staged_out_dir(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    try:
+        _commit(tmp, final)
+    except KeyboardInterrupt:  # held during the renames, raised once they are done
+        raise Interrupted(f"interrupted; the results in {final} are complete") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _atomic(path: Path, write) -> Path:
