@@ -57,7 +57,7 @@ from .torque import (
     Scenario,
     triple_to_body,
 )
-from .trajectory import start_stop_pp_deg
+from .trajectory import N_WINDOW, start_stop_pp_deg, window_pp
 
 DEFAULT_SETTLE_DEG = 0.01  # a tenth of the 0.1 deg pointing requirement
 SETTLE_FRACTION = 0.1  # settle_time_s: until |pitch| stays below 10% of its maximum
@@ -86,8 +86,13 @@ def response_metrics(
     burst_s: float = BURST_S,
     n_burst: int = N_BURST,
     angles: bool = True,
+    phase_envelope: bool = False,
+    n_phase: int | None = None,
 ) -> dict[str, jax.Array]:
     r"""Metrics of one run from the exact linear response (pure; vmap and jit it).
+
+    With ``phase_envelope``, also the metrics of `stop_phase_envelope` (the stop P-P and
+    max |pitch| maximised over the phase of the residual swing at motor-off).
 
     - ``start_pp_deg``/``stop_pp_deg``: P-P payload pitch over one damped dominant pitch
       period after the first motor-on / last motor-off (`start_stop_pp_deg`).
@@ -142,6 +147,15 @@ def response_metrics(
     def settle(thr):
         return _settle_time(amp, rate, thr, decel_s, after_off > thr)
 
+    if phase_envelope:
+        env = stop_phase_envelope(
+            system, scenario, mode=mode, n_phase=n_phase or N_PHASE, window_s=window_s, lin=lin
+        )
+        out.update(
+            stop_pp_envelope_deg=env["stop_pp_envelope_deg"],
+            max_abs_pitch_envelope_deg=jnp.maximum(max_pitch, env["max_abs_pitch_envelope_deg"]),
+            phase_period_s=env["phase_period_s"],
+        )
     return dict(
         start_pp_deg=start[0],
         stop_pp_deg=stop[-1],
@@ -149,6 +163,93 @@ def response_metrics(
         settle_time_s=settle(SETTLE_FRACTION * max_pitch),
         settle_time_abs_s=settle(jnp.asarray(settle_threshold_deg, dtype=float)),
         **out,
+    )
+
+
+#: phases per envelope (one period of the slowest ringing mode), refined by a parabola
+N_PHASE = 256
+#: a mode "still rings" at motor-off while its pitch amplitude there is at least this
+#: fraction of the largest modal pitch amplitude
+RINGING_FRACTION = 1e-3
+
+
+def _phi1(lam, dt):
+    """``(exp(lam dt) - 1) / lam`` (broadcast), stable for ``lam dt -> 0``."""
+    x = lam * dt
+    small = jnp.abs(x) < 1e-3
+    direct = (jnp.exp(jnp.where(small, 0.0, x)) - 1.0) / jnp.where(small, 1.0, lam)
+    return jnp.where(small, dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24), direct)
+
+
+def phase_period_s(lam, pitch_amp) -> jax.Array:
+    """Period (s) of the slowest oscillating mode whose pitch amplitude ``pitch_amp``
+    (per eigenvalue ``lam``) is at least `RINGING_FRACTION` of the largest."""
+    osc = jnp.imag(lam) > 1e-9
+    amp = jnp.where(osc, pitch_amp, 0.0)
+    ringing = osc & (amp >= RINGING_FRACTION * jnp.max(amp))
+    return jnp.max(jnp.where(ringing, 2 * jnp.pi / jnp.where(osc, jnp.imag(lam), 1.0), 0.0))
+
+
+def stop_phase_envelope(
+    system: FlightTrain,
+    scenario: Scenario,
+    *,
+    mode: str = "exact",
+    n_phase: int = N_PHASE,
+    window_s=None,
+    lin=None,
+) -> dict[str, jax.Array]:
+    r"""Stop P-P (deg) maximised over the phase of the residual swing at motor-off.
+
+    The last move's constant-velocity phase is lengthened by $\delta_j = T j / n$,
+    $j = 0 \ldots n-1$, with $T$ the period of the slowest mode still ringing at the
+    nominal motor-off (`phase_period_s`); everything after (deceleration, P-P window)
+    moves with it. Linear and exact: with $z_0$ the modal state at the nominal motor-off,
+    $z(\delta) = e^{\Lambda\delta} z_0 + \varphi_1(\Lambda, \delta) V^{-1}G\tau_c$,
+    and the window pitch is $\mathrm{Re}\,v_p^\top[e^{\Lambda\tau} z(\delta) + F(\tau)]$
+    with $F$ the response to the deceleration from rest. The maximum over $j$ is refined
+    by a parabola through its neighbours (periodic in $j$).
+
+    **Returns:** ``stop_pp_envelope_deg``, ``stop_pp_phase_deg`` (n,),
+    ``max_abs_pitch_envelope_deg`` (largest |pitch| in the stop window over the phases),
+    ``phase_period_s`` ($T$).
+    """
+    lin = linearise(system, mode) if lin is None else lin
+    window_s = dominant_pitch_period(system, mode) if window_s is None else window_s
+    lam, vecs, vecs_inv, g_modal = modal_decomposition(lin)
+    t_off = scenario.motor_off[-1]
+    q, qd = linear_response(system, scenario, t_off[None], mode=mode, lin=lin)
+    z_off = vecs_inv @ jnp.concatenate([q[0], qd[0]]).astype(vecs.dtype)
+    vp = vecs[system.pitch_index]
+    period = phase_period_s(lam, jnp.abs(vp * z_off))
+    delta = period * jnp.arange(n_phase) / n_phase
+    f_const = g_modal @ scenario.constant_torque[-1].astype(vecs.dtype)
+    f_dec = g_modal @ (-scenario.accel_torque[-1]).astype(vecs.dtype)
+    z_d = jnp.exp(lam * delta[:, None]) * z_off + _phi1(lam, delta[:, None]) * f_const
+    tau = (window_s * jnp.linspace(0.0, 1.0, N_WINDOW))[:, None]
+    d0 = scenario.t_on[-1] + scenario.accel_s[-1] + scenario.constant_s[-1] - t_off
+    a = jnp.clip(tau, 0.0, d0)
+    b = jnp.clip(tau - d0, 0.0, scenario.decel_s[-1])
+    c = jnp.maximum(tau - d0 - scenario.decel_s[-1], 0.0)
+    forced = (
+        jnp.exp(lam * (tau - a)) * _phi1(lam, a) * f_const
+        + jnp.exp(lam * c) * _phi1(lam, b) * f_dec
+    )
+    free = vp[:, None] * jnp.exp(lam[:, None] * tau[:, 0][None, :])  # (2n, K)
+    pitch = (
+        jnp.real(z_d) @ jnp.real(free) - jnp.imag(z_d) @ jnp.imag(free) + jnp.real(forced @ vp)
+    )
+    pp = jnp.rad2deg(window_pp(pitch))
+    j = jnp.argmax(pp)
+    y0, y1, y2 = pp[(j - 1) % n_phase], pp[j], pp[(j + 1) % n_phase]
+    den = y0 - 2 * y1 + y2
+    shift = jnp.clip(jnp.where(den < 0, 0.5 * (y0 - y2) / jnp.where(den < 0, den, -1.0), 0.0), -1, 1)
+    env = jnp.maximum(y1, y1 - 0.25 * (y0 - y2) * shift)
+    return dict(
+        stop_pp_envelope_deg=env,
+        stop_pp_phase_deg=pp,
+        max_abs_pitch_envelope_deg=jnp.rad2deg(jnp.max(jnp.abs(pitch))),
+        phase_period_s=period,
     )
 
 

@@ -30,8 +30,24 @@ each assumption is a named rule here:
     Assumes the dissipation grows in proportion to the inertia it damps (friction at
     the pivots and cables proportional to the load they carry).
 
-Every rule is a pure function of $k_\mathrm{rig}$ that works on arrays (JAX), so the
-uncertainty propagation (`flighttrain.uncertainty`) applies it to each parameter draw.
+  - ``float_air``: the rig's damping (sea-level air, rope and pulley friction) does not
+    carry over; at float (about 33 km, air density `FLOAT_DENSITY_KG_M3`, about 0.9 % of
+    sea level) the pitch mode is damped by the quadratic drag of the gondola, the cable
+    ladder and the stowed parachute only (`FloatAir`, inputs in `FLOAT_AIR`), linearised
+    at the predicted pitch amplitude $\Theta$ by equal energy loss per cycle. A strip of
+    width $w$, drag coefficient $C_d$, whose velocity per unit modal rate is $u(s)$, loses
+    $\tfrac83 c_q |u|^3\omega^2H^3$ per cycle ($c_q = \tfrac12\rho C_d w\,ds$, $H$ the
+    modal amplitude), so the mode's damping ratio is
+    $\zeta_\mathrm{air} = \tfrac{4}{3\pi} H \sum \int \tfrac12\rho C_d w |u(s)|^3 ds$,
+    $H = \Theta/|\phi_\mathrm{pitch}|$ (mass-normalised shape $\phi$); then
+    $k_\mathrm{SPB2}$ is the Rayleigh constant that gives the dominant pitch mode that
+    damping ratio. It does not depend on $k_\mathrm{rig}$.
+  - ``zero_damping``: $k \to 0$ (`ZERO_DAMPING_K`): no dissipation at all, the slowest
+    case; the residual swing of the start rings through the whole move.
+
+Every rule is a function of $k_\mathrm{rig}$ (and, for ``float_air``, of the predicted
+amplitude) that works on arrays (JAX), so the uncertainty propagation
+(`flighttrain.uncertainty`) applies it to each parameter draw.
 """
 
 from __future__ import annotations
@@ -82,8 +98,32 @@ RULES: dict[str, Rule] = {
         "the dissipation grows in proportion to the inertia it damps (pivot and cable friction "
         "proportional to the load carried): the pitch mode decays with the same time constant",
     ),
+    "float_air": Rule(
+        "float_air",
+        "zeta_SPB2(k_SPB2) = zeta_air = 4/(3 pi) H sum_strips int 1/2 rho Cd w |u(s)|^3 ds, "
+        "H = Theta / |phi_pitch| (quadratic drag of gondola, ladder and stowed parachute at "
+        "float density, linearised at the predicted pitch amplitude Theta; inputs in "
+        "transfer.FLOAT_AIR)",
+        "nothing of the rig's damping (sea-level air, rope and pulley friction) carries over; "
+        "at float (~33 km, ~0.9 % of sea-level density) only aerodynamic drag damps the pitch "
+        "mode (drag coefficients from high Reynolds number: at the mm/s pitch velocities "
+        "Re ~ 1-100 and the true drag is larger, so this rule can understate the damping)",
+    ),
+    "zero_damping": Rule(
+        "zero_damping",
+        "k_SPB2 = 1e-6 N m s (k -> 0; decay time of the pitch mode > 1e10 s)",
+        "no dissipation at all: the slowest case, the start's residual swing rings through "
+        "the move and adds to the stop at the worst phase",
+    ),
 }
 RULE_NAMES = tuple(RULES)
+
+
+#: the Rayleigh constant that stands for k -> 0 (N m s): the damped eigenvalues stay
+#: distinct (the modal solution needs it) and the P-P differ from k = 1e-8 by < 1e-7
+ZERO_DAMPING_K = 1e-6
+#: rules that use the rig's calibrated k (``float_air`` and ``zero_damping`` do not)
+RIG_RULES = ("same_k", "same_zeta", "inertia_scaled")
 
 
 def check_rule(rule: str) -> str:
@@ -101,7 +141,9 @@ class PitchMode:
 
     ``omega`` rad/s, ``period_s`` s, ``inertia`` (J) kg m^2; ``k_grid``/``zeta_grid``
     the damping ratio of the damped eigenvalue at each Rayleigh k (N m s), for the
-    exact ``same_zeta`` rule.
+    exact ``same_zeta`` rule; below the grid, zeta is linear in k (first order).
+    ``air_zeta_per_rad``: the ``float_air`` damping ratio per radian of pitch amplitude
+    (`FloatAir.zeta_per_rad`; NaN where `FLOAT_AIR` has no entry for the system).
     """
 
     system: str
@@ -109,6 +151,7 @@ class PitchMode:
     inertia: float
     k_grid: np.ndarray
     zeta_grid: np.ndarray
+    air_zeta_per_rad: float = float("nan")
 
     @property
     def period_s(self) -> float:
@@ -116,11 +159,125 @@ class PitchMode:
 
     def zeta(self, k):
         """Damping ratio of the mode at Rayleigh constant ``k`` (array OK, JAX)."""
-        return jnp.exp(jnp.interp(jnp.log(k), jnp.log(self.k_grid), jnp.log(self.zeta_grid)))
+        k = jnp.asarray(k, dtype=float)
+        k0, z0 = self.k_grid[0], self.zeta_grid[0]
+        safe = jnp.maximum(k, k0)
+        table = jnp.exp(jnp.interp(jnp.log(safe), jnp.log(self.k_grid), jnp.log(self.zeta_grid)))
+        return jnp.where(k < k0, z0 * k / k0, table)
 
     def k_for_zeta(self, zeta):
         """The Rayleigh constant that gives the mode damping ratio ``zeta`` (JAX)."""
-        return jnp.exp(jnp.interp(jnp.log(zeta), jnp.log(self.zeta_grid), jnp.log(self.k_grid)))
+        zeta = jnp.asarray(zeta, dtype=float)
+        k0, z0 = self.k_grid[0], self.zeta_grid[0]
+        safe = jnp.maximum(zeta, z0)
+        table = jnp.exp(jnp.interp(jnp.log(safe), jnp.log(self.zeta_grid), jnp.log(self.k_grid)))
+        return jnp.where(zeta < z0, k0 * zeta / z0, table)
+
+
+# ----------------------------------------------------------------------------- float air
+
+#: air density at 33 km (kg/m^3): US Standard Atmosphere 1976 (T = 231.45 K,
+#: p = 748 Pa), 0.92 % of the sea-level 1.225 kg/m^3
+FLOAT_DENSITY_KG_M3 = 1.13e-2
+#: dynamic viscosity of air at 231 K (Pa s, Sutherland's law), for the Reynolds number
+FLOAT_VISCOSITY_PA_S = 1.51e-5
+
+
+@dataclasses.dataclass(frozen=True)
+class Strip:
+    """A vertical strip of the flight train that drags in the pitch plane.
+
+    ``link``: 0 for the upper link (positions ``s`` measured down from the balloon's
+    joint), 1 for the lower (down from the truck plate); ``top_m``/``bottom_m`` its extent
+    (m); ``width_m`` its width facing the motion (m, already times the solidity for open
+    structures); ``cd`` its drag coefficient; ``source`` where the numbers come from.
+    """
+
+    name: str
+    link: int
+    top_m: float
+    bottom_m: float
+    width_m: float
+    cd: float
+    source: str
+
+    def __check_init__(self):
+        if not (self.bottom_m > self.top_m >= 0 and self.width_m > 0 and self.cd > 0):
+            raise FlightTrainError(f"float-air strip {self.name!r}: needs 0 <= top < bottom, w, cd > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class FloatAir:
+    """Quadratic drag of a flight train's strips at float density (``float_air`` rule)."""
+
+    density_kg_m3: float
+    strips: tuple[Strip, ...]
+
+    def strip_velocity(self, strip: Strip, s, shape, system: FlightTrain):
+        """Horizontal velocity (m/s) per unit modal rate of points ``s`` of ``strip``:
+        small angles, absolute link angles: ``x = L1 tht1 + s tht2`` on the lower link."""
+        names = system.coordinate_names
+        tht = [shape[names.index(f"tht{i + 1}")] for i in range(len(system.joint_types))]
+        if strip.link == 0:
+            return s * tht[0]
+        lengths = np.asarray(system.arm_lengths, dtype=float)
+        return float(np.dot(lengths[: strip.link], tht[: strip.link])) + s * tht[strip.link]
+
+    def drag_sum(self, shape, system: FlightTrain, n: int = 2001) -> dict[str, float]:
+        """``int 1/2 rho Cd w |u(s)|^3 ds`` per strip (kg^-1/2... per unit modal amplitude)."""
+        out = {}
+        for st in self.strips:
+            s = np.linspace(st.top_m, st.bottom_m, n)
+            u3 = np.abs(self.strip_velocity(st, s, shape, system)) ** 3
+            out[st.name] = float(0.5 * self.density_kg_m3 * st.cd * st.width_m * np.trapezoid(u3, s))
+        return out
+
+    def zeta_per_rad(self, shape, pitch_index: int, system: FlightTrain) -> float:
+        """zeta_air / Theta (1/rad): ``4/(3 pi) sum(drag) / |phi_pitch|``."""
+        total = sum(self.drag_sum(shape, system).values())
+        return float(4.0 / (3.0 * np.pi) * total / abs(shape[pitch_index]))
+
+
+#: EUSO-SPB2's drag strips. ESTIMATES where marked: the thesis gives masses and lengths,
+#: not the gondola's or the ladder's outline.
+FLOAT_AIR: dict[str, FloatAir] = {
+    "spb2": FloatAir(
+        density_kg_m3=FLOAT_DENSITY_KG_M3,
+        strips=(
+            Strip(
+                "gondola",
+                1,
+                4.37 - 1.75,
+                4.37 + 1.75,
+                3.0,
+                1.05,
+                "ESTIMATE: a 3 m wide, 3.5 m tall face centred on the payload COM (4.37 m "
+                "below the truck plate, Table 5.3); Cd 1.05 of a flat-faced box broadside "
+                "(Hoerner, Fluid-Dynamic Drag, 1965)",
+            ),
+            Strip(
+                "ladder",
+                0,
+                10.0,
+                75.0,
+                0.15,
+                2.0,
+                "ESTIMATE: the cable ladder below the parachute to the truck plate (the 75 m "
+                "link, thesis section 3.1), 0.5 m wide at solidity 0.3; Cd 2.0 of flat strips",
+            ),
+            Strip(
+                "parachute",
+                0,
+                0.0,
+                10.0,
+                1.0,
+                1.2,
+                "ESTIMATE: the stowed parachute, a 1 m diameter, 10 m column below the "
+                "balloon's fitting; Cd 1.2 of a cylinder in cross-flow (subcritical)",
+            ),
+        ),
+    ),
+}
 
 
 #: k grid for the damping-ratio tables (N m s): log-spaced, fine enough that log-log
@@ -169,20 +326,72 @@ def pitch_mode(system: FlightTrain) -> PitchMode:
         zeta.append(z)
         prev = near
     k_grid, zeta = K_GRID[: len(zeta)], np.asarray(zeta)
+    air = FLOAT_AIR.get(system.name)
+    air_zeta = (
+        air.zeta_per_rad(phi, system.pitch_index, system) if air is not None else float("nan")
+    )
     return PitchMode(
-        system=system.name, omega=omega, inertia=inertia, k_grid=k_grid, zeta_grid=zeta
+        system=system.name,
+        omega=omega,
+        inertia=inertia,
+        k_grid=k_grid,
+        zeta_grid=zeta,
+        air_zeta_per_rad=air_zeta,
     )
 
 
-def transfer_k(k_rig, rule: str, rig: PitchMode, target: PitchMode):
-    """The target's Rayleigh constant (N m s) for the rig's ``k_rig`` (array OK, JAX)."""
+def transfer_k(k_rig, rule: str, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    """The target's Rayleigh constant (N m s) for the rig's ``k_rig`` (array OK, JAX).
+
+    ``amplitude_rad``: the predicted pitch amplitude (rad, broadcast with ``k_rig``) at
+    which ``float_air`` linearises the drag; required by that rule only.
+    """
     check_rule(rule)
     k_rig = jnp.asarray(k_rig, dtype=float)
     if rule == "same_k":
         return k_rig
     if rule == "inertia_scaled":
         return k_rig * (target.inertia / rig.inertia)
+    if rule == "zero_damping":
+        return jnp.full_like(k_rig, ZERO_DAMPING_K)
+    if rule == "float_air":
+        if amplitude_rad is None or not np.isfinite(target.air_zeta_per_rad):
+            raise FlightTrainError(
+                f"float_air: needs the predicted amplitude and drag data for {target.system!r} "
+                f"(transfer.FLOAT_AIR has {sorted(FLOAT_AIR)})"
+            )
+        zeta = target.air_zeta_per_rad * jnp.abs(jnp.asarray(amplitude_rad, dtype=float))
+        return jnp.broadcast_to(target.k_for_zeta(zeta), jnp.broadcast_shapes(k_rig.shape, zeta.shape))
     return target.k_for_zeta(rig.zeta(k_rig))
+
+
+def float_air_inputs(target_system: FlightTrain, target: PitchMode, amplitude_rad: float) -> dict:
+    """The ``float_air`` rule's inputs and intermediate numbers at one amplitude (rad):
+    strips, drag integrals, damping ratio, k, the largest strip speed and its Reynolds
+    number (for the page and ``report.json``)."""
+    air = FLOAT_AIR[target_system.name]
+    lin = linearise(target_system)
+    idx, _ = dominant_pitch_mode(target_system, "exact", lin)
+    _, shapes = undamped_modes(lin)
+    phi = np.asarray(shapes)[:, int(idx)]
+    h = amplitude_rad / abs(phi[target_system.pitch_index])
+    drags = air.drag_sum(phi, target_system)
+    strips = []
+    for st in air.strips:
+        s = np.linspace(st.top_m, st.bottom_m, 201)
+        v_max = float(np.max(np.abs(air.strip_velocity(st, s, phi, target_system)))) * target.omega * h
+        re = air.density_kg_m3 * v_max * st.width_m / FLOAT_VISCOSITY_PA_S
+        strips.append(dict(dataclasses.asdict(st), drag_integral=drags[st.name],
+                           max_speed_m_s=v_max, reynolds=re))
+    zeta = float(target.air_zeta_per_rad * amplitude_rad)
+    return dict(
+        density_kg_m3=air.density_kg_m3,
+        amplitude_deg=float(np.rad2deg(amplitude_rad)),
+        modal_amplitude=float(h),
+        strips=strips,
+        damping_ratio=zeta,
+        rayleigh_k=float(target.k_for_zeta(zeta)),
+    )
 
 
 # ----------------------------------------------------------------------------- calibrations
@@ -303,13 +512,16 @@ def transfer(
     suspension: str = DEFAULT_SUSPENSION,
     rig_system: FlightTrain | None = None,
     modes: tuple[PitchMode, PitchMode] | None = None,
+    amplitude_rad: float | None = None,
 ) -> Transfer:
     """Carry ``suspension``'s calibrated k and torque factor to ``system`` under ``rule``.
 
     **Arguments:** `calibration` a `FitResult`, a ``calibration.json`` dict or a
     `Calibrated`; `system` the target (name, TOML path or `FlightTrain`); `rule` one of
     `RULES`; `rig_system` the rig's model (default the built-in of ``suspension``);
-    `modes` precomputed ``(rig, target)`` `PitchMode`s.
+    `modes` precomputed ``(rig, target)`` `PitchMode`s; `amplitude_rad` the predicted
+    pitch amplitude for ``float_air`` (default `predicted_amplitude_rad` of ``pm6`` at
+    the calibrated torque factor).
 
     **Returns:** a `Transfer`; its ``system`` carries the transferred ``rayleigh_k``,
     and scenarios are to be scaled by its ``torque_factor`` (`Scenario.scale_torque`).
@@ -319,9 +531,11 @@ def transfer(
         calibration if isinstance(calibration, Calibrated) else calibrated(calibration, suspension)
     )
     target = load_system(system) if not isinstance(system, FlightTrain) else system
+    if rule == "float_air" and amplitude_rad is None:
+        amplitude_rad = cal.f * predicted_amplitude_rad(target)
     rig = rig_system if rig_system is not None else load_system(cal.suspension)
     rig_mode, target_mode = modes if modes is not None else (pitch_mode(rig), pitch_mode(target))
-    k_t = float(transfer_k(cal.k, rule, rig_mode, target_mode))
+    k_t = float(transfer_k(cal.k, rule, rig_mode, target_mode, amplitude_rad))
     return Transfer(
         rule=rule,
         system=target.replace(rayleigh_k=k_t),
@@ -332,6 +546,19 @@ def transfer(
         target_mode=target_mode,
         calibration=cal,
     )
+
+
+def predicted_amplitude_rad(target: FlightTrain, scenario: str = "pm6") -> float:
+    """Half the start P-P pitch (rad) of ``target`` at torque factor 1 and k -> 0: the
+    amplitude of the ringing that ``float_air`` linearises the drag at (times the
+    torque factor; the start P-P hardly depends on k)."""
+    from .sweep import response_metrics
+    from .torque import spb2_scenario
+
+    m = response_metrics(
+        target.replace(rayleigh_k=ZERO_DAMPING_K), spb2_scenario(scenario), angles=False
+    )
+    return float(np.deg2rad(float(m["start_pp_deg"]) / 2))
 
 
 def transfer_all(
