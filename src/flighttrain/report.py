@@ -44,9 +44,15 @@ def _q(d: dict) -> dict:
 
 
 def _clean_summary(s: dict) -> dict:
+    """Quantile summaries cut to median/lo90/hi90, nested dicts (torque variants) too."""
     out = {}
     for k, v in s.items():
-        out[k] = _q(v) if isinstance(v, dict) and "median" in v else v
+        if isinstance(v, dict) and "median" in v:
+            out[k] = _q(v)
+        elif isinstance(v, dict):
+            out[k] = _clean_summary(v)
+        else:
+            out[k] = v
     return out
 
 
@@ -483,6 +489,7 @@ def build_report(
     check: bool = True,
     sweeps: bool = True,
     run_figures: bool = True,
+    pp_table: str | Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     status: Callable[[str], None] | None = None,
     dataset=None,
@@ -495,18 +502,23 @@ def build_report(
     last stage (default the recipe's, ``diffrax``); `n_draws` parameter draws (at least
     1000 for the report proper); `seed` of the draws; `diagnose`, `profile`, `check`
     (the nonlinear check of the linear fast path), `sweeps`, `run_figures` (a fit figure
-    per run): stages that can be left out (the page says so); `progress(stage, i, n)`
-    and `status(text)` callbacks; `dataset` the folder already loaded (with the CLI's
-    column, unit, suspension and outlier options), `diagnose_args` those options for the
-    diagnosis subprocess.
+    per run): stages that can be left out (the page says so); `pp_table` a published
+    start/stop P-P table (CSV, `flighttrain.fit.measured_table`): a second, real-data
+    calibration source (`flighttrain.pptable.pp_table_calibration`) carried to SPB2
+    beside the folder's, and the answer's source when the folder is synthetic;
+    `progress(stage, i, n)` and `status(text)` callbacks; `dataset` the folder already
+    loaded (with the CLI's column, unit, suspension and outlier options), `diagnose_args`
+    those options for the diagnosis subprocess.
 
     **Returns:** the content of ``report.json``.
     """
     from . import fit as fitmod
     from . import linear, sweep, torque, transfer, uncertainty
+    from . import answer as answer_mod
     from .imu import load_folder
     from .outputs import prepare_out_dir, write_csv, write_json, write_text
     from .plots import fit_overview_figure, fit_run_figure
+    from .provenance import data_provenance
     from .systems import load_system
 
     say = status or (lambda s: None)
@@ -522,9 +534,11 @@ def build_report(
         if diag_handle is not None:
             say("diagnosis started in a subprocess (flighttrain diagnose)")
 
+    pp_frame = fitmod.measured_table(pp_table) if pp_table is not None else None
     say("loading the data")
     if dataset is None:
         dataset = stages.run("load", load_folder, data_dir)
+    prov = data_provenance(data_dir, dataset.runs, dataset.fingerprint())
     say("fitting k and the torque factor (flighttrain.fit)")
     rec = recipe or fitmod.default_recipe()
     result = stages.run("fit", fitmod.fit, dataset, rec, engine=engine, progress=progress)
@@ -552,33 +566,54 @@ def build_report(
     cals = {
         s: transfer.calibrated(cal, s, source=f"fit of {data_dir} ({s} rope)") for s in suspensions
     }
+    pp_cal = {}
+    if pp_frame is not None:
+        say(f"calibrating on the published P-P table {pp_table}")
+        pp_cal = stages.run(
+            "pp_table", uncertainty.pp_table_calibration, pp_frame, source=str(pp_table)
+        )
+    all_susp = list(dict.fromkeys([*suspensions, *pp_cal]))
     modes_by_susp = stages.run(
         "transfer",
         lambda: {
             s: (transfer.pitch_mode(load_system(s)), transfer.pitch_mode(target))
-            for s in suspensions
+            for s in all_susp
         },
     )
+    sources = _calibration_sources(
+        data_dir, prov, cals[main_susp], pp_table, pp_cal, main_susp
+    )
+    primary = next(src for src in sources if src["used_for_answer"])
+    p_cal = primary["calibrated"]
     transfers = {
-        r: transfer.transfer(cals[main_susp], target, r, modes=modes_by_susp[main_susp])
+        r: transfer.transfer(p_cal, target, r, modes=modes_by_susp[p_cal.suspension])
         for r in transfer.RULES
     }
     rules = list(transfer.RULES)
     scenarios = {n: torque.spb2_scenario(n) for n in SCENARIOS}
+    torque_variants = _torque_variants(cals, pp_cal, n_draws, seed)
 
-    say(f"propagating {n_draws} parameter draws to SPB2 (vmapped)")
-    pred = stages.run(
-        "uncertainty",
-        uncertainty.propagate,
-        cals[main_susp],
-        target,
-        scenarios,
-        modes_by_susp[main_susp],
-        rules=rules,
-        n_draws=n_draws,
-        seed=seed,
-        check=check,
-        progress=progress,
+    src_preds = {}
+    for src in sources:
+        cal_s = src["calibrated"]
+        say(f"propagating {n_draws} parameter draws of {src['id']} to SPB2 (vmapped)")
+        src_preds[src["id"]] = stages.run(
+            "uncertainty",
+            uncertainty.propagate,
+            cal_s,
+            target,
+            scenarios,
+            modes_by_susp[cal_s.suspension],
+            rules=rules,
+            n_draws=n_draws,
+            seed=seed,
+            check=check and src is primary,
+            progress=progress,
+            torque_variants=torque_variants,
+        )
+    pred = src_preds[primary["id"]]
+    air = transfer.float_air_inputs(
+        target, modes_by_susp[p_cal.suspension][1], p_cal.f * transfer.predicted_amplitude_rad(target)
     )
 
     say("structural variants")
@@ -637,7 +672,7 @@ def build_report(
                 "sweeps",
                 sweep.run_sweep,
                 target,
-                sc.scale_torque(cals[main_susp].f),
+                sc.scale_torque(p_cal.f),
                 [("rayleigh_k", k_vals)],
             )
             k_rows[sc_name] = r.columns()
@@ -665,7 +700,7 @@ def build_report(
             rayleigh_k={
                 sc: dict(
                     csv=f"sweep_rayleigh_k_{sc}.csv",
-                    torque_factor=cals[main_susp].f,
+                    torque_factor=p_cal.f,
                     rows={k: v.tolist() for k, v in rows.items()},
                 )
                 for sc, rows in k_rows.items()
@@ -773,6 +808,21 @@ def build_report(
             )
         env["p_exceed_0p1deg"] = max(spb2_json[sc][r]["p_exceed_0p1deg"] for r in rules)
         spb2_json[sc]["all_rules"] = env
+        for key in ("stop_pp_envelope_deg", "max_abs_pitch_envelope_deg"):
+            env[key] = dict(
+                lo90=min(spb2_json[sc][r][key]["lo90"] for r in rules),
+                hi90=max(spb2_json[sc][r][key]["hi90"] for r in rules),
+                set_by=max(rules, key=lambda r: spb2_json[sc][r][key]["hi90"]),
+            )
+    sources_json = [
+        _source_json(src, src_preds[src["id"]], rules) for src in sources
+    ]
+    for src in sources_json:  # the primary's predictions are the top-level ``spb2``
+        if src["used_for_answer"]:
+            src["spb2"] = {sc: {r: spb2_json[sc][r] for r in rules} for sc in SCENARIOS}
+    answer_json = answer_mod.build_answer(
+        next(s for s in sources_json if s["used_for_answer"]), sources_json, rules
+    )
     struct_json = {
         sc: {lab: _clean_summary(s) for lab, s in struct[sc].items()} for sc in SCENARIOS
     }
@@ -787,12 +837,13 @@ def build_report(
             created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             data_dir=str(data_dir),
             data_sha256=dataset.fingerprint(),
+            pp_table=str(pp_table) if pp_table is not None else None,
             versions=fitmod.versions(),
             n_draws=n_draws,
             seed=seed,
             threshold_deg=THRESHOLD_DEG,
             settle_threshold_deg=sweep.DEFAULT_SETTLE_DEG,
-            transferred_suspension=main_susp,
+            transferred_suspension=p_cal.suspension,
             rules=rules,
             stages_skipped=[
                 n
@@ -805,6 +856,9 @@ def build_report(
                 if not on
             ],
         ),
+        data_provenance=prov,
+        calibration_sources=sources_json,
+        pp_table_calibration=_pp_table_json(pp_cal),
         data=_data_json(dataset, result),
         calibration=dict(
             parameters=laplace,
@@ -819,6 +873,7 @@ def build_report(
         ),
         diagnosis={k: v for k, v in diag.items() if k != "raw"},
         transfer={r: t.as_dict() for r, t in transfers.items()},
+        float_air=air,
         spb2=spb2_json,
         checks=dict(nonlinear=pred.checks),
         structural=struct_json,
@@ -826,7 +881,8 @@ def build_report(
         sweeps=sweep_json,
         modes=modes_json,
         assumptions=_assumptions(spb2_json, struct_json, pred.checks, diag, main_susp, rules),
-        answer=_answer(spb2_json, struct_json, rules),
+        answer=dict(_answer(spb2_json, struct_json, rules), **answer_json),
+        answer_table=answer_mod.answer_rows(sources_json, rules),
     )
     stages.times["total"] = stages.total
     report["stages_s"] = dict(stages.times)
@@ -845,6 +901,114 @@ def build_report(
     report["stages_s"]["total"] = stages.total
     write_json(out / "report.json", report)
     return report
+
+
+def _calibration_sources(data_dir, prov, folder_cal, pp_table, pp_cal, main_susp) -> list[dict]:
+    """The calibration sources, the one the answer uses marked ``used_for_answer``.
+
+    The folder's fit of ``main_susp``; with a P-P table, its calibration of the quad rope
+    when identified there, else of the single rope. The answer comes from the table when
+    the folder is synthetic (its truth is not data), else from the folder.
+    """
+    folder = dict(
+        id="folder",
+        kind="imu_folder",
+        label=f"fit of {data_dir} ({prov['label']})",
+        path=str(data_dir),
+        synthetic=prov["synthetic"],
+        calibrated=folder_cal,
+        transferred_suspension=main_susp,
+    )
+    sources = [folder]
+    usable = [s for s in ("quad", "single") if pp_cal.get(s, {}).get("identified")]
+    if usable:
+        pick = usable[0]
+        sources.append(
+            dict(
+                id="pp_table",
+                kind="published_thesis_table",
+                label=f"published thesis table {pp_table} (Tables 4.6/4.8), {pick} rope",
+                path=str(pp_table),
+                synthetic=False,
+                calibrated=pp_cal[pick]["calibrated"],
+                transferred_suspension=pick,
+                why_suspension=(
+                    f"k is identified on the table's {pick} rows"
+                    + ("" if pick == "quad" else "; the quad rows do not identify k (its profile "
+                       "stays within the 90% threshold over the whole grid)")
+                ),
+            )
+        )
+    table = sources[-1] if len(sources) > 1 else None
+    if prov["synthetic"] and table is not None:
+        table["used_for_answer"] = True
+        table["why"] = (
+            "the folder is synthetic (" + "; ".join(prov["decided_by"][:1]) + "): its "
+            "calibration recovers the generator's truth, not the rig; the published table is "
+            "the only real data"
+        )
+        folder["used_for_answer"] = False
+    else:
+        folder["used_for_answer"] = True
+        folder["why"] = (
+            "the folder is not marked synthetic: its own traces calibrate the rig"
+            if not prov["synthetic"]
+            else "no real-data source was given (--pp-table): the answer rests on SYNTHETIC data"
+        )
+        if table is not None:
+            table["used_for_answer"] = False
+    for src in sources:
+        src.setdefault("why", "shown beside the answer's source")
+    return sources
+
+
+def _torque_variants(cals, pp_cal, n_draws, seed) -> dict:
+    """Torque-transfer variants: f = 1, f of each folder suspension, f of each table
+    suspension (draws from each calibration's Laplace approximation)."""
+    from .uncertainty import draw_calibrated
+
+    out: dict[str, Any] = {"f = 1 (Euler-equation torque)": 1.0}
+    for s, c in cals.items():
+        out[f"f of the folder fit ({s})"] = draw_calibrated(c, n_draws, seed + 1)[1]
+    for s, d in pp_cal.items():
+        tag = "" if d["identified"] else ", k not identified"
+        out[f"f of the published thesis table ({s}{tag})"] = draw_calibrated(
+            d["calibrated"], n_draws, seed + 2
+        )[1]
+    return out
+
+
+def _source_json(src: dict, pred, rules) -> dict:
+    c = src["calibrated"]
+    out = {k: v for k, v in src.items() if k != "calibrated"}
+    lo_k, hi_k = uncertainty_interval(c.k, c.stderr[0])
+    lo_f, hi_f = uncertainty_interval(c.f, c.stderr[1])
+    out["calibration"] = dict(
+        suspension=c.suspension,
+        rayleigh_k=c.k,
+        rayleigh_k_interval90=[lo_k, hi_k],
+        torque_factor=c.f,
+        torque_factor_interval90=[lo_f, hi_f],
+        covariance=np.asarray(c.cov).tolist(),
+        source=c.source,
+    )
+    out["spb2"] = {
+        sc: {r: _clean_summary(pred.summary[sc][r]) for r in rules} for sc in pred.summary
+    }
+    return out
+
+
+def uncertainty_interval(value, stderr):
+    from .uncertainty import interval
+
+    return interval(value, stderr)
+
+
+def _pp_table_json(pp_cal: dict) -> dict:
+    return {
+        s: {k: v for k, v in d.items() if k not in ("calibrated", "profile")}
+        for s, d in pp_cal.items()
+    }
 
 
 def _loadavg() -> list[float] | None:
@@ -911,10 +1075,14 @@ def _finding3(spb2, struct, susp) -> dict:
 
 
 def _answer(spb2, struct, rules) -> dict:
-    worst = max(spb2[sc][r]["stop_pp_deg"]["hi90"] for sc in SCENARIOS for r in rules)
+    """The bottom line over rules and scenarios (the stop P-P as its phase envelope
+    where computed) and over the structural variants (nominal timing)."""
+    stop_key = "stop_pp_envelope_deg" if "stop_pp_envelope_deg" in spb2[SCENARIOS[0]][rules[0]] else "stop_pp_deg"
+    worst = max(spb2[sc][r][stop_key]["hi90"] for sc in SCENARIOS for r in rules)
     worst_start = max(spb2[sc][r]["start_pp_deg"]["hi90"] for sc in SCENARIOS for r in rules)
     p = max(spb2[sc][r]["p_exceed_0p1deg"] for sc in SCENARIOS for r in rules)
-    p_pp = max(spb2[sc][r]["p_pp_exceed_0p1deg"] for sc in SCENARIOS for r in rules)
+    p_key = "p_pp_envelope_exceed_0p1deg" if stop_key != "stop_pp_deg" else "p_pp_exceed_0p1deg"
+    p_pp = max(spb2[sc][r][p_key] for sc in SCENARIOS for r in rules)
     worst_struct = max(v["stop_pp_deg"]["hi90"] for sc in SCENARIOS for v in struct[sc].values())
     worst_struct_start = max(
         v["start_pp_deg"]["hi90"] for sc in SCENARIOS for v in struct[sc].values()
@@ -1122,32 +1290,15 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         f"{html.escape(m['versions'].get('flighttrain', '?'))}, {m['n_draws']} parameter draws "
         f"(seed {m['seed']}). Every number on this page is in <code>report.json</code>.</p>",
     ]
-    # the answer
-    f3 = rep["finding3"]["pm6"]
-    parts.append(
-        "<div class='answer'><b>Will the telescope's rotation push EUSO-SPB2's pitch past "
-        f"{m['threshold_deg']} deg?</b> {html.escape(ans['verdict'])}: over both scenarios and "
-        f"all {len(rules)} damping-transfer rules, the upper end of the 90% interval of the "
-        f"start and stop P-P pitch is "
-        f"{_f(ans['max_hi90_pp_deg'])} deg, a margin of {_f(ans['margin_factor'], 3)}x; the "
-        f"probability that |pitch| exceeds {m['threshold_deg']} deg is "
-        f"{_f(ans['max_p_exceed_0p1deg'])} (P-P: {_f(ans['max_p_pp_exceed_0p1deg'])}) in "
-        f"{m['n_draws']} draws. Over every structural variant below (other calibration, "
-        f"nominal torque, the thesis's model) the largest upper 90% bound is "
-        f"{_f(ans['max_hi90_pp_structural_deg'])} deg.<br><b>The thesis's own start P-P is "
-        f"{_f(f3['ratio_start_exact_over_thesis'], 3)}x "
-        f"{'too small' if f3['ratio_start_exact_over_thesis'] > 1 else 'of the exact model'}"
-        "</b> (finding 3): its "
-        f"model gives a start P-P of {_f(f3['thesis_uncalibrated_start_pp_deg'])} deg (Table 5.4: "
-        f"0.004), the correct rigid-body model with the 16.3 N m pitch torque about the payload's "
-        f"pitch axis {_f(f3['exact_uncalibrated_start_pp_deg'])} deg at the same k = 9 and "
-        f"nominal torque; calibrated on the rig, {_iv(f3['exact_calibrated_start_pp_deg'])} deg "
-        "(median [90%]).</div>"
-    )
+    parts.append(_provenance_html(rep))
+    parts.append(_answer_html(rep))
+    parts.append(_answer_table_html(rep))
+    parts.append(_sources_html(rep))
     # prediction table
     parts.append("<h2>SPB2 prediction per scenario and transfer rule</h2>")
     parts.append(
-        f"<p>Calibration of the <b>{m['transferred_suspension']}</b> rope transferred; "
+        f"<p>Source: {html.escape(rep['answer'].get('source_label', ''))}. "
+        f"Calibration of the <b>{m['transferred_suspension']}</b> rope transferred; "
         "median [90% interval] over the parameter draws (Laplace, HAC covariance). "
         f"Settle time: after the last motor-off until |pitch| stays below 10% of its "
         f"maximum; and until below {m['settle_threshold_deg']} deg (a tenth of the "
@@ -1164,11 +1315,12 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
                     _iv(s["rayleigh_k"]),
                     _iv(s["start_pp_deg"]),
                     _iv(s["stop_pp_deg"]),
+                    _iv(s["stop_pp_envelope_deg"]) if "stop_pp_envelope_deg" in s else "-",
                     _iv(s["max_abs_pitch_deg"]),
                     _f(s["p_exceed_0p1deg"]),
-                    _f(s["p_pp_exceed_0p1deg"]),
+                    _f(s.get("p_pp_envelope_exceed_0p1deg", s["p_pp_exceed_0p1deg"])),
                     _iv(s["settle_time_s"], 3),
-                    _iv(s["settle_time_abs_s"], 3),
+                    _settle_text(s["settle_time_abs_s"]),
                 ]
             )
     parts.append(
@@ -1178,12 +1330,13 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
                 "rule",
                 "SPB2 k (N m s)",
                 "start P-P (deg)",
-                "stop P-P (deg)",
+                "stop P-P, nominal timing (deg)",
+                "stop P-P, phase envelope (deg)",
                 "max |pitch| (deg)",
                 "P(|pitch| > 0.1)",
-                "P(P-P > 0.1)",
+                "P(P-P envelope > 0.1)",
                 "settle to 10% (s)",
-                f"settle to {m['settle_threshold_deg']} deg (s)",
+                f"settle to {m['settle_threshold_deg']} deg (10% of the budget)",
             ],
             rows,
             left=(0, 1),
@@ -1408,14 +1561,16 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             + "</p>"
         )
     if c["pp_comparison"]:
+        parts.append(_pp_comparison_note(rep))
         parts.append(
             _table(
                 [
                     "suspension",
                     "rpm",
                     "peak",
-                    "measured (deg)",
+                    "published thesis table (deg)",
                     "error",
+                    "measured in this folder (deg)",
                     "uncalibrated",
                     "calibrated",
                 ],
@@ -1426,6 +1581,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
                         r["peak"],
                         _f(r["measured_deg"], 3),
                         _f(r["measured_err_deg"], 3),
+                        _f(r.get("folder_measured_deg"), 3),
                         _f(r["uncalibrated_deg"]),
                         _f(r["calibrated_deg"]),
                     ]
@@ -1510,6 +1666,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         f"{_f(t0['target_pitch_mode']['period_s'])} s, inertia "
         f"{_f(t0['target_pitch_mode']['inertia_kgm2'])} kg m^2.</p>"
     )
+    parts.append(_float_air_html(rep))
     # sweeps
     parts.append("<h2>Sweeps</h2>")
     sw = rep.get("sweeps") or {}
@@ -1589,6 +1746,243 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
     )
     parts.append("</body></html>")
     return "\n".join(p for p in parts if p)
+
+
+SETTLE_HORIZON_S = 1e6  # a settle time beyond this is "does not settle"
+
+
+def _settle_text(st: dict) -> str:
+    """Settle time summary in s, or hours when long; "does not settle" past the horizon."""
+    if st["median"] >= SETTLE_HORIZON_S:
+        return "does not settle (&gt; 1e6 s: undamped)"
+    if st["hi90"] >= 3600:
+        return (
+            f"{_f(st['median'] / 3600, 3)} h [{_f(st['lo90'] / 3600, 3)}, "
+            f"{_f(st['hi90'] / 3600, 3) if st['hi90'] < SETTLE_HORIZON_S else 'never'} h]"
+        )
+    return _iv(st, 3)
+
+
+def _provenance_html(rep: dict) -> str:
+    pv = rep["data_provenance"]
+    tab = rep["meta"].get("pp_table")
+    cls = "warn" if pv["synthetic"] else "note"
+    text = (
+        f"<p class='{cls}'><b>Data:</b> <code>{html.escape(pv['folder'])}</code> is "
+        f"<b>{html.escape(pv['label'])}</b>; decided by: "
+        + "; ".join(html.escape(e) for e in pv["decided_by"])
+        + "."
+    )
+    if pv.get("truth_file"):
+        text += f" Its hidden truth: <code>{html.escape(pv['truth_file'])}</code>."
+    if pv["tuned_to_published_table"]:
+        text += (
+            " The folder's truth was <b>tuned to the published thesis table</b> (its README: "
+            f"&ldquo;{html.escape(pv['tuned_evidence'] or '')}&rdquo;): the comparison of this "
+            "fit with that table is not evidence."
+        )
+    text += (
+        f" Real-data source: the published thesis table <code>{html.escape(tab)}</code> "
+        "(Tables 4.6/4.8)."
+        if tab
+        else " No real-data source was given (<code>--pp-table</code>)."
+    )
+    return text + "</p>"
+
+
+def _answer_html(rep: dict) -> str:
+    a, m = rep["answer"], rep["meta"]
+    env = a["envelope"]
+    f3 = rep["finding3"]["pm6"]
+    b = env["budget"]
+    variants = "; ".join(
+        f"{html.escape(n)}: {_f(w['hi90_deg'])} deg ({_f(w['margin_factor'], 3)}x, "
+        f"{html.escape(w['rule'])}, {w['scenario']})"
+        for n, w in a["torque_variants"].items()
+        if w
+    )
+    over = a.get("worst_over_everything") or {}
+    settle = [r for r in a["settle"] if not r["settles"]]
+    return (
+        "<div class='answer'><b>Will the telescope's rotation push EUSO-SPB2's pitch past "
+        f"{m['threshold_deg']} deg?</b> {html.escape(a['verdict'])}. Source: "
+        f"{html.escape(a['source_label'])} ({html.escape(_source_why(rep))}). Over both "
+        f"scenarios and all {len(m['rules'])} damping-transfer rules, the upper 90% bound "
+        "of the larger of the start P-P and the stop P-P <i>envelope over the stop phase</i> "
+        f"is <b>{_f(env['hi90_deg'])} deg</b> (median {_f(env['median_deg'])}), set by "
+        f"<b>{html.escape(env['rule'])}</b> in {env['scenario']}: a margin of "
+        f"{_f(env['margin_factor'], 3)}x; P(&gt; 0.1 deg) = {_f(env['max_p_exceed_0p1deg'])} "
+        f"in {m['n_draws']} draws.<br><b>Torque transfer</b> (upper 90% bound, margin, rule "
+        f"that sets it): {variants}. Worst over every source and torque variant: "
+        f"{_f(over.get('hi90_deg'))} deg ({html.escape(str(over.get('source')))}, "
+        f"{html.escape(str(over.get('torque_variant')))}, {html.escape(str(over.get('rule')))})."
+        f"<br><b>Budget as thesis section 5.2 frames it</b> (plus about "
+        f"{_f(b['float_pitch_deg'])} deg of measured float pitch motion, its reference [28]; the "
+        f"thesis: 0.008 + 0.06 = 0.068 deg): linear sum {_f(b['linear_sum_deg'])} deg "
+        f"(margin {_f(b['margin_linear_deg'])} deg, {_f(b['margin_linear_factor'], 3)}x), RSS "
+        f"{_f(b['rss_deg'])} deg (margin {_f(b['margin_rss_deg'])} deg, "
+        f"{_f(b['margin_rss_factor'], 3)}x)."
+        + (
+            "<br><b>Settling:</b> under "
+            + ", ".join(sorted({html.escape(r["rule"]) for r in settle}))
+            + " the pitch does not settle below 10% of the budget (0.01 deg) within hours: "
+            "with no damping the residual swing rings indefinitely."
+            if settle
+            else ""
+        )
+        + f"<br>Finding 3: the thesis's model gives a start P-P of "
+        f"{_f(f3['thesis_uncalibrated_start_pp_deg'])} deg (Table 5.4: 0.004), the exact "
+        f"model {_f(f3['exact_uncalibrated_start_pp_deg'])} deg at k = 9, f = 1 "
+        f"({_f(f3['ratio_start_exact_over_thesis'], 3)}x).</div>"
+    )
+
+
+def _source_why(rep: dict) -> str:
+    src = next((s for s in rep["calibration_sources"] if s["used_for_answer"]), {})
+    return src.get("why", "")
+
+
+def _answer_table_html(rep: dict) -> str:
+    rows = [
+        [
+            r["scenario"],
+            html.escape(r["rule"]),
+            html.escape(r["source"]),
+            html.escape(r["torque_variant"]),
+            _iv(r["k_spb2"], 3),
+            _iv(r["torque_factor"], 3),
+            _iv(r["start_pp_deg"]),
+            _iv(r["stop_pp_envelope_deg"]),
+            _f(r["p_exceed_0p1deg"]),
+            _f(r["margin_factor"], 3),
+        ]
+        for r in rep["answer_table"]
+    ]
+    return (
+        "<h2>Answer table: scenario x rule x calibration source x torque variant</h2>"
+        "<p>Median [90% interval] over the parameter draws. Stop P-P: the envelope over the "
+        "stop phase (one period of the slowest mode still ringing at motor-off). P: "
+        "P(max(start P-P, stop envelope) &gt; 0.1 deg); margin: 0.1 deg over its upper 90% "
+        "bound. Torque variants scale the P-P of each draw (exact for the linear response); "
+        "'calibrated' is the source's own factor, drawn jointly with its k.</p>"
+        + _table(
+            [
+                "scenario",
+                "rule",
+                "source",
+                "torque variant",
+                "SPB2 k (N m s)",
+                "torque factor",
+                "start P-P (deg)",
+                "stop P-P envelope (deg)",
+                "P(> 0.1)",
+                "margin",
+            ],
+            rows,
+            left=(0, 1, 2, 3),
+        )
+    )
+
+
+def _sources_html(rep: dict) -> str:
+    rows = []
+    for s in rep["calibration_sources"]:
+        c = s["calibration"]
+        rows.append(
+            [
+                html.escape(s["id"]),
+                html.escape(s["label"]),
+                "yes" if s["synthetic"] else "no",
+                html.escape(c["suspension"]),
+                f"{_f(c['rayleigh_k'])} [{_f(c['rayleigh_k_interval90'][0])}, "
+                f"{_f(c['rayleigh_k_interval90'][1])}]",
+                f"{_f(c['torque_factor'])} [{_f(c['torque_factor_interval90'][0])}, "
+                f"{_f(c['torque_factor_interval90'][1])}]",
+                "<b>answer</b>" if s["used_for_answer"] else "beside",
+                html.escape(s.get("why", "")),
+            ]
+        )
+    out = "<h2>Calibration sources</h2>" + _table(
+        ["id", "source", "synthetic", "suspension", "k (N m s) [90%]", "torque factor [90%]",
+         "role", "why"],
+        rows,
+        left=(0, 1, 3, 6, 7),
+    )
+    pp = rep.get("pp_table_calibration") or {}
+    if pp:
+        out += (
+            "<p>The published thesis table (Tables 4.6/4.8) fitted per suspension: weighted "
+            "least squares of the noise-free exact model's start/stop P-P from rest, k on a "
+            "log grid with the factor in closed form; 90% profile interval of k "
+            "(delta chi^2 = 2.706), Laplace interval of the factor.</p>"
+            + _table(
+                ["suspension", "k (N m s)", "k 90% (profile)", "torque factor", "f 90%",
+                 "chi^2 / dof", "k identified"],
+                [
+                    [
+                        s,
+                        _f(d["k"]),
+                        f"[{_f(d['k_interval90'][0])}, {_f(d['k_interval90'][1])}]",
+                        _f(d["f"]),
+                        f"[{_f(d['f_interval90'][0])}, {_f(d['f_interval90'][1])}]",
+                        f"{_f(d['chi2'], 3)} / {d['dof']}",
+                        "yes" if d["identified"] else "NO (profile open)",
+                    ]
+                    for s, d in pp.items()
+                ],
+            )
+        )
+    return out
+
+
+def _pp_comparison_note(rep: dict) -> str:
+    pv = rep["data_provenance"]
+    text = (
+        "<p class='note'>P-P per suspension, rpm and peak: the <b>published thesis table</b> "
+        "(Tables 4.6/4.8, mean of 3 trials of the thesis's rig), the P-P <b>measured in this "
+        "folder's own traces</b> (mean over its runs, one damped dominant period after the "
+        "noted motor-on/off, noise included), and the model.</p>"
+    )
+    if pv["tuned_to_published_table"]:
+        text += (
+            "<p class='warn'>This folder's synthetic truth was tuned to the published table: "
+            "agreement of the fit with the table is not evidence.</p>"
+        )
+    return text
+
+
+def _float_air_html(rep: dict) -> str:
+    fa = rep.get("float_air")
+    if not fa:
+        return ""
+    return (
+        f"<p><b>float_air inputs</b>: air density {_f(fa['density_kg_m3'])} kg/m^3 (US "
+        "Standard Atmosphere 1976, 33 km); linearised at the predicted pitch amplitude "
+        f"{_f(fa['amplitude_deg'])} deg (half the start P-P at the calibrated torque factor); "
+        f"damping ratio {_f(fa['damping_ratio'])}, k = {_f(fa['rayleigh_k'])} N m s.</p>"
+        + _table(
+            ["strip", "extent (m)", "width (m)", "Cd", "largest speed (m/s)", "Reynolds",
+             "drag integral", "source"],
+            [
+                [
+                    html.escape(st["name"]),
+                    f"{_f(st['top_m'])} to {_f(st['bottom_m'])} (link {st['link'] + 1})",
+                    _f(st["width_m"]),
+                    _f(st["cd"]),
+                    _f(st["max_speed_m_s"]),
+                    _f(st["reynolds"], 3),
+                    _f(st["drag_integral"]),
+                    html.escape(st["source"]),
+                ]
+                for st in fa["strips"]
+            ],
+            left=(0, 1, 7),
+        )
+        + "<p class='note'>At these Reynolds numbers drag is no longer quadratic with the "
+        "high-Re coefficients used here; Stokes-Oseen drag would be several times larger, "
+        "which still leaves k orders of magnitude below the rig rules. zero_damping bounds "
+        "the case from below.</p>"
+    )
 
 
 def _trend_word(r2: float) -> str:

@@ -29,6 +29,7 @@ relative (`flighttrain.uncertainty.nonlinear_check` verifies it in each report r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -501,12 +502,15 @@ def evaluate(
     batch_size: int = 256,
     devices=None,
     progress: Callable[[int, int], None] | None = None,
+    args: tuple = (),
 ) -> dict[str, np.ndarray]:
     """``fn`` (one point's dict of scalars -> dict of scalars) at every point.
 
     Batches of ``batch_size`` points (rounded up to a multiple of the device count) are
     vmapped and sharded over ``devices`` (default: all visible) with `jax.shard_map`;
-    one compilation for all batches. ``progress(done, total)`` after each batch.
+    one compilation for all batches. ``args``: pytrees passed to ``fn(point, *args)``
+    unbatched (replicated): with a module-level ``fn`` the compilation is reused by every
+    call with arguments of the same structure. ``progress(done, total)`` after each batch.
     """
     names = list(points)
     cols = {n: np.asarray(points[n], dtype=float).reshape(-1) for n in names}
@@ -521,9 +525,7 @@ def evaluate(
     bs = -(-bs // n_dev) * n_dev
     spec = PartitionSpec("batch")
     sharding = NamedSharding(mesh, spec)
-    mapped = jax.jit(
-        jax.shard_map(jax.vmap(fn), mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)
-    )
+    mapped = _mapped(fn, mesh, len(args))
     out: dict[str, list] = {}
     for start in range(0, total, bs):
         stop = min(start + bs, total)
@@ -532,12 +534,23 @@ def evaluate(
             chunk = cols[n][start:stop]
             chunk = np.concatenate([chunk, np.full(bs - len(chunk), chunk[-1])])
             batch[n] = jax.device_put(chunk, sharding)
-        res = mapped(batch)
+        res = mapped(batch, *args)
         for k, v in res.items():
             out.setdefault(k, []).append(np.asarray(v)[: stop - start])
         if progress:
             progress(stop, total)
     return {k: np.concatenate(v) for k, v in out.items()}
+
+
+@functools.lru_cache(maxsize=32)
+def _mapped(fn, mesh: Mesh, n_args: int):
+    """The jitted, sharded, vmapped ``fn(point, *args)`` (cached per function and mesh)."""
+    spec = PartitionSpec("batch")
+    in_specs = (spec,) + (PartitionSpec(),) * n_args
+    vm = jax.vmap(fn, in_axes=(0,) + (None,) * n_args)
+    return jax.jit(
+        jax.shard_map(vm, mesh=mesh, in_specs=in_specs, out_specs=spec, check_vma=False)
+    )
 
 
 @dataclasses.dataclass

@@ -56,6 +56,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -552,13 +553,17 @@ def predicted_amplitude_rad(target: FlightTrain, scenario: str = "pm6") -> float
     """Half the start P-P pitch (rad) of ``target`` at torque factor 1 and k -> 0: the
     amplitude of the ringing that ``float_air`` linearises the drag at (times the
     torque factor; the start P-P hardly depends on k)."""
-    from .sweep import response_metrics
     from .torque import spb2_scenario
 
-    m = response_metrics(
-        target.replace(rayleigh_k=ZERO_DAMPING_K), spb2_scenario(scenario), angles=False
-    )
-    return float(np.deg2rad(float(m["start_pp_deg"]) / 2))
+    pp = _start_pp_deg(target.replace(rayleigh_k=ZERO_DAMPING_K), spb2_scenario(scenario))
+    return float(np.deg2rad(float(pp) / 2))
+
+
+@jax.jit
+def _start_pp_deg(system: FlightTrain, scenario):
+    from .sweep import response_metrics
+
+    return response_metrics(system, scenario, angles=False)["start_pp_deg"]
 
 
 def transfer_all(

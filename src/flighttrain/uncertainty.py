@@ -39,6 +39,7 @@ thesis's most consequential error (``thesis/README.md`` finding 3).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -303,12 +304,13 @@ def _quadratic_check(logx, delta) -> float:
 # ----------------------------------------------------------------------------- propagation
 
 
-def _metrics_fn(
-    system: FlightTrain, scenario: Scenario, mode: str, settle_deg: float, envelope: bool
-):
+@functools.lru_cache(maxsize=16)
+def _metrics_fn(mode: str, settle_deg: float, envelope: bool):
+    """One draw's metrics, ``fn(point, system, scenario)`` (one function per setting, so
+    `flighttrain.sweep.evaluate` reuses its compilation across calls)."""
     from .sweep import apply_params, response_metrics
 
-    def one(point):
+    def one(point, system, scenario):
         s, sc = apply_params(system, scenario, point)
         return response_metrics(
             s, sc, mode=mode, settle_threshold_deg=settle_deg, angles=False,
@@ -339,7 +341,7 @@ def propagate_draws(
     from .sweep import DEFAULT_SETTLE_DEG, evaluate
 
     settle = DEFAULT_SETTLE_DEG if settle_threshold_deg is None else settle_threshold_deg
-    fn = _metrics_fn(system, scenario, mode, settle, phase_envelope)
+    fn = _metrics_fn(mode, float(settle), bool(phase_envelope))
     if phase_envelope:
         batch_size = min(batch_size, 128)
     return evaluate(
@@ -348,6 +350,7 @@ def propagate_draws(
         batch_size=batch_size,
         devices=devices,
         progress=progress,
+        args=(system, scenario),
     )
 
 
@@ -590,7 +593,8 @@ def structural(
     for label, (cal, rule, mode) in variants.items():
         k_rig, f = draw_calibrated(cal, n_draws, seed)
         rig_mode, target_mode = modes_by_suspension[cal.suspension]
-        k_t = np.asarray(transfer_k(k_rig, rule, rig_mode, target_mode))
+        amp = f * predicted_amplitude_rad(target) if rule == "float_air" else None
+        k_t = np.asarray(transfer_k(k_rig, rule, rig_mode, target_mode, amp))
         by_mode.setdefault(mode, []).append((label, cal, rule, k_t, f))
     for mode, items in by_mode.items():
         ks = np.concatenate([it[3] for it in items])
