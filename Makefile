@@ -18,11 +18,13 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# Everything from scratch on the small-scale data: fit, diagnosis, transfer, uncertainty,
-# sweeps; the page is out/report/report.html, each stage's time benchmarks/results/.
+# Everything from scratch on the small-scale data (SYNTHETIC) and the published thesis
+# P-P table (real, Tables 4.6/4.8): fit, diagnosis, transfer, uncertainty, sweeps; the
+# answer comes from the table since the folder is synthetic. The page is
+# out/report/report.html, each stage's time benchmarks/results/.
 report: $(STAMP)
-	$(BIN)/flighttrain report data/imu/smallscale --out out/report \
-		--stages-json benchmarks/results/report_stages.json
+	$(BIN)/flighttrain report data/imu/smallscale --pp-table data/thesis/measured_pp.csv \
+		--out out/report --stages-json benchmarks/results/report_stages.json
 	@echo "open $(CURDIR)/out/report/report.html"
 
 bench: $(STAMP)

@@ -509,6 +509,9 @@ def report_command(
     outliers: str = _outliers_opt(),
     allow_bounds: bool = _allow_bounds_opt(),
     overwrite: bool = _overwrite_opt(),
+    pp_table: Optional[Path] = typer.Option(
+        None, "--pp-table", help="published start/stop P-P table (CSV): a real-data calibration "
+        "source beside the folder's (the answer's source when the folder is synthetic)"),
 ):
     """Fit, diagnose, transfer, propagate, sweep: write report.html and report.json."""
     import os
@@ -525,6 +528,8 @@ def report_command(
     from .report import build_report
 
     rec = fitmod.load_recipe(recipe) if recipe else None
+    if pp_table is not None:
+        fitmod.measured_table(pp_table)  # a bad table fails here, before any work
     _print_notes(dataset)
     diagnose_args = ("--time-col", time_col, "--pitch-col", pitch_col, "--time-unit", time_unit,
                      "--suspension", suspension, "--outliers", outliers)
@@ -540,7 +545,7 @@ def report_command(
             rep = build_report(data_dir, tmp, recipe=rec, engine=engine, n_draws=draws,
                                seed=seed, diagnose=diagnose, profile=profile, check=check,
                                progress=cb, status=status, dataset=dataset,
-                               diagnose_args=diagnose_args)
+                               diagnose_args=diagnose_args, pp_table=pp_table)
     out = final
     if stages_json is not None:
         stages_json.parent.mkdir(parents=True, exist_ok=True)
@@ -549,16 +554,21 @@ def report_command(
                                      machine=rep.get("machine"),
                                      note="diagnosis runs in a subprocess in parallel; "
                                           "diagnosis_wait is the time spent waiting for it"))
-    table = Table(title="SPB2 start / stop P-P pitch (deg): median [90%]")
-    for col in ("scenario", "rule", "start P-P", "stop P-P", "P(|pitch| > 0.1 deg)"):
+    console.print(f"data: {rep['data_provenance']['label']}; answer from "
+                  f"{rep['answer']['source_label']}")
+    table = Table(title="SPB2 start P-P / stop P-P phase envelope (deg): median [90%]")
+    for col in ("scenario", "rule", "start P-P", "stop P-P envelope", "P(P-P > 0.1 deg)"):
         table.add_column(col)
     for sc, by_rule in rep["spb2"].items():
         for r, s in by_rule.items():
             if r == "all_rules":
                 continue
-            table.add_row(sc, r, _iv_text(s["start_pp_deg"]), _iv_text(s["stop_pp_deg"]),
-                          f"{s['p_exceed_0p1deg']:.3g}")
+            table.add_row(sc, r, _iv_text(s["start_pp_deg"]), _iv_text(s["stop_pp_envelope_deg"]),
+                          f"{s['p_pp_envelope_exceed_0p1deg']:.3g}")
     console.print(table)
+    env = rep["answer"]["envelope"]
+    console.print(f"answer: {rep['answer']['verdict']}: upper 90% bound {env['hi90_deg']:.4f} deg "
+                  f"({env['margin_factor']:.2f}x), set by {env['rule']} in {env['scenario']}")
     console.print(f"report: {final / 'report.html'} (numbers in report.json); "
                   f"{rep['stages_s']['total']:.0f} s")
     cal = _read_calibration(final / "calibration.json")
@@ -632,14 +642,16 @@ def _print_notes(dataset) -> None:
 
 def _pp_table(rows: list[dict]) -> Table:
     """The P-P comparison as a rich table (deg)."""
-    table = Table(title="P-P pitch (deg): measured against the model, errors in units of "
-                        "the measured error")
-    for col in ("suspension", "rpm", "peak", "measured", "error", "uncalibrated (k=9, f=1)",
-                "calibrated"):
+    table = Table(title="P-P pitch (deg): the published thesis table (Tables 4.6/4.8) against "
+                        "the model, errors in units of the table's error; measured in this folder")
+    for col in ("suspension", "rpm", "peak", "published thesis table", "error",
+                "measured in this folder", "uncalibrated (k=9, f=1)", "calibrated"):
         table.add_column(col, justify="left" if col in ("suspension", "peak") else "right")
     for r in rows:
+        folder = r.get("folder_measured_deg")
         table.add_row(r["suspension"], f"{r['rpm']:g}", str(r["peak"]),
                       f"{r['measured_deg']:.3f}", f"{r['measured_err_deg']:.3f}",
+                      "-" if folder is None else f"{folder:.3f}",
                       f"{r['uncalibrated_deg']:.4f} ({r['uncalibrated_z']:+.1f})",
                       f"{r['calibrated_deg']:.4f} ({r['calibrated_z']:+.1f})")
     chi_u = sum(r["uncalibrated_z"] ** 2 for r in rows)
@@ -884,17 +896,20 @@ def _diagnosis_summary(diag, result) -> None:
 
 def pp_markdown(rows: list[dict]) -> str:
     """The P-P comparison as a markdown table (deg)."""
-    lines = ["| suspension | rpm | peak | measured | error | uncalibrated (k=9, f=1) | calibrated |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| suspension | rpm | peak | published thesis table | error | measured in this folder "
+             "| uncalibrated (k=9, f=1) | calibrated |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        folder = r.get("folder_measured_deg")
         lines.append(f"| {r['suspension']} | {r['rpm']:g} | {r['peak']} | {r['measured_deg']:.3f} | "
-                     f"{r['measured_err_deg']:.3f} | {r['uncalibrated_deg']:.4f} "
+                     f"{r['measured_err_deg']:.3f} | "
+                     f"{'-' if folder is None else f'{folder:.3f}'} | {r['uncalibrated_deg']:.4f} "
                      f"({r['uncalibrated_z']:+.1f} err) | {r['calibrated_deg']:.4f} "
                      f"({r['calibrated_z']:+.1f} err) |")
     chi_u = sum(r["uncalibrated_z"] ** 2 for r in rows)
     chi_c = sum(r["calibrated_z"] ** 2 for r in rows)
     lines.append("")
-    lines.append(f"sum of squared errors in units of the measured error: uncalibrated {chi_u:.1f}, "
+    lines.append(f"sum of squared errors in units of the table's error: uncalibrated {chi_u:.1f}, "
                  f"calibrated {chi_c:.1f} ({len(rows)} rows)")
     return "\n".join(lines) + "\n"
 

@@ -1432,10 +1432,13 @@ def _window_pp(t, y, mask, t0, length):
     return float(np.max(y[sel]) - np.min(y[sel]))
 
 
-def model_pp(result: FitResult, theta=None, engine: str = "linear") -> list[dict]:
+def model_pp(
+    result: FitResult, theta=None, engine: str = "linear", recorded: bool = False
+) -> list[dict]:
     """Noise-free model P-P (deg) of every run: the predicted recording (with the
     recorder filter) over one damped dominant period after the recorded motor-on
-    (start) and motor-off (stop)."""
+    (start) and motor-off (stop). ``recorded``: the same windows on the folder's own
+    recorded traces instead (measured P-P, noise included)."""
     from .linear import dominant_pitch_period
 
     theta = result.theta if theta is None else theta
@@ -1449,7 +1452,7 @@ def model_pp(result: FitResult, theta=None, engine: str = "linear") -> list[dict
     for s in result.layout.suspensions:
         b = result.batches[s]
         w = np.asarray(result.problem.w[s])
-        pred = np.asarray(res[s]) / np.where(w > 0, w, np.inf) + b.y
+        pred = b.y if recorded else np.asarray(res[s]) / np.where(w > 0, w, np.inf) + b.y
         k = ext[result.layout.physical_name("rayleigh_k", s)]
         period = float(dominant_pitch_period(result.problem.models[s].system.replace(rayleigh_k=k)))
         for i, run in enumerate(b.runs):
@@ -1485,11 +1488,14 @@ def uncalibrated_theta(result: FitResult, k: float = 9.0, factor: float = 1.0) -
 
 
 def pp_comparison(result: FitResult, table=None) -> list[dict]:
-    """Measured P-P (mean of the trials) against the uncalibrated and the calibrated
-    model, per suspension, rpm and peak, for the rows of ``table`` that have runs."""
+    """The published thesis table's P-P (``measured_deg``: Tables 4.6/4.8, the thesis's
+    rig, not this folder) against the uncalibrated and the calibrated model and the P-P
+    measured in the fitted folder's own traces (``folder_measured_deg``, mean over its
+    runs), per suspension, rpm and peak, for the rows of ``table`` that have runs."""
     table = measured_table() if table is None else table
     cal = model_pp(result)
     unc = model_pp(result, uncalibrated_theta(result))
+    rec = model_pp(result, recorded=True)
     out = []
     for _, row in table.iterrows():
         sel = [
@@ -1503,6 +1509,7 @@ def pp_comparison(result: FitResult, table=None) -> list[dict]:
         peak = row["peak"]
         c = float(np.mean([cal[i][peak] for i in sel]))
         u = float(np.mean([unc[i][peak] for i in sel]))
+        folder = float(np.nanmean([rec[i][peak] for i in sel]))
         err = float(row["measured_err_deg"])
         out.append(
             dict(
@@ -1511,6 +1518,8 @@ def pp_comparison(result: FitResult, table=None) -> list[dict]:
                 peak=peak,
                 measured_deg=float(row["measured_deg"]),
                 measured_err_deg=err,
+                table_label="published thesis table",
+                folder_measured_deg=folder,
                 uncalibrated_deg=u,
                 calibrated_deg=c,
                 n_runs=len(sel),

@@ -79,7 +79,8 @@ def fit_run_figure(t, y, model, mask, title: str, t_on: float, t_off: float, noi
 
 
 def fit_overview_figure(rows: list[dict], pp_rows: list[dict], params: dict):
-    """Overview: residual rms over noise per run, and measured vs model P-P."""
+    """Overview: residual rms over noise per run, and P-P of the published thesis table,
+    of this folder's traces (measured) and of the model."""
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
     ids = [r["run_id"] for r in rows]
     ratio = [r["residual_rms_deg"] / r["noise_deg"] for r in rows]
@@ -95,13 +96,16 @@ def fit_overview_figure(rows: list[dict], pp_rows: list[dict], params: dict):
             [r["measured_deg"] for r in pp_rows],
             yerr=[r["measured_err_deg"] for r in pp_rows],
             fmt="ko",
-            label="measured",
+            label="published thesis table",
         )
+        if all("folder_measured_deg" in r for r in pp_rows):
+            ax2.plot(x, [r["folder_measured_deg"] for r in pp_rows], "D", color="C1", ms=4,
+                     label="measured in this folder")
         ax2.plot(x, [r["uncalibrated_deg"] for r in pp_rows], "s", color="C3", label="uncalibrated")
         ax2.plot(x, [r["calibrated_deg"] for r in pp_rows], "^", color="C0", label="calibrated")
         labels = [f"{r['suspension']} {r['rpm']:g} {r['peak']}" for r in pp_rows]
         ax2.set_xticks(x, labels, rotation=90, fontsize=7)
-        ax2.set(ylabel="P-P pitch (deg)", yscale="log", title="P-P: measured vs model")
+        ax2.set(ylabel="P-P pitch (deg)", yscale="log", title="P-P: published table, this folder, model")
         ax2.legend(fontsize=8)
     text = ", ".join(f"{n} = {p['value']:.4g} ± {p['stderr']:.2g}" for n, p in params.items())
     fig.suptitle(text, fontsize=9)
