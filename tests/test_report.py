@@ -22,9 +22,13 @@ from flighttrain import transfer as tr
 from flighttrain import uncertainty as un
 
 EXAMPLE = Path(__file__).resolve().parent / "data" / "imu_folder_example"
+ROOT = Path(__file__).resolve().parents[1]
+PP_TABLE = ROOT / "data" / "thesis" / "measured_pp.csv"
 N_DRAWS = 64
 SEED = 7
 SECTIONS = (
+    "Answer table: scenario x rule x calibration source x torque variant",
+    "Calibration sources",
     "SPB2 prediction per scenario and transfer rule",
     "The data",
     "The calibration",
@@ -62,6 +66,7 @@ def built(tmp_path_factory):
         profile=False,
         check=False,
         sweeps=False,
+        pp_table=PP_TABLE,
     )
     return rep, out
 
@@ -98,10 +103,11 @@ def test_report_numbers_equal_the_library(built):
     target = load_system("spb2")
     modes = (tr.pitch_mode(load_system("quad")), tr.pitch_mode(target))
     k_rig, f = un.draw_calibrated(cal, N_DRAWS, SEED)
+    amp = f * tr.predicted_amplitude_rad(target)
     for rule in tr.RULES:
         t = tr.transfer(cal, target, rule, modes=modes)
         np.testing.assert_allclose(on_disk["transfer"][rule]["rayleigh_k"], t.k_target, rtol=1e-12)
-        k_t = np.asarray(tr.transfer_k(k_rig, rule, *modes))
+        k_t = np.asarray(tr.transfer_k(k_rig, rule, *modes, amplitude_rad=amp))
         for sc in ("pm6", "p6m90"):
             m = un.propagate_draws(target, torque.spb2_scenario(sc), k_t, f, batch_size=N_DRAWS)
             got = on_disk["spb2"][sc][rule]
@@ -189,3 +195,172 @@ def test_page_renders_in_headless_chromium(built, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert shot.exists() and shot.stat().st_size > 20000
     assert "Uncaught" not in proc.stderr
+
+
+# ----------------------------------------------------------------------------- issue 14
+
+
+def test_every_rule_has_k_pp_envelope_and_exceedance(built):
+    rep, _ = built
+    for sc in ("pm6", "p6m90"):
+        for rule in ("same_k", "same_zeta", "inertia_scaled", "float_air", "zero_damping"):
+            s = rep["spb2"][sc][rule]
+            for key in ("k_spb2", "start_pp_deg", "stop_pp_deg", "stop_pp_envelope_deg"):
+                assert set(s[key]) == {"median", "lo90", "hi90"}, (sc, rule, key)
+                assert s[key]["lo90"] <= s[key]["median"] <= s[key]["hi90"]
+            assert 0.0 <= s["p_exceed_0p1deg"] <= 1.0
+            # the envelope over the stop phase includes the nominal timing
+            assert s["stop_pp_envelope_deg"]["median"] >= s["stop_pp_deg"]["median"] * (1 - 1e-9)
+        air = rep["spb2"][sc]["float_air"]["k_spb2"]["hi90"]
+        for rule in tr.RIG_RULES:
+            assert air < rep["spb2"][sc][rule]["k_spb2"]["lo90"], (sc, rule)
+    env = rep["answer"]["envelope"]
+    assert env["rule"] in tr.RULES and env["hi90_deg"] == max(
+        rep["spb2"][sc][r]["torque_variants"]["calibrated"]["worst_pp_deg"]["hi90"]
+        for sc in ("pm6", "p6m90")
+        for r in tr.RULES
+    )
+    b = env["budget"]
+    assert b["linear_sum_deg"] == pytest.approx(env["hi90_deg"] + 0.06)
+    assert b["rss_deg"] == pytest.approx(np.hypot(env["hi90_deg"], 0.06))
+
+
+def _refined_max(y):
+    """Max of samples refined by the parabola through the top three (the P-P metric)."""
+    j = int(np.clip(np.argmax(y), 1, len(y) - 2))
+    a, b, c = y[j - 1], y[j], y[j + 1]
+    den = a - 2 * b + c
+    d = np.clip(0.5 * (a - c) / den, -1, 1) if den < 0 else 0.0
+    return max(np.max(y), b - 0.25 * (a - c) * d)
+
+
+def _undamped_stop_envelope(scenario_name: str, n_phase=256, n_window=401, ringing=1e-3):
+    """Closed-form undamped modal response of SPB2 to the scenario's torque steps (f = 1),
+    its stop P-P over one dominant period after motor-off, maximised over motor-off
+    shifts of one period of the slowest ringing mode (deg)."""
+    from flighttrain.linear import linearise
+
+    system = load_system("spb2").replace(rayleigh_k=0.0)
+    lin = linearise(system)
+    m, k, bmap = (np.asarray(x) for x in (lin.mass, lin.stiffness, lin.torque_map))
+    chol = np.linalg.cholesky(m)
+    li = np.linalg.inv(chol)
+    w2, v = np.linalg.eigh(li @ k @ li.T)
+    shapes = li.T @ v  # mass-normalised
+    p = system.pitch_index
+    osc = w2 > 1e-8 * w2.max()
+    assert np.all(np.abs(shapes[p, ~osc]) < 1e-12)  # rigid yaw: no pitch
+    w, phi = np.sqrt(w2[osc]), shapes[:, osc]
+    sc = torque.spb2_scenario(scenario_name)
+    t_on, acc, const = float(sc.t_on[0]), float(sc.accel_s[0]), float(sc.constant_s[0])
+    tau_a, tau_c = np.asarray(sc.accel_torque[0]), np.asarray(sc.constant_torque[0])
+    t_off = t_on + acc + const
+    # dominant pitch mode: largest static pitch share to a pitch torque
+    share = np.abs(phi[p] * (phi.T @ bmap[:, 1])) / w**2
+    window = 2 * np.pi / w[np.argmax(share)]
+
+    def steps(delta):
+        return [
+            (t_on, tau_a),
+            (t_on + acc, tau_c - tau_a),
+            (t_off + delta, -tau_c - tau_a),
+            (t_off + delta + acc, tau_a),
+        ]
+
+    def pitch(t, delta, rate=False):
+        out = np.zeros_like(t)
+        for ts, dtau in steps(delta):
+            f = phi.T @ bmap @ dtau
+            dt = np.maximum(t[:, None] - ts, 0.0)
+            on = t[:, None] >= ts
+            resp = (w * np.sin(w * dt) if rate else 1 - np.cos(w * dt)) * f / w**2
+            out += (np.where(on, resp, 0.0) * phi[p]).sum(1)
+        return out
+
+    # modal pitch amplitudes at motor-off -> the slowest mode still ringing
+    amps = []
+    for r in range(len(w)):
+        q = d = 0.0
+        for ts, dtau in steps(0.0)[:2]:
+            f = phi[:, r] @ bmap @ dtau
+            q += f * (1 - np.cos(w[r] * (t_off - ts))) / w[r] ** 2
+            d += f * np.sin(w[r] * (t_off - ts)) / w[r]
+        amps.append(abs(phi[p, r]) * np.hypot(q, d / w[r]))
+    amps = np.array(amps)
+    period = np.max(2 * np.pi / w[amps >= ringing * amps.max()])
+    pps = []
+    for j in range(n_phase):
+        delta = period * j / n_phase
+        t = t_off + delta + window * np.linspace(0, 1, n_window)
+        y = pitch(t, delta)
+        pps.append(np.rad2deg(_refined_max(y) + _refined_max(-y)))
+    pps = np.array(pps)
+    j = int(np.argmax(pps))
+    y0, y1, y2 = pps[(j - 1) % n_phase], pps[j], pps[(j + 1) % n_phase]
+    den = y0 - 2 * y1 + y2
+    d = np.clip(0.5 * (y0 - y2) / den, -1, 1) if den < 0 else 0.0
+    return max(y1, y1 - 0.25 * (y0 - y2) * d)
+
+
+def test_zero_damping_envelope_matches_closed_form_modal_response(built):
+    rep, _ = built
+    for sc in ("pm6", "p6m90"):
+        got = rep["spb2"][sc]["zero_damping"]["torque_variants"]["f = 1 (Euler-equation torque)"]
+        want = _undamped_stop_envelope(sc)
+        for key in ("median", "lo90", "hi90"):  # f = 1 and k -> 0: every draw is the same
+            assert got["stop_pp_envelope_deg"][key] == pytest.approx(want, rel=1e-6), sc
+
+
+def test_provenance_bundled_synthetic_fixture_not(built):
+    from flighttrain.imu import load_folder
+    from flighttrain.provenance import data_provenance
+
+    rep, _ = built
+    pv = rep["data_provenance"]
+    assert pv["synthetic"] is False and pv["seed"] is None
+    assert "no synthetic marker" in pv["decided_by"][0]
+    folder = ROOT / "data" / "imu" / "smallscale"
+    ds = load_folder(folder)
+    bundled = data_provenance(folder, ds.runs, ds.fingerprint())
+    assert bundled["synthetic"] is True and bundled["seed"] == 20251213
+    assert bundled["generator"] == "experiments/make_reference_data.py"
+    assert bundled["tuned_to_published_table"] is True
+    assert len(bundled["decided_by"]) == 3  # manifest notes, README, '#' headers
+
+
+def test_calibration_sources_list_the_pp_table(built):
+    rep, out = built
+    srcs = {s["id"]: s for s in rep["calibration_sources"]}
+    assert set(srcs) == {"folder", "pp_table"}
+    tab = srcs["pp_table"]
+    assert tab["kind"] == "published_thesis_table" and tab["path"] == str(PP_TABLE)
+    assert tab["synthetic"] is False and tab["transferred_suspension"] == "single"
+    # the folder is not marked synthetic, so the answer comes from it
+    assert srcs["folder"]["used_for_answer"] and not tab["used_for_answer"]
+    assert rep["answer"]["source"] == "folder"
+    for sc in ("pm6", "p6m90"):
+        for rule in tr.RULES:
+            assert set(tab["spb2"][sc][rule]["stop_pp_envelope_deg"]) == {"median", "lo90", "hi90"}
+    pp = rep["pp_table_calibration"]
+    assert pp["single"]["identified"] and not pp["quad"]["identified"]
+    rows = rep["answer_table"]
+    assert {r["source"] for r in rows} == {"folder", "pp_table"}
+    assert any(r["torque_variant"].startswith("f = 1") for r in rows)
+
+
+def test_measured_never_labels_the_thesis_table(built):
+    from flighttrain.cli import pp_markdown
+    from flighttrain.plots import fit_overview_figure
+
+    rep, out = built
+    page = (out / "report.html").read_text(encoding="utf-8")
+    headers = re.findall(r"<th[^>]*>(.*?)</th>", page)
+    assert "published thesis table (deg)" in headers
+    assert not any(h.lower().startswith("measured") and "folder" not in h for h in headers)
+    md = pp_markdown(rep["calibration"]["pp_comparison"])
+    first = md.splitlines()[0]
+    assert "published thesis table" in first and "| measured |" not in first
+    fig = fit_overview_figure([], rep["calibration"]["pp_comparison"], {})
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    labels = [t.get_text() for lg in legends for t in lg.get_texts()]
+    assert "published thesis table" in labels and "measured" not in labels

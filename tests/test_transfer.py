@@ -105,3 +105,76 @@ def test_transfer_cli(tmp_path, capsys):
     code = main(["transfer", str(path), "--rule", "nope", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1 and "unknown transfer rule" in err
+
+
+# ----------------------------------------------------------------------------- float air
+
+
+def test_float_air_is_the_stated_drag_formula(modes):
+    """zeta_air = 4/(3 pi) H sum 1/2 rho Cd w int |u|^3 ds, written out for SPB2's strips
+    from the mass-normalised pitch mode; linear in the amplitude and the density."""
+    from flighttrain.linear import dominant_pitch_mode, linearise, undamped_modes
+
+    spb2 = load_system("spb2")
+    lin = linearise(spb2)
+    idx, _ = dominant_pitch_mode(spb2, "exact", lin)
+    phi = np.asarray(undamped_modes(lin)[1])[:, int(idx)]
+    t1, t2 = phi[1], phi[4]  # tht1 (ladder), tht2 (payload pitch)
+    assert spb2.coordinate_names[1] == "tht1" and spb2.pitch_index == 4
+    total = 0.0
+    for st in tr.FLOAT_AIR["spb2"].strips:
+        s = np.linspace(st.top_m, st.bottom_m, 20001)
+        u = s * t1 if st.link == 0 else 75.0 * t1 + s * t2
+        total += 0.5 * tr.FLOAT_DENSITY_KG_M3 * st.cd * st.width_m * np.trapezoid(np.abs(u) ** 3, s)
+    theta = np.deg2rad(0.01)
+    want = 4 / (3 * np.pi) * (theta / abs(t2)) * total
+    tgt = modes["spb2"]
+    np.testing.assert_allclose(tgt.air_zeta_per_rad * theta, want, rtol=1e-6)
+    k = float(tr.transfer_k(50.0, "float_air", modes["quad"], tgt, amplitude_rad=theta))
+    np.testing.assert_allclose(float(tgt.zeta(k)), want, rtol=1e-6)
+    k2 = float(tr.transfer_k(50.0, "float_air", modes["quad"], tgt, amplitude_rad=2 * theta))
+    np.testing.assert_allclose(k2, 2 * k, rtol=1e-6)  # first order: zeta and k linear
+    # far below every rig rule at any plausible rig k
+    for rule in tr.RIG_RULES:
+        assert k < 1e-2 * float(tr.transfer_k(1.0, rule, modes["quad"], tgt))
+    with pytest.raises(FlightTrainError, match="float_air"):
+        tr.transfer_k(50.0, "float_air", modes["quad"], tgt)
+
+
+def test_zero_damping_and_zeta_below_the_table(modes):
+    tgt = modes["spb2"]
+    k = np.asarray(tr.transfer_k(np.array([1.0, 90.0]), "zero_damping", modes["quad"], tgt))
+    np.testing.assert_array_equal(k, tr.ZERO_DAMPING_K)
+    # below the table zeta is first order in k, and k_for_zeta inverts it
+    k0 = tgt.k_grid[0]
+    z = float(tgt.zeta(k0 / 100))
+    np.testing.assert_allclose(z, tgt.zeta_grid[0] / 100, rtol=1e-12)
+    np.testing.assert_allclose(float(tgt.k_for_zeta(z)), k0 / 100, rtol=1e-12)
+    z_direct = tr.damped_pitch_zeta(load_system("spb2"), 1e-4, tgt.omega)
+    np.testing.assert_allclose(float(tgt.zeta(1e-4)), z_direct, rtol=1e-4)
+
+
+@pytest.mark.parametrize("k", [tr.ZERO_DAMPING_K, 9.0])
+def test_stop_phase_envelope_equals_shifted_scenarios(k):
+    """Each phase of the envelope equals the stop P-P of the scenario whose constant phase
+    is longer by that shift (a full linear solve of the shifted scenario)."""
+    import equinox as eqx
+    import jax
+
+    from flighttrain import torque
+    from flighttrain.sweep import N_PHASE, response_metrics, stop_phase_envelope
+
+    system = load_system("spb2").replace(rayleigh_k=k)
+    sc = torque.spb2_scenario("pm6")
+    env = jax.jit(stop_phase_envelope)(system, sc)
+    pp = np.asarray(env["stop_pp_phase_deg"])
+    period = float(env["phase_period_s"])
+    for j in (0, 37, 200):
+        d = period * j / N_PHASE
+        shifted = eqx.tree_at(
+            lambda s: (s.constant_s, s.motor_off), sc, (sc.constant_s + d, sc.motor_off + d)
+        )
+        want = float(response_metrics(system, shifted, angles=False)["stop_pp_deg"])
+        np.testing.assert_allclose(pp[j], want, rtol=1e-9, err_msg=f"j={j}")
+    assert float(env["stop_pp_envelope_deg"]) >= pp.max()
+    assert float(env["stop_pp_envelope_deg"]) <= pp.max() * 1.01

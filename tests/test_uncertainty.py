@@ -2,12 +2,14 @@
 and interval coverage on synthetic data from known parameters."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from flighttrain import load_system, torque
 from flighttrain import transfer as tr
+from flighttrain import pptable as pt
 from flighttrain import uncertainty as un
 
 
@@ -124,3 +126,39 @@ def test_interval_coverage_few_seeds():
     assert set(hits) == {"rayleigh_k", "torque_factor"}
     for name, h in hits.items():
         assert h >= 4, (name, h)
+
+
+def test_pp_table_calibration_recovers_known_values_and_the_thesis_single_rope():
+    """A table made by the model at (k, f) = (3, 0.5) gives them back, identified; the
+    thesis's own table gives the single rope's (k, f) of the P-P diagnosis
+    (experiments/results/pp_table_diagnosis.md: 1.56 +/- 0.76, 0.408 +/- 0.036), and
+    leaves the quad rope's k unidentified."""
+    import pandas as pd
+
+    from flighttrain import fit as fitmod
+
+    rows = []
+    k_true, f_true = 3.0, 0.5
+    for rpm in (4, 10, 20):
+        for peak in ("start", "stop"):
+            rows.append(dict(rpm=rpm, peak=peak, value_deg=0.0, err_deg=0.01))
+    unit = pt._pp_unit_rows("single", rows, np.array([k_true]))[0]
+    table = pd.DataFrame(
+        [
+            dict(suspension="single", advertised_rpm=r["rpm"], peak=r["peak"],
+                 measured_deg=f_true * u, measured_err_deg=0.01 * f_true * u / 0.1)
+            for r, u in zip(rows, unit)
+        ]
+    )
+    got = pt.pp_table_calibration(table, ("single",))["single"]
+    assert got["identified"] and got["chi2"] < 1e-6
+    np.testing.assert_allclose([got["k"], got["f"]], [k_true, f_true], rtol=2e-3)
+    real = pt.pp_table_calibration(fitmod.measured_table(ROOT_PP))
+    s = real["single"]
+    assert s["identified"] and not real["quad"]["identified"]
+    assert abs(s["k"] - 1.56) < 0.2 * 0.76 and abs(s["f"] - 0.408) < 0.2 * 0.036
+    lo, hi = s["k_interval90"]
+    assert lo < s["k"] < hi
+
+
+ROOT_PP = Path(__file__).resolve().parents[1] / "data" / "thesis" / "measured_pp.csv"

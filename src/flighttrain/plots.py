@@ -105,7 +105,9 @@ def fit_overview_figure(rows: list[dict], pp_rows: list[dict], params: dict):
         ax2.plot(x, [r["calibrated_deg"] for r in pp_rows], "^", color="C0", label="calibrated")
         labels = [f"{r['suspension']} {r['rpm']:g} {r['peak']}" for r in pp_rows]
         ax2.set_xticks(x, labels, rotation=90, fontsize=7)
-        ax2.set(ylabel="P-P pitch (deg)", yscale="log", title="P-P: published table, this folder, model")
+        ax2.set(
+            ylabel="P-P pitch (deg)", yscale="log", title="P-P: published table, this folder, model"
+        )
         ax2.legend(fontsize=8)
     text = ", ".join(f"{n} = {p['value']:.4g} ± {p['stderr']:.2g}" for n, p in params.items())
     fig.suptitle(text, fontsize=9)

@@ -513,7 +513,7 @@ def build_report(
     **Returns:** the content of ``report.json``.
     """
     from . import fit as fitmod
-    from . import linear, sweep, torque, transfer, uncertainty
+    from . import linear, pptable, sweep, torque, transfer, uncertainty
     from . import answer as answer_mod
     from .imu import load_folder
     from .outputs import prepare_out_dir, write_csv, write_json, write_text
@@ -523,6 +523,7 @@ def build_report(
 
     say = status or (lambda s: None)
     data_dir = Path(data_dir)
+    pp_frame = fitmod.measured_table(pp_table) if pp_table is not None else None
     out = prepare_out_dir(out, inputs=(data_dir,))
     stages = Stages()
     load_start = _loadavg()
@@ -534,7 +535,6 @@ def build_report(
         if diag_handle is not None:
             say("diagnosis started in a subprocess (flighttrain diagnose)")
 
-    pp_frame = fitmod.measured_table(pp_table) if pp_table is not None else None
     say("loading the data")
     if dataset is None:
         dataset = stages.run("load", load_folder, data_dir)
@@ -570,7 +570,7 @@ def build_report(
     if pp_frame is not None:
         say(f"calibrating on the published P-P table {pp_table}")
         pp_cal = stages.run(
-            "pp_table", uncertainty.pp_table_calibration, pp_frame, source=str(pp_table)
+            "pp_table", pptable.pp_table_calibration, pp_frame, source=str(pp_table)
         )
     all_susp = list(dict.fromkeys([*suspensions, *pp_cal]))
     modes_by_susp = stages.run(
@@ -613,7 +613,9 @@ def build_report(
         )
     pred = src_preds[primary["id"]]
     air = transfer.float_air_inputs(
-        target, modes_by_susp[p_cal.suspension][1], p_cal.f * transfer.predicted_amplitude_rad(target)
+        target,
+        modes_by_susp[p_cal.suspension][1],
+        p_cal.f * transfer.predicted_amplitude_rad(target),
     )
 
     say("structural variants")
@@ -1077,7 +1079,8 @@ def _finding3(spb2, struct, susp) -> dict:
 def _answer(spb2, struct, rules) -> dict:
     """The bottom line over rules and scenarios (the stop P-P as its phase envelope
     where computed) and over the structural variants (nominal timing)."""
-    stop_key = "stop_pp_envelope_deg" if "stop_pp_envelope_deg" in spb2[SCENARIOS[0]][rules[0]] else "stop_pp_deg"
+    has_env = "stop_pp_envelope_deg" in spb2[SCENARIOS[0]][rules[0]]
+    stop_key = "stop_pp_envelope_deg" if has_env else "stop_pp_deg"
     worst = max(spb2[sc][r][stop_key]["hi90"] for sc in SCENARIOS for r in rules)
     worst_start = max(spb2[sc][r]["start_pp_deg"]["hi90"] for sc in SCENARIOS for r in rules)
     p = max(spb2[sc][r]["p_exceed_0p1deg"] for sc in SCENARIOS for r in rules)

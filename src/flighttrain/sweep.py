@@ -244,7 +244,8 @@ def stop_phase_envelope(
     j = jnp.argmax(pp)
     y0, y1, y2 = pp[(j - 1) % n_phase], pp[j], pp[(j + 1) % n_phase]
     den = y0 - 2 * y1 + y2
-    shift = jnp.clip(jnp.where(den < 0, 0.5 * (y0 - y2) / jnp.where(den < 0, den, -1.0), 0.0), -1, 1)
+    step = jnp.where(den < 0, 0.5 * (y0 - y2) / jnp.where(den < 0, den, -1.0), 0.0)
+    shift = jnp.clip(step, -1.0, 1.0)
     env = jnp.maximum(y1, y1 - 0.25 * (y0 - y2) * shift)
     return dict(
         stop_pp_envelope_deg=env,

@@ -204,7 +204,9 @@ class Strip:
 
     def __check_init__(self):
         if not (self.bottom_m > self.top_m >= 0 and self.width_m > 0 and self.cd > 0):
-            raise FlightTrainError(f"float-air strip {self.name!r}: needs 0 <= top < bottom, w, cd > 0")
+            raise FlightTrainError(
+                f"float-air strip {self.name!r}: needs 0 <= top < bottom, width and cd > 0"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,12 +227,14 @@ class FloatAir:
         return float(np.dot(lengths[: strip.link], tht[: strip.link])) + s * tht[strip.link]
 
     def drag_sum(self, shape, system: FlightTrain, n: int = 2001) -> dict[str, float]:
-        """``int 1/2 rho Cd w |u(s)|^3 ds`` per strip (kg^-1/2... per unit modal amplitude)."""
+        """``int 1/2 rho Cd w |u(s)|^3 ds`` per strip (kg^-1/2: ``u`` is per unit modal
+        rate of the mass-normalised shape)."""
         out = {}
         for st in self.strips:
             s = np.linspace(st.top_m, st.bottom_m, n)
             u3 = np.abs(self.strip_velocity(st, s, shape, system)) ** 3
-            out[st.name] = float(0.5 * self.density_kg_m3 * st.cd * st.width_m * np.trapezoid(u3, s))
+            c_q = 0.5 * self.density_kg_m3 * st.cd * st.width_m  # kg/m^2
+            out[st.name] = float(c_q * np.trapezoid(u3, s))
         return out
 
     def zeta_per_rad(self, shape, pitch_index: int, system: FlightTrain) -> float:
@@ -362,7 +366,8 @@ def transfer_k(k_rig, rule: str, rig: PitchMode, target: PitchMode, amplitude_ra
                 f"(transfer.FLOAT_AIR has {sorted(FLOAT_AIR)})"
             )
         zeta = target.air_zeta_per_rad * jnp.abs(jnp.asarray(amplitude_rad, dtype=float))
-        return jnp.broadcast_to(target.k_for_zeta(zeta), jnp.broadcast_shapes(k_rig.shape, zeta.shape))
+        shape = jnp.broadcast_shapes(k_rig.shape, zeta.shape)
+        return jnp.broadcast_to(target.k_for_zeta(zeta), shape)
     return target.k_for_zeta(rig.zeta(k_rig))
 
 
@@ -380,7 +385,8 @@ def float_air_inputs(target_system: FlightTrain, target: PitchMode, amplitude_ra
     strips = []
     for st in air.strips:
         s = np.linspace(st.top_m, st.bottom_m, 201)
-        v_max = float(np.max(np.abs(air.strip_velocity(st, s, phi, target_system)))) * target.omega * h
+        u_max = float(np.max(np.abs(air.strip_velocity(st, s, phi, target_system))))
+        v_max = u_max * target.omega * h
         re = air.density_kg_m3 * v_max * st.width_m / FLOAT_VISCOSITY_PA_S
         strips.append(dict(dataclasses.asdict(st), drag_integral=drags[st.name],
                            max_speed_m_s=v_max, reynolds=re))
