@@ -61,9 +61,12 @@ def test_rules_defining_properties(modes, k):
 
 def test_rules_vectorised(modes):
     ks = np.array([5.0, 50.0, 500.0])
+    amp = np.deg2rad(np.array([0.005, 0.01, 0.02]))
     for r in tr.RULES:
-        v = np.asarray(tr.transfer_k(ks, r, modes["quad"], modes["spb2"]))
-        one = [float(tr.transfer_k(k, r, modes["quad"], modes["spb2"])) for k in ks]
+        v = np.asarray(tr.transfer_k(ks, r, modes["quad"], modes["spb2"], amp))
+        one = [
+            float(tr.transfer_k(k, r, modes["quad"], modes["spb2"], a)) for k, a in zip(ks, amp)
+        ]
         np.testing.assert_allclose(v, one, rtol=1e-14)
 
 

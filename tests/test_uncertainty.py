@@ -151,7 +151,7 @@ def test_pp_table_calibration_recovers_known_values_and_the_thesis_single_rope()
         ]
     )
     got = pt.pp_table_calibration(table, ("single",))["single"]
-    assert got["identified"] and got["chi2"] < 1e-6
+    assert got["identified"] and got["chi2"] < 1e-3  # k interpolated on a log grid
     np.testing.assert_allclose([got["k"], got["f"]], [k_true, f_true], rtol=2e-3)
     real = pt.pp_table_calibration(fitmod.measured_table(ROOT_PP))
     s = real["single"]

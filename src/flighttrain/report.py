@@ -1867,7 +1867,9 @@ def _answer_table_html(rep: dict) -> str:
         "stop phase (one period of the slowest mode still ringing at motor-off). P: "
         "P(max(start P-P, stop envelope) &gt; 0.1 deg); margin: 0.1 deg over its upper 90% "
         "bound. Torque variants scale the P-P of each draw (exact for the linear response); "
-        "'calibrated' is the source's own factor, drawn jointly with its k.</p>"
+        "'calibrated' is the source's own factor, drawn jointly with its k; float_air's k stays "
+        "linearised at that factor's amplitude (at k of a few 1e-3 N m s the P-P moves by "
+        "less than 0.1 % with k).</p>"
         + _table(
             [
                 "scenario",
