@@ -124,12 +124,13 @@ def variant_margins(spb2: Mapping, rules: Sequence[str]) -> dict:
 
 
 def settle_rows(spb2: Mapping, rules: Sequence[str], horizon_s: float = 1e6) -> list[dict]:
-    """Settle time to 10% of the budget (0.01 deg) per scenario and rule (s and hours);
-    ``settles`` False where the modal envelope stays above it past ``horizon_s``."""
+    """Settle time to 10% of the budget (0.01 deg) per scenario and rule (s and hours),
+    at the worst stop phase where computed (``settle_time_worst_phase_s``), else at the
+    nominal timing; ``settles`` False where it exceeds ``horizon_s``."""
     rows = []
     for sc, by_rule in spb2.items():
         for r in rules:
-            st = by_rule[r]["settle_time_abs_s"]
+            st = by_rule[r].get("settle_time_worst_phase_s", by_rule[r]["settle_time_abs_s"])
             rows.append(
                 dict(
                     scenario=sc,

@@ -816,6 +816,7 @@ def build_report(
                 hi90=max(spb2_json[sc][r][key]["hi90"] for r in rules),
                 set_by=max(rules, key=lambda r: spb2_json[sc][r][key]["hi90"]),
             )
+    _worst_phase_settle(spb2_json, modes_by_susp[p_cal.suspension][1], rules)
     sources_json = [
         _source_json(src, src_preds[src["id"]], rules) for src in sources
     ]
@@ -903,6 +904,26 @@ def build_report(
     report["stages_s"]["total"] = stages.total
     write_json(out / "report.json", report)
     return report
+
+
+def _worst_phase_settle(spb2_json, mode, rules, threshold_deg=None) -> None:
+    r"""Add ``settle_time_worst_phase_s`` per scenario and rule: the time for a swing of
+    half the stop-phase envelope to decay below 10% of the budget at the dominant pitch
+    mode's rate, $t = \ln(A/\theta_\mathrm{thr}) / (\zeta\omega)$ with $\zeta$ at the
+    rule's median k (an estimate: one mode, the envelope's median/lo90/hi90 as $A$; the
+    nominal timing's ``settle_time_abs_s`` can be 0 where the stop happens to cancel the
+    start's swing)."""
+    from .sweep import DEFAULT_SETTLE_DEG
+
+    thr = DEFAULT_SETTLE_DEG if threshold_deg is None else threshold_deg
+    for by_rule in spb2_json.values():
+        for r in rules:
+            s = by_rule[r]
+            rate = float(mode.zeta(s["k_spb2"]["median"])) * mode.omega
+            s["settle_time_worst_phase_s"] = {
+                q: (max(0.0, float(np.log(s["stop_pp_envelope_deg"][q] / 2 / thr))) / rate)
+                for q in SUMMARY_KEYS
+            }
 
 
 def _calibration_sources(data_dir, prov, folder_cal, pp_table, pp_cal, main_susp) -> list[dict]:
@@ -1324,6 +1345,9 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
                     _f(s.get("p_pp_envelope_exceed_0p1deg", s["p_pp_exceed_0p1deg"])),
                     _iv(s["settle_time_s"], 3),
                     _settle_text(s["settle_time_abs_s"]),
+                    _settle_text(s["settle_time_worst_phase_s"])
+                    if "settle_time_worst_phase_s" in s
+                    else "-",
                 ]
             )
     parts.append(
@@ -1339,7 +1363,8 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
                 "P(|pitch| > 0.1)",
                 "P(P-P envelope > 0.1)",
                 "settle to 10% (s)",
-                f"settle to {m['settle_threshold_deg']} deg (10% of the budget)",
+                f"settle to {m['settle_threshold_deg']} deg (10% of the budget), nominal timing",
+                "the same at the worst stop phase (estimate)",
             ],
             rows,
             left=(0, 1),
@@ -1757,7 +1782,7 @@ SETTLE_HORIZON_S = 1e6  # a settle time beyond this is "does not settle"
 def _settle_text(st: dict) -> str:
     """Settle time summary in s, or hours when long; "does not settle" past the horizon."""
     if st["median"] >= SETTLE_HORIZON_S:
-        return "does not settle (&gt; 1e6 s: undamped)"
+        return f"{_f(st['median'] / 3600, 3)} h: does not settle within days"
     if st["hi90"] >= 3600:
         return (
             f"{_f(st['median'] / 3600, 3)} h [{_f(st['lo90'] / 3600, 3)}, "
@@ -1825,18 +1850,32 @@ def _answer_html(rep: dict) -> str:
         f"(margin {_f(b['margin_linear_deg'])} deg, {_f(b['margin_linear_factor'], 3)}x), RSS "
         f"{_f(b['rss_deg'])} deg (margin {_f(b['margin_rss_deg'])} deg, "
         f"{_f(b['margin_rss_factor'], 3)}x)."
+        + "<br><b>Settling</b> below 10% of the budget (0.01 deg) after the move, at the worst "
+        "stop phase (median, slower scenario): "
+        + _settle_summary(a["settle"])
         + (
-            "<br><b>Settling:</b> under "
+            ". Under "
             + ", ".join(sorted({html.escape(r["rule"]) for r in settle}))
-            + " the pitch does not settle below 10% of the budget (0.01 deg) within hours: "
-            "with no damping the residual swing rings indefinitely."
+            + " the pitch does not settle within days: with (nearly) no damping the residual "
+            "swing rings on."
             if settle
-            else ""
+            else "."
         )
         + f"<br>Finding 3: the thesis's model gives a start P-P of "
         f"{_f(f3['thesis_uncalibrated_start_pp_deg'])} deg (Table 5.4: 0.004), the exact "
         f"model {_f(f3['exact_uncalibrated_start_pp_deg'])} deg at k = 9, f = 1 "
         f"({_f(f3['ratio_start_exact_over_thesis'], 3)}x).</div>"
+    )
+
+
+def _settle_summary(rows) -> str:
+    by_rule: dict[str, float] = {}
+    for r in rows:
+        by_rule[r["rule"]] = max(by_rule.get(r["rule"], 0.0), r["settle_s"]["median"])
+    return "; ".join(
+        f"{html.escape(rule)} "
+        + f"{_f(t / 3600, 3)} h"
+        for rule, t in by_rule.items()
     )
 
 
