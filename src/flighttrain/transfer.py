@@ -112,7 +112,7 @@ RULES: dict[str, Rule] = {
     ),
     "zero_damping": Rule(
         "zero_damping",
-        "k_SPB2 = 1e-6 N m s (k -> 0; decay time of the pitch mode > 1e10 s)",
+        "k_SPB2 = 1e-8 N m s (k -> 0; decay time of the pitch mode > 1e12 s)",
         "no dissipation at all: the slowest case, the start's residual swing rings through "
         "the move and adds to the stop at the worst phase",
     ),
@@ -121,8 +121,9 @@ RULE_NAMES = tuple(RULES)
 
 
 #: the Rayleigh constant that stands for k -> 0 (N m s): the damped eigenvalues stay
-#: distinct (the modal solution needs it) and the P-P differ from k = 1e-8 by < 1e-7
-ZERO_DAMPING_K = 1e-6
+#: distinct (the modal solution needs it); the p6m90 stop envelope moves by 4e-7
+#: (relative) from k = 1e-8 to 1e-6, linearly in k, so at 1e-8 it is within ~4e-9 of k = 0
+ZERO_DAMPING_K = 1e-8
 #: rules that use the rig's calibrated k (``float_air`` and ``zero_damping`` do not)
 RIG_RULES = ("same_k", "same_zeta", "inertia_scaled")
 
