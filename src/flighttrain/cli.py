@@ -38,7 +38,7 @@ console = Console()
 # (torque.SMALLSCALE_MOTORS, torque.SPB2_SCENARIOS, transfer.RULES, sweep.DEFAULT_SETTLE_DEG).
 SMALLSCALE_RPM = (4, 10, 20)
 SPB2_SCENARIO_NAMES = ("p6m90", "pm6")
-TRANSFER_RULES = ("same_k", "same_zeta", "inertia_scaled")
+TRANSFER_RULES = ("same_k", "same_zeta", "inertia_scaled", "float_air", "zero_damping")
 #: the settle threshold on |pitch| of `simulate` and `sweep` (deg): a tenth of SPB2's
 #: 0.1 deg pointing requirement
 SETTLE_THRESHOLD_DEG = 0.01
@@ -317,7 +317,8 @@ def _read_calibration(path: Path) -> dict:
 def transfer_command(
     calibration: Path = typer.Argument(..., help="calibration.json written by `flighttrain fit`"),
     system: str = typer.Option("spb2", help="target system: spb2 or a system .toml file"),
-    rule: str = typer.Option("all", help="same_k, same_zeta, inertia_scaled, or all"),
+    rule: str = typer.Option(
+        "all", help="same_k, same_zeta, inertia_scaled, float_air, zero_damping, or all"),
     suspension: str = typer.Option("quad", help="whose calibration transfers: quad or single"),
     out: Optional[Path] = _out_opt("out/transfer"),
     overwrite: bool = _overwrite_opt(),
