@@ -895,6 +895,59 @@ def _diagnosis_summary(diag, result) -> None:
                                             for c in carriers[:6]))
 
 
+@app.command("design")
+def design_command(
+    system: str = typer.Argument(..., help="quad, single, spb2, or a system .toml file"),
+    scenario: Optional[str] = typer.Option(None, help="SPB2 scenario: pm6 or p6m90"),
+    rpm: Optional[int] = typer.Option(None, help="small-scale run by advertised rpm: 4, 10, 20"),
+    move_deg: Optional[float] = typer.Option(None, help="custom move: total angle (deg)"),
+    move_s: Optional[float] = typer.Option(None, help="custom move: trapezoid's duration (s)"),
+    calibration: Optional[Path] = typer.Option(None, help="calibration.json (k, torque factor)"),
+    robust: int = typer.Option(0, help="model draws for the robust design (0: nominal)"),
+    max_extra_s: Optional[float] = typer.Option(None, help="extra move time allowed (s); "
+                                                "default max(5 % of the move, one period)"),
+    max_torque: Optional[float] = typer.Option(None, help="drive's peak torque (N m)"),
+    out: Optional[Path] = typer.Option(None, help="output folder"),
+):
+    """Design the telescope's slew profile so the gondola stays still; write profile.csv,
+    baseline_*.csv, design.json and design.png."""
+    from . import design as dz
+    from .outputs import prepare_out_dir
+    from .runtime import pin_to_one_core
+
+    sys_ = _system(system, False)
+    factor, draws = 1.0, None
+    if calibration is not None:
+        from .transfer import calibrated, transfer
+        from .uncertainty import draw_calibrated
+
+        raw = _read_calibration(calibration)
+        if sys_.name.startswith("spb2"):
+            t = transfer(raw, sys_)
+            sys_, factor, cal = t.system, t.torque_factor, t.calibration
+        else:
+            cal = calibrated(raw, sys_.name, source=str(calibration))
+            sys_, factor = sys_.replace(rayleigh_k=cal.k), cal.f
+        draws = draw_calibrated(cal, max(robust, 1), seed=0)[1] if robust else None
+    move = dz.move_for(sys_, scenario=scenario, rpm=rpm, move_deg=move_deg, move_s=move_s,
+                       max_torque_nm=max_torque)
+    options = dz.DesignOptions(robust_draws=robust, max_extra_s=max_extra_s)
+    out = prepare_out_dir(out or Path("out") / f"design_{sys_.name}_{move.label}"
+                          f"{'_robust' if robust else ''}")
+    pin_to_one_core()
+    t0 = time.perf_counter()
+    with console.status("designing...") as status:
+        run = dz.run_design(sys_, move, options, factor=factor, factor_draws=draws,
+                            progress=lambda msg: status.update(msg + "..."))
+        dz.write_outputs(run, out)
+    t = run.result.targets
+    console.print(f"designed: ring-down P-P {t['nominal_ratio']:.3g}x below the trapezoid "
+                  f"(nonlinear), {t['extra_s']:.3g} s extra of {t['budget_s']:.3g} s"
+                  + (f"; worst over the spread {t['spread_ratio']:.3g}x" if "spread_ratio" in t
+                     else "") + f" ({time.perf_counter() - t0:.1f} s)")
+    console.print(f"wrote {out}/profile.csv, baseline_*.csv, design.json, design.png")
+
+
 def pp_markdown(rows: list[dict]) -> str:
     """The P-P comparison as a markdown table (deg)."""
     lines = ["| suspension | rpm | peak | published thesis table | error | measured in this folder "

@@ -1,0 +1,124 @@
+r"""The design objective, nominal and robust.
+
+For one model (system and torque factor) the objective is, summed over the start and stop
+phases, relative to the thesis trapezoid on the same model,
+$$J = \sum_{p\in\{\mathrm{start},\mathrm{stop}\}}
+\Big(\frac{\widetilde{\mathrm{PP}}^\mathrm{ring}_p}{\mathrm{PP}^\mathrm{ring}_{p,\mathrm{trap}}}\Big)^2
++ \frac{E_p}{E_{p,\mathrm{trap}}},$$
+ring-down P-P (in the smooth form of `residuals`) and residual modal energy of
+`flighttrain.design.evaluate` (the energy sees every pitch-coupled mode, the P-P what a
+pointing budget sees). The robust objective is the mean of $J$ over draws of the model.
+
+A `Spread` is that set of draws: Rayleigh k uniform in ``[k_lo, 3 k]`` (``k_lo`` = 0 where
+the pitch subspace has no undamped free direction, else 1 % of k: with a spherical top
+joint k = 0 leaves the free yaw defective, `flighttrain.linear.check_linear_ok`), the
+torque factor from the calibration's Laplace draws (`flighttrain.uncertainty`) or 1, and
+the pitch-mode frequency scaled by a factor uniform in ``[1 - s, 1 + s]`` through gravity
+(every pendulum frequency scales with $\sqrt g$; the mass matrix and the torque map do
+not change). Draws are seeded; the nominal model is always the first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..systems import FlightTrain
+from .evaluate import LinearMetrics, linear_metrics
+from .profile import Profile
+
+FREQ_SPREAD = 0.2
+K_MAX_FACTOR = 3.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Spread:
+    """Model draws: ``k`` (N,) N m s, ``factor`` (N,) torque factor, ``freq_scale`` (N,)."""
+
+    k: np.ndarray
+    factor: np.ndarray
+    freq_scale: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.k.shape[0])
+
+    def systems(self, system: FlightTrain) -> FlightTrain:
+        """The draws as one batched `FlightTrain` (leading axis N)."""
+        g0 = system.g
+        return jax.vmap(lambda k, s: system.replace(rayleigh_k=k, g=g0 * s**2))(
+            jnp.asarray(self.k), jnp.asarray(self.freq_scale)
+        )
+
+    def as_dict(self) -> dict:
+        return dict(rayleigh_k=self.k, torque_factor=self.factor, freq_scale=self.freq_scale)
+
+
+def k_floor(system: FlightTrain, coords) -> float:
+    yaw = system.yaw_index
+    return 0.01 * float(system.rayleigh_k) if (yaw is not None and yaw in coords) else 0.0
+
+
+def nominal_spread(system: FlightTrain, factor: float = 1.0) -> Spread:
+    return Spread(np.asarray([float(system.rayleigh_k)]), np.asarray([factor]), np.ones(1))
+
+
+def random_spread(
+    system: FlightTrain, coords, n: int, factors=None, freq_spread=FREQ_SPREAD, seed: int = 0
+) -> Spread:
+    """``n`` draws (the first nominal) as in the module docstring; ``factors`` (n,) torque
+    factors (default 1)."""
+    rng = np.random.default_rng(seed)
+    k0 = float(system.rayleigh_k)
+    k = rng.uniform(k_floor(system, coords), K_MAX_FACTOR * k0, n)
+    s = rng.uniform(1 - freq_spread, 1 + freq_spread, n)
+    f = np.ones(n) if factors is None else np.asarray(factors, float)[:n]
+    k[0], s[0] = k0, 1.0
+    return Spread(k, f, s)
+
+
+def grid_spread(system: FlightTrain, coords, freq_spread=FREQ_SPREAD, factor=1.0) -> Spread:
+    """The corners and midlines of the spread (5 frequencies x 5 k): where the worst case
+    is reported."""
+    k0 = float(system.rayleigh_k)
+    ks = np.asarray([k_floor(system, coords), 0.5 * k0, k0, 2 * k0, K_MAX_FACTOR * k0])
+    ss = 1 + freq_spread * np.linspace(-1, 1, 5)
+    kk, sss = np.meshgrid(ks, ss, indexing="ij")
+    return Spread(kk.reshape(-1), np.full(kk.size, factor), sss.reshape(-1))
+
+
+def batched_metrics(system, spread: Spread, profile: Profile, coords, window_s) -> LinearMetrics:
+    """`linear_metrics` for every draw of ``spread`` (leading axis N)."""
+    systems = spread.systems(system)
+    fn = lambda sy, f: linear_metrics(sy, profile, coords, window_s, f)  # noqa: E731
+    return eqx.filter_vmap(fn)(systems, jnp.asarray(spread.factor))
+
+
+def residuals(metrics: LinearMetrics, reference: LinearMetrics):
+    """The objective as a residual vector, (N, R) per draw, ``sum r^2 = J``.
+
+    The ring-down term is the smooth form of the P-P ratio: the window's pitch about its
+    mean over the trapezoid's P-P, scaled by sqrt(8 / N_WINDOW) (for a sinusoid filling the
+    window, its sum of squares is (P-P / P-P_trap)^2). The energy term is the root of
+    `flighttrain.design.evaluate.residual_energy` over sqrt(2 E_trap).
+    """
+    n_win = metrics.ring_pitch.shape[-1]
+    centred = metrics.ring_pitch - jnp.mean(metrics.ring_pitch, axis=-1, keepdims=True)
+    r_pp = centred * jnp.sqrt(8.0 / n_win) / reference.ring_pp[..., None]
+    r_en = metrics.energy_root / jnp.sqrt(2 * reference.energy)[..., None]
+    n = metrics.ring_pitch.shape[0]
+    return jnp.concatenate([r_pp.reshape(n, -1), r_en.reshape(n, -1)], axis=-1)
+
+
+def objective_terms(metrics: LinearMetrics, reference: LinearMetrics):
+    """J per draw (N,)."""
+    return jnp.sum(residuals(metrics, reference) ** 2, axis=-1)
+
+
+def log_objective(metrics: LinearMetrics, reference: LinearMetrics):
+    """log of the mean J over draws (what the Adam stage minimises)."""
+    return jnp.log(jnp.mean(objective_terms(metrics, reference)))
