@@ -173,16 +173,24 @@ def _nonlinear(system, inp, ts, config):
     return diffrax_pitch(system, inp, ts, config=config)
 
 
+def _padded_times(ts: np.ndarray, size: int) -> np.ndarray:
+    """``ts`` repeated at its end up to ``size`` samples (one compilation per size class)."""
+    return np.concatenate([ts, np.full(size - ts.shape[0], ts[-1])])
+
+
 def nonlinear_response(
     system, profile: Profile, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG
 ) -> Response:
     """The nonlinear diffrax solve (`flighttrain.forward.diffrax_pitch`) of ``profile``."""
     ring, phase = window_times(profile, window_s)
     dense = dense_times(profile, step_s)
-    ts = jnp.concatenate([jnp.asarray(dense), ring.reshape(-1), phase.reshape(-1)])
+    n = dense.shape[0]
+    size = int(2 ** np.ceil(np.log2(n)))
+    ts = jnp.concatenate([jnp.asarray(_padded_times(dense, size)), ring.reshape(-1),
+                          phase.reshape(-1)])
     pitch, result = _nonlinear(system, scaled(profile.to_input(), factor), ts, config)
     pitch = np.asarray(pitch)
-    n = dense.shape[0]
+    pitch = np.concatenate([pitch[:n], pitch[size:]])
     win = pitch[n:].reshape(4, N_WINDOW)
     pp = np.asarray(window_pp(jnp.asarray(win)))
     return Response(

@@ -20,8 +20,6 @@ not change). Draws are seeded; the nominal model is always the first.
 
 from __future__ import annotations
 
-import dataclasses
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,13 +33,17 @@ FREQ_SPREAD = 0.2
 K_MAX_FACTOR = 3.0
 
 
-@dataclasses.dataclass(frozen=True)
-class Spread:
+class Spread(eqx.Module):
     """Model draws: ``k`` (N,) N m s, ``factor`` (N,) torque factor, ``freq_scale`` (N,)."""
 
-    k: np.ndarray
-    factor: np.ndarray
-    freq_scale: np.ndarray
+    k: jax.Array
+    factor: jax.Array
+    freq_scale: jax.Array
+
+    def __init__(self, k, factor, freq_scale):
+        self.k = jnp.asarray(k, float)
+        self.factor = jnp.asarray(factor, float)
+        self.freq_scale = jnp.asarray(freq_scale, float)
 
     @property
     def n(self) -> int:
@@ -55,7 +57,9 @@ class Spread:
         )
 
     def as_dict(self) -> dict:
-        return dict(rayleigh_k=self.k, torque_factor=self.factor, freq_scale=self.freq_scale)
+        return dict(rayleigh_k=np.asarray(self.k).tolist(),
+                    torque_factor=np.asarray(self.factor).tolist(),
+                    freq_scale=np.asarray(self.freq_scale).tolist())
 
 
 def k_floor(system: FlightTrain, coords) -> float:
@@ -92,10 +96,21 @@ def grid_spread(system: FlightTrain, coords, freq_spread=FREQ_SPREAD, factor=1.0
 
 
 def batched_metrics(system, spread: Spread, profile: Profile, coords, window_s) -> LinearMetrics:
-    """`linear_metrics` for every draw of ``spread`` (leading axis N)."""
+    """`linear_metrics` for every draw of ``spread`` (leading axis N); traceable."""
     systems = spread.systems(system)
     fn = lambda sy, f: linear_metrics(sy, profile, coords, window_s, f)  # noqa: E731
-    return eqx.filter_vmap(fn)(systems, jnp.asarray(spread.factor))
+    return eqx.filter_vmap(fn)(systems, spread.factor)
+
+
+@eqx.filter_jit
+def _batched_phases(system, spread, move, start, stop, coords, window_s):
+    return batched_metrics(system, spread, Profile("p", move, start, stop), coords, window_s)
+
+
+def batched_metrics_jit(system, spread: Spread, profile: Profile, coords, window_s):
+    """`batched_metrics`, compiled once per move and phase shapes (not per profile name)."""
+    return _batched_phases(system, spread, profile.move, profile.start, profile.stop,
+                           tuple(coords), float(window_s))
 
 
 def residuals(metrics: LinearMetrics, reference: LinearMetrics):

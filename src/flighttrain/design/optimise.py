@@ -1,12 +1,14 @@
 """The search, through the exact linear engine: optax (Adam, cosine-decayed step) on the log
 objective (reverse-mode gradients through `flighttrain.forward.linear_pitch` and the modal
 residual energy), then optimistix's Levenberg-Marquardt on the residual vector
-(`flighttrain.design.objective.residuals`; forward-mode Jacobian) to converge the
-near-zero minimum that a first-order step only approaches."""
+(`flighttrain.design.objective.residuals`) to converge the near-zero minimum that a
+first-order step only approaches. Every function is compiled once per problem shape: a
+`Problem` carries the data as leaves, so the Pareto front's designs share compilations."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import equinox as eqx
@@ -18,14 +20,66 @@ import optimistix as optx
 
 from ..errors import FlightTrainError
 from ..systems import FlightTrain
+from .evaluate import LinearMetrics
 from .move import Move
-from .objective import Spread, batched_metrics, log_objective, residuals
+from .objective import Spread, batched_metrics, batched_metrics_jit, log_objective, residuals
 from .profile import ShapeSpec, designed_profile, initial_beta
 from .shapers import trapezoid
 
 DEFAULT_STEPS = 100
 DEFAULT_LEARNING_RATE = 0.08
 DEFAULT_LM_STEPS = 60
+
+
+class Problem(eqx.Module):
+    """A design problem: the system, the model draws, the shape's spec, the trapezoid's
+    metrics on the same draws (the normaliser); static: the move, the pitch coordinates
+    and the P-P window (s)."""
+
+    system: FlightTrain
+    spread: Spread
+    spec: ShapeSpec
+    reference: LinearMetrics
+    move: Move = eqx.field(static=True)
+    coords: tuple[int, ...] = eqx.field(static=True)
+    window_s: float = eqx.field(static=True)
+
+
+def problem(system, move, spec, spread, coords, window_s) -> Problem:
+    coords, window_s = tuple(coords), float(window_s)
+    ref = batched_metrics_jit(system, spread, trapezoid(move), coords, window_s)
+    return Problem(system, spread, spec, ref, move, coords, window_s)
+
+
+def _metrics(beta, pb: Problem):
+    prof = designed_profile("designed", pb.move, pb.spec, beta)
+    return batched_metrics(pb.system, pb.spread, prof, pb.coords, pb.window_s)
+
+
+def log_j(beta, pb: Problem):
+    """log of the mean objective J over the problem's draws."""
+    return log_objective(_metrics(beta, pb), pb.reference)
+
+
+def flat_residuals(beta, pb: Problem):
+    """The residual vector (flat), ``sum r^2`` = the mean J."""
+    r = residuals(_metrics(beta, pb), pb.reference)
+    return r.reshape(-1) / np.sqrt(r.shape[0])
+
+
+_log_j_jit = eqx.filter_jit(log_j)
+
+
+@functools.lru_cache(maxsize=8)
+def _adam(learning_rate: float, steps: int):
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.02))
+
+
+@eqx.filter_jit
+def _adam_step(beta, state, pb: Problem, opt):
+    value, grad = jax.value_and_grad(log_j)(beta, pb)
+    updates, state = opt.update(grad, state, beta)
+    return optax.apply_updates(beta, updates), state, value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,34 +96,11 @@ class Search:
     lm_steps: int
 
 
-def loss_function(system: FlightTrain, move: Move, spec: ShapeSpec, spread: Spread, coords,
-                  window_s: float) -> Callable:
-    """``beta -> log J`` (robust mean over ``spread``), jittable and differentiable."""
-    reference = batched_metrics(system, spread, trapezoid(move), coords, window_s)
-
-    def loss(beta):
-        prof = designed_profile("designed", move, spec, beta)
-        return log_objective(batched_metrics(system, spread, prof, coords, window_s), reference)
-
-    return loss
-
-
-def residual_function(system, move, spec, spread, coords, window_s) -> Callable:
-    """``beta -> r`` (flat), ``sum r^2`` = the mean J over ``spread``."""
-    reference = batched_metrics(system, spread, trapezoid(move), coords, window_s)
-
-    def fn(beta, _args=None):
-        prof = designed_profile("designed", move, spec, beta)
-        r = residuals(batched_metrics(system, spread, prof, coords, window_s), reference)
-        return r.reshape(-1) / np.sqrt(spread.n)
-
-    return fn
-
-
-def polish(fn: Callable, beta, max_steps: int = DEFAULT_LM_STEPS):
+def polish(pb: Problem, beta, max_steps: int = DEFAULT_LM_STEPS):
     """Levenberg-Marquardt from ``beta``; returns ``(beta, steps)`` (no raise on max steps)."""
     solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-14)
-    sol = optx.least_squares(fn, solver, jnp.asarray(beta), max_steps=max_steps, throw=False)
+    sol = optx.least_squares(flat_residuals, solver, jnp.asarray(beta), args=pb,
+                             max_steps=max_steps, throw=False)
     return sol.value, int(sol.stats["num_steps"])
 
 
@@ -89,21 +120,14 @@ def optimise(
 ) -> Search:
     """Minimise the objective over the cosine weights: Adam, then Levenberg-Marquardt;
     the best iterate is returned."""
-    loss = loss_function(system, move, spec, spread, coords, window_s)
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(loss))
-    opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.02))
-
-    @eqx.filter_jit
-    def step(beta, state):
-        value, grad = value_and_grad(beta)
-        updates, state = opt.update(grad, state, beta)
-        return optax.apply_updates(beta, updates), state, value
-
+    pb = problem(system, move, spec, spread, coords, window_s)
+    opt = _adam(float(learning_rate), int(steps))
     beta = initial_beta(spec) if beta0 is None else jnp.asarray(beta0)
     state = opt.init(beta)
-    best, best_value, history = beta, np.inf, []
+    best, best_value, history = beta, float(_log_j_jit(beta, pb)), []
+    first = best_value
     for i in range(steps):
-        new, state, value = step(beta, state)
+        new, state, value = _adam_step(beta, state, pb, opt)
         v = float(value)
         if not np.isfinite(v):
             raise FlightTrainError(f"design: the objective became {v} at step {i}")
@@ -113,23 +137,20 @@ def optimise(
         beta = new
         if progress is not None:
             progress(i + 1, v)
-    final = float(loss(beta))
+    final = float(_log_j_jit(beta, pb))
     if final < best_value:
         best, best_value = beta, final
-    adam_value = best_value
-    n_lm = 0
+    adam_value, n_lm = best_value, 0
     if lm_steps > 0:
-        fn = residual_function(system, move, spec, spread, coords, window_s)
-        polished, n_lm = polish(fn, best, lm_steps)
-        v = float(loss(polished))
+        polished, n_lm = polish(pb, best, lm_steps)
+        v = float(_log_j_jit(polished, pb))
         if np.isfinite(v) and v < best_value:
             best, best_value = polished, v
-    return Search(
-        beta=np.asarray(best),
-        log_j_initial=history[0] if history else float(loss(beta)),
-        log_j_adam=adam_value,
-        log_j_final=best_value,
-        history=np.asarray(history),
-        steps=steps,
-        lm_steps=n_lm,
-    )
+    return Search(np.asarray(best), first, adam_value, best_value, np.asarray(history),
+                  steps, n_lm)
+
+
+def loss_function(system, move, spec, spread, coords, window_s) -> Callable:
+    """``beta -> log J`` for one problem (for tests and exploration)."""
+    pb = problem(system, move, spec, spread, coords, window_s)
+    return lambda beta: log_j(beta, pb)

@@ -9,17 +9,18 @@ import math
 import time
 from collections.abc import Callable
 
+import jax
 import numpy as np
 
 from ..errors import FlightTrainError
 from ..systems import FlightTrain
-from .evaluate import Modes, Response, linear_metrics, modes_of, nonlinear_response
+from .evaluate import Modes, Response, modes_of, nonlinear_response
 from .move import Move
 from .objective import (
     FREQ_SPREAD,
     K_MAX_FACTOR,
     Spread,
-    batched_metrics,
+    batched_metrics_jit,
     grid_spread,
     nominal_spread,
     random_spread,
@@ -95,13 +96,14 @@ def default_budget_s(move: Move, modes: Modes) -> float:
     return max(0.05 * move.trapezoid_duration_s, modes.period_s)
 
 
-def _spec(move: Move, modes: Modes, extra_s: float) -> ShapeSpec:
-    return shape_spec(move, extra_s, knot_s=min(0.1, modes.fastest_period_s / 8))
+def _spec(move: Move, modes: Modes, extra_s: float, n_knots: int | None = None) -> ShapeSpec:
+    return shape_spec(move, extra_s, knot_s=min(0.1, modes.fastest_period_s / 8),
+                      n_knots=n_knots)
 
 
 def _profiles(move: Move, modes: Modes, spec: ShapeSpec, beta) -> list[Profile]:
     w, z = modes.omega, modes.zeta
-    return [
+    profiles = [
         designed_profile("designed", move, spec, beta),
         trapezoid(move),
         shaped_trapezoid(move, zv(w, z)),
@@ -109,6 +111,9 @@ def _profiles(move: Move, modes: Modes, spec: ShapeSpec, beta) -> list[Profile]:
         shaped_trapezoid(move, ei(w, z)),
         scurve(move, spec.duration_s),
     ]
+    n_a = max(p.start.value.shape[0] for p in profiles)
+    n_d = max(p.stop.value.shape[0] for p in profiles)
+    return [p.padded(n_a, n_d) for p in profiles]
 
 
 def _worst(metrics) -> np.ndarray:
@@ -121,23 +126,24 @@ def _robustness(system, profiles, modes) -> dict:
                 ROBUSTNESS_SCALES)
     out = {}
     for p in profiles:
-        m = batched_metrics(system, sp, p, modes.coords, modes.period_s)
+        m = batched_metrics_jit(system, sp, p, modes.coords, modes.period_s)
         out[p.name] = np.degrees(np.max(np.asarray(m.ring_pp), axis=1))
     return out
 
 
-def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main) -> tuple:
+def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main,
+            n_knots) -> tuple:
     extras = sorted({round(f * modes.period_s, 6) for f in PARETO_PERIODS} | {main[0]})
     points = []
     for e in extras:
         if e == main[0]:
             worst = main[1]
         else:
-            spec = _spec(move, modes, e)
+            spec = _spec(move, modes, e, n_knots)
             s = optimise(system, move, spec, spread, modes.coords, modes.period_s,
                          steps=options.steps, lm_steps=options.lm_steps)
             prof = designed_profile("designed", move, spec, s.beta)
-            worst = float(np.max(_worst(batched_metrics(system, grid, prof, modes.coords,
+            worst = float(np.max(_worst(batched_metrics_jit(system, grid, prof, modes.coords,
                                                         modes.period_s))))
         points.append(ParetoPoint(
             extra_s=float(e), extra_periods=float(e / modes.period_s), worst_pp_deg=worst,
@@ -186,17 +192,20 @@ def run_design(
     spread_worst = pointwise = None
     if robust:
         rings = [np.degrees(np.asarray(
-            batched_metrics(system, grid, p, modes.coords, modes.period_s).ring_pp))
+            batched_metrics_jit(system, grid, p, modes.coords, modes.period_s).ring_pp))
             for p in profiles]  # (grid points, 2) deg
         spread_worst = [r.max(axis=0) for r in rings]
         pointwise = [float(np.min(rings[1] / r)) for r in rings]
-    linear = [linear_metrics(system, p, modes.coords, modes.period_s, factor) for p in profiles]
+    nominal = nominal_spread(system, factor)
+    linear = [jax.tree_util.tree_map(lambda x: x[0], batched_metrics_jit(
+        system, nominal, p, modes.coords, modes.period_s)) for p in profiles]
     results = _profile_results(profiles, constraints, responses, linear, spread_worst, pointwise)
     pareto = None
     if robust and options.pareto:
         progress("Pareto front of worst-case swing against extra time")
         pareto = _pareto(system, move, modes, budget, spread, grid, options,
-                         float(np.max(spread_worst[1])), (used, float(np.max(spread_worst[0]))))
+                         float(np.max(spread_worst[1])), (used, float(np.max(spread_worst[0]))),
+                         spec.n_knots)
     result = DesignResult(
         system=system.name,
         scenario=scenario_label or move.label,
@@ -210,7 +219,7 @@ def run_design(
         search=dict(adam_steps=search.steps, lm_steps=search.lm_steps,
                     log_j_initial=search.log_j_initial, log_j_adam=search.log_j_adam,
                     log_j_final=search.log_j_final, n_knots=spec.n_knots,
-                    n_basis=spec.n_basis, ramp_s=spec.duration_s, beta=search.beta.tolist()),
+                    n_basis=spec.n_basis, ramp_s=float(spec.duration_s), beta=search.beta.tolist()),
         profiles=tuple(results),
         pareto=pareto,
         targets=_targets(results, budget, robust),

@@ -58,6 +58,21 @@ class Phase(eqx.Module):
         w_start = rate0 + jnp.concatenate([jnp.zeros(1), jnp.cumsum(dw)[:-1]])
         return jnp.sum(w_start * h + self.value * h**2 / 2 + self.slope * h**3 / 6)
 
+    def padded(self, n_segments: int) -> Phase:
+        """The same acceleration on ``n_segments`` segments (the last one split evenly)."""
+        k = self.value.shape[0]
+        if n_segments <= k:
+            return self
+        extra = n_segments - k + 1
+        e0, e1 = self.edges[-2], self.edges[-1]
+        cut = e0 + (e1 - e0) * jnp.linspace(0.0, 1.0, extra + 1)
+        v = self.value[-1] + self.slope[-1] * (cut[:-1] - e0)
+        return Phase(
+            jnp.concatenate([self.edges[:-2], cut]),
+            jnp.concatenate([self.value[:-1], v]),
+            jnp.concatenate([self.slope[:-1], jnp.full(extra, self.slope[-1])]),
+        )
+
     def negated(self) -> Phase:
         return Phase(self.edges, -self.value, -self.slope)
 
@@ -127,6 +142,11 @@ class Profile(eqx.Module):
         k_d = self.stop.value.shape[0]
         return 1 + k_a, 2 + k_a + k_d
 
+    def padded(self, n_start: int, n_stop: int) -> Profile:
+        """The same profile on more segments (`Phase.padded`): one compilation serves
+        profiles of different segment counts."""
+        return Profile(self.name, self.move, self.start.padded(n_start), self.stop.padded(n_stop))
+
     def kinematics(self, ts):
         """Telescope ``(angle rad, rate rad/s, alpha rad/s^2)`` at times ``ts`` (s),
         integrated exactly from the piecewise-linear acceleration."""
@@ -176,28 +196,38 @@ class ShapeSpec(eqx.Module):
     segments, ``n_basis`` cosine terms, the torque-limit ratio ``peak_ratio`` (largest
     allowed peak over mean acceleration, >= 1)."""
 
-    duration_s: float = eqx.field(static=True)
+    duration_s: Float[Array, ""]
     n_knots: int = eqx.field(static=True)
     n_basis: int = eqx.field(static=True)
-    peak_ratio: float = eqx.field(static=True)
-
-    def __check_init__(self):
-        if self.peak_ratio < 1.0:
-            raise FlightTrainError(
-                f"a {self.duration_s:.4g} s ramp cannot reach the speed under the torque "
-                f"limit (needs {1 / self.peak_ratio:.4g}x the limit); allow more time"
-            )
+    peak_ratio: Float[Array, ""]
 
 
-def shape_spec(move: Move, extra_s: float, knot_s: float, n_basis: int = 24) -> ShapeSpec:
-    """Spec of a symmetric ramp pair using ``extra_s`` of extra time: T = 0.5 s + extra."""
+
+def shape_spec(move: Move, extra_s: float, knot_s: float, n_basis: int = 24,
+               n_knots: int | None = None) -> ShapeSpec:
+    """Spec of a symmetric ramp pair using ``extra_s`` of extra time: T = 0.5 s + extra,
+    knots ``knot_s`` apart (or ``n_knots`` of them)."""
     if extra_s < 0:
         raise FlightTrainError(f"--max-extra-s must be >= 0, got {extra_s:g}")
     duration = TRAPEZOID_RAMP_S + extra_s
-    n = max(8, int(np.ceil(duration / knot_s)))
+    n = max(8, int(np.ceil(duration / knot_s))) if n_knots is None else n_knots
+    budget = move.angle_rad - move.rate_rad_s * duration  # rotation left at constant speed
+    if budget < 0:
+        raise FlightTrainError(
+            f"--max-extra-s {extra_s:g}: two {duration:.4g} s ramps turn the telescope "
+            f"{np.degrees(move.rate_rad_s * duration):.4g} deg, more than the move's "
+            f"{np.degrees(move.angle_rad):.4g} deg (angle budget {np.degrees(budget):.4g} deg "
+            "< 0); allow less extra time or a longer move"
+        )
     ratio = duration / move.min_ramp_s()
-    return ShapeSpec(duration_s=duration, n_knots=n, n_basis=min(n_basis, n // 2),
-                     peak_ratio=float(ratio))
+    if ratio < 1.0:
+        raise FlightTrainError(
+            f"a {duration:.4g} s ramp cannot reach {np.degrees(move.rate_rad_s):.4g} deg/s "
+            f"under the {move.max_torque_nm:.4g} N m torque limit (needs {1 / ratio:.4g}x "
+            "the limit); allow more time or raise --max-torque"
+        )
+    return ShapeSpec(duration_s=jnp.asarray(duration), n_knots=n, n_basis=min(n_basis, n // 2),
+                     peak_ratio=jnp.asarray(ratio))
 
 
 def _trap_mean(y):

@@ -22,11 +22,10 @@ def _phase_panels(run: DesignRun, axes, which: int):
     """Torque (pitch axis, N m) and pitch (deg) around the start (0) or stop (1) ramp."""
     ax_tau, ax_pitch = axes
     period = run.result.modes["dominant_period_s"]
+    span = max(float(p.start.duration_s) for p in run.profiles) + 3 * period
     for prof, resp in zip(run.profiles, run.responses):
         times = [float(x) for x in prof.times()]
         t0 = times[0] if which == 0 else times[2]
-        t1 = times[1] if which == 0 else times[3]
-        span = (t1 - t0) + 3 * period
         tt = np.linspace(t0 - 0.05 * span, t0 + span, 1500)
         _, _, alpha = prof.kinematics(tt)
         tau = np.asarray(alpha) * prof.move.inertia_col[1]
