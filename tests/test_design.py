@@ -186,8 +186,10 @@ def test_design_meets_nominal_target(quick_run):
     t = run.result.targets
     assert t["nominal_met"] and t["extra_s"] <= t["budget_s"] + 1e-9
     d = run.result.profile("designed")
-    lin = linear_metrics(load_system("quad"), run.profiles[0], modes_of(load_system("quad")).coords,
-                         run.result.modes["dominant_period_s"])
+    quad = load_system("quad")
+    coords = modes_of(quad).coords
+    lin = jax.jit(lambda p: linear_metrics(quad, p, coords,
+                                           run.result.modes["dominant_period_s"]))(run.profiles[0])
     assert np.degrees(float(lin.ring_pp[0])) == pytest.approx(d.linear_start_pp_deg, rel=1e-9)
 
 

@@ -31,6 +31,7 @@ from .result import DesignResult, ParetoPoint, ProfileResult
 from .shapers import ei, scurve, shaped_trapezoid, trapezoid, zv, zvd
 
 PARETO_PERIODS = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+PARETO_MAX_PERIODS = 3.0
 ROBUSTNESS_SCALES = np.linspace(0.7, 1.3, 61)
 NOMINAL_TARGET = 100.0
 ROBUST_TARGET = 20.0
@@ -59,14 +60,16 @@ DEFINITIONS = dict(
 @dataclasses.dataclass(frozen=True)
 class DesignOptions:
     """``robust_draws`` 0 for the nominal design, else the number of model draws;
-    ``max_extra_s`` None for the default budget (`default_budget_s`)."""
+    ``max_extra_s`` None for the default budget (`default_budget_s`); ``pareto`` None
+    traces the Pareto front in robust runs whose budget is at most `PARETO_MAX_PERIODS`
+    dominant periods (where time and robustness trade off), True/False always/never."""
 
     robust_draws: int = 0
     max_extra_s: float | None = None
     freq_spread: float = FREQ_SPREAD
     steps: int = DEFAULT_STEPS
     lm_steps: int = DEFAULT_LM_STEPS
-    pareto: bool = True
+    pareto: bool | None = None
     seed: int = 0
 
     def __post_init__(self):
@@ -97,8 +100,9 @@ def default_budget_s(move: Move, modes: Modes) -> float:
 
 
 def _spec(move: Move, modes: Modes, extra_s: float, n_knots: int | None = None) -> ShapeSpec:
-    return shape_spec(move, extra_s, knot_s=min(0.1, modes.fastest_period_s / 8),
-                      n_knots=n_knots)
+    """Knots 1/8 of the fastest pitch-coupled period apart, and at least 40 per ramp."""
+    knot_s = min(modes.fastest_period_s / 8, (extra_s + 0.5) / 40)
+    return shape_spec(move, extra_s, knot_s=knot_s, n_knots=n_knots)
 
 
 def _profiles(move: Move, modes: Modes, spec: ShapeSpec, beta) -> list[Profile]:
@@ -201,7 +205,9 @@ def run_design(
         system, nominal, p, modes.coords, modes.period_s)) for p in profiles]
     results = _profile_results(profiles, constraints, responses, linear, spread_worst, pointwise)
     pareto = None
-    if robust and options.pareto:
+    want = (options.pareto if options.pareto is not None
+            else budget <= PARETO_MAX_PERIODS * modes.period_s)
+    if robust and want:
         progress("Pareto front of worst-case swing against extra time")
         pareto = _pareto(system, move, modes, budget, spread, grid, options,
                          float(np.max(spread_worst[1])), (used, float(np.max(spread_worst[0]))),

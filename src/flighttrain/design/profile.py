@@ -160,6 +160,7 @@ class Profile(eqx.Module):
         return self.duration_s() - self.move.trapezoid_duration_s
 
 
+@eqx.filter_jit
 def kinematics(profile: Profile, ts):
     inp_alpha = _alpha_input(profile)
     e, v, s = inp_alpha
@@ -266,12 +267,16 @@ def initial_beta(spec: ShapeSpec) -> Float[Array, " M"]:
     return jnp.zeros(spec.n_basis)
 
 
+@eqx.filter_jit
+def _constraint_values(profile: Profile):
+    t_on, a_end, off, d_end, _ = profile.times()
+    angle, rate, _ = kinematics(profile, jnp.stack([a_end, d_end]))
+    return angle, rate, profile.constant_s(), profile.peak_torque_nm()
+
+
 def check_constraints(profile: Profile) -> dict:
     """Residuals of the move's constraints (SI units), and the limits' margins."""
-    t_on, a_end, off, d_end, _ = profile.times()
-    ts = jnp.asarray([a_end, d_end])
-    angle, rate, _ = profile.kinematics(ts)
-    const = profile.constant_s()
+    angle, rate, const, peak = _constraint_values(profile)
     if float(const) < 0:
         raise FlightTrainError(
             f"{profile.name}: the ramps turn the telescope further than the move's "
@@ -282,7 +287,7 @@ def check_constraints(profile: Profile) -> dict:
         final_angle_error_rad=float(angle[1] - profile.move.angle_rad),
         final_rate_rad_s=float(rate[1]),
         start_rate_error_rad_s=float(rate[0] - profile.rate),
-        peak_torque_nm=float(profile.peak_torque_nm()),
+        peak_torque_nm=float(peak),
         max_torque_nm=profile.move.max_torque_nm,
         constant_s=float(const),
     )
