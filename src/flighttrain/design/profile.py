@@ -263,8 +263,14 @@ def designed_profile(name: str, move: Move, spec: ShapeSpec, beta) -> Profile:
 
 
 def initial_beta(spec: ShapeSpec) -> Float[Array, " M"]:
-    """The uniform pulse (all cosine weights zero): a constant acceleration over T."""
-    return jnp.zeros(spec.n_basis)
+    """A smooth start: the cosine weights whose shape fits a raised-cosine (Hann) pulse,
+    ``1 - 0.95 cos(2 pi t / T)``, by least squares in the softplus argument (its spectrum
+    falls as 1/omega^3, where the uniform pulse's falls as 1/omega)."""
+    tj = jnp.linspace(0.0, 1.0, spec.n_knots + 1)
+    target = 1.0 - 0.95 * jnp.cos(2 * jnp.pi * tj)
+    u = jnp.log(jnp.expm1(target))  # softplus^-1
+    basis = jnp.cos(2 * jnp.pi * jnp.arange(spec.n_basis)[None, :] * tj[:, None])
+    return jnp.linalg.lstsq(basis, u)[0]
 
 
 @eqx.filter_jit
