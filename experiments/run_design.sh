@@ -20,6 +20,8 @@ run spb2_pm6 spb2 --scenario pm6
 run spb2_p6m90 spb2 --scenario p6m90
 run quad_20rpm quad --rpm 20
 run spb2_p6m90_robust spb2 --scenario p6m90 --robust 8
+# equal time with EI: one dominant period of extra time (1.232 s), robust, Pareto front
+run spb2_pm6_robust_1period spb2 --scenario pm6 --robust 8 --max-extra-s 1.2321
 .venv/bin/python experiments/design_table.py "$root"/spb2_pm6 "$root"/spb2_pm6_robust \
-  "$root"/spb2_p6m90 "$root"/spb2_p6m90_robust "$root"/quad_20rpm "$root"/quad_20rpm_robust \
+  "$root"/spb2_p6m90 "$root"/spb2_p6m90_robust "$root"/spb2_pm6_robust_1period "$root"/quad_20rpm "$root"/quad_20rpm_robust \
   --out experiments/results

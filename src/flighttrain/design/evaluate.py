@@ -109,7 +109,8 @@ def residual_energy(system: FlightTrain, inp: Input, ends: tuple[int, ...], coor
     z_starts, f_val, _ = _segment_starts(lam, g_modal, inp, jnp.zeros(2 * m, vecs.dtype))
     osc = jnp.abs(jnp.imag(lam)) > 1e-9
     zero = jnp.zeros((m, m))
-    h_root = _sqrt_psd(jnp.block([[lin.stiffness[idx][:, idx], zero], [zero, lin.mass[idx][:, idx]]]))
+    h = jnp.block([[lin.stiffness[idx][:, idx], zero], [zero, lin.mass[idx][:, idx]]])
+    h_root = _sqrt_psd(h)
     roots = []
     for j in ends:
         dz = jnp.where(osc, z_starts[j] + f_val[j] / jnp.where(osc, lam, 1.0), 0.0)

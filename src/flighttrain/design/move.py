@@ -25,7 +25,6 @@ from ..systems import FlightTrain
 from ..torque import (
     SMALLSCALE_MOTORS,
     SMALLSCALE_RAMP_S,
-    SPB2_SCENARIOS,
     Scenario,
     smallscale_scenario,
     spb2_scenario,
@@ -161,4 +160,4 @@ def _custom(drive: Move, move_deg, move_s) -> Move:
                                rate_rad_s=rate)
 
 
-__all__ = ["Move", "move_for", "TRAPEZOID_RAMP_S", "SPB2_SCENARIOS"]
+__all__ = ["Move", "move_for", "TRAPEZOID_RAMP_S"]

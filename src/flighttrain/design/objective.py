@@ -3,7 +3,8 @@ r"""The design objective, nominal and robust.
 For one model (system and torque factor) the objective is, summed over the start and stop
 phases, relative to the thesis trapezoid on the same model,
 $$J = \sum_{p\in\{\mathrm{start},\mathrm{stop}\}}
-\Big(\frac{\widetilde{\mathrm{PP}}^\mathrm{ring}_p}{\mathrm{PP}^\mathrm{ring}_{p,\mathrm{trap}}}\Big)^2
+\Big(\frac{\widetilde{\mathrm{PP}}^\mathrm{ring}_p}
+{\mathrm{PP}^\mathrm{ring}_{p,\mathrm{trap}}}\Big)^2
 + \frac{E_p}{E_{p,\mathrm{trap}}},$$
 ring-down P-P (in the smooth form of `residuals`) and residual modal energy of
 `flighttrain.design.evaluate` (the energy sees every pitch-coupled mode, the P-P what a

@@ -160,8 +160,14 @@ class Profile(eqx.Module):
         return self.duration_s() - self.move.trapezoid_duration_s
 
 
-@eqx.filter_jit
 def kinematics(profile: Profile, ts):
+    """`Profile.kinematics`, compiled per move and phase shapes (not per name)."""
+    return _kinematics(profile.move, profile.start, profile.stop, jnp.asarray(ts, float))
+
+
+@eqx.filter_jit
+def _kinematics(move, start, stop, ts):
+    profile = Profile("p", move, start, stop)
     inp_alpha = _alpha_input(profile)
     e, v, s = inp_alpha
     h = jnp.diff(e)
@@ -274,15 +280,16 @@ def initial_beta(spec: ShapeSpec) -> Float[Array, " M"]:
 
 
 @eqx.filter_jit
-def _constraint_values(profile: Profile):
+def _constraint_values(move, start, stop):
+    profile = Profile("p", move, start, stop)
     t_on, a_end, off, d_end, _ = profile.times()
-    angle, rate, _ = kinematics(profile, jnp.stack([a_end, d_end]))
+    angle, rate, _ = _kinematics(move, start, stop, jnp.stack([a_end, d_end]))
     return angle, rate, profile.constant_s(), profile.peak_torque_nm()
 
 
 def check_constraints(profile: Profile) -> dict:
     """Residuals of the move's constraints (SI units), and the limits' margins."""
-    angle, rate, const, peak = _constraint_values(profile)
+    angle, rate, const, peak = _constraint_values(profile.move, profile.start, profile.stop)
     if float(const) < 0:
         raise FlightTrainError(
             f"{profile.name}: the ramps turn the telescope further than the move's "

@@ -77,8 +77,8 @@ def design_figure(run: DesignRun):
         ax.bar(names, vals, color=[COLORS.get(n) for n in names])
         ax.set_yscale("log")
         ax.set(ylabel="worst of start/stop ring-down P-P (deg)", title="nominal (nonlinear)")
-    fig.suptitle(f"{res.system} / {res.scenario}: move design "
-                 f"({'robust, ' + str(res.spread['draws']) + ' draws' if res.spread else 'nominal'})")
+    kind = f"robust, {res.spread['draws']} draws" if res.spread else "nominal"
+    fig.suptitle(f"{res.system} / {res.scenario}: move design ({kind})")
     return fig
 
 
