@@ -8,6 +8,7 @@ mkdir -p "$root"
 run() {
   local name=$1; shift
   local t0 t1
+  if [[ -n "${SKIP_EXISTING:-}" && -f "$root/$name/command.txt" ]]; then return; fi
   t0=$(date +%s.%N)
   nice -n 5 .venv/bin/flighttrain design "$@" --out "$root/$name"
   t1=$(date +%s.%N)

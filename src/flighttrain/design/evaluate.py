@@ -143,14 +143,15 @@ def linear_metrics(system, profile: Profile, coords, window_s, factor=1.0) -> Li
                          energy_root=root)
 
 
-def dense_times(profile: Profile, step_s: float, coarse_s: float = 1.0) -> np.ndarray:
-    """Output grid (s): ``step_s`` around both phases and their ring-down, ``coarse_s``
-    through the constant-speed phase."""
+def dense_times(profile: Profile, step_s: float, coarse_s: float = 1.0,
+                span_s: float = 0.0) -> np.ndarray:
+    """Output grid (s): ``step_s`` around both phases and their ring-down (at least
+    ``span_s`` from each ramp's start), ``coarse_s`` through the constant-speed phase."""
     t_on, a_end, off, d_end, t_end = (float(x) for x in profile.times())
     pad = max(2.0, 0.02 * (t_end - d_end))
     near = lambda a, b: np.arange(max(a, 0.0), min(b, t_end), step_s)  # noqa: E731
     ts = np.concatenate([
-        np.arange(0.0, t_end, coarse_s), near(t_on - pad, a_end + 10 * pad),
+        np.arange(0.0, t_end, coarse_s), near(t_on - pad, max(a_end + 10 * pad, t_on + span_s)),
         near(off - pad, t_end), [t_end],
     ])
     return np.unique(ts)
@@ -180,11 +181,12 @@ def _padded_times(ts: np.ndarray, size: int) -> np.ndarray:
 
 
 def nonlinear_response(
-    system, profile: Profile, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG
+    system, profile: Profile, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG,
+    span_s: float = 0.0,
 ) -> Response:
     """The nonlinear diffrax solve (`flighttrain.forward.diffrax_pitch`) of ``profile``."""
     ring, phase = window_times(profile, window_s)
-    dense = dense_times(profile, step_s)
+    dense = dense_times(profile, step_s, span_s=span_s)
     n = dense.shape[0]
     size = int(2 ** np.ceil(np.log2(n)))
     ts = jnp.concatenate([jnp.asarray(_padded_times(dense, size)), ring.reshape(-1),

@@ -75,23 +75,28 @@ def nominal_spread(system: FlightTrain, factor: float = 1.0) -> Spread:
 def random_spread(
     system: FlightTrain, coords, n: int, factors=None, freq_spread=FREQ_SPREAD, seed: int = 0
 ) -> Spread:
-    """``n`` draws (the first nominal) as in the module docstring; ``factors`` (n,) torque
-    factors (default 1)."""
+    """``n`` draws as in the module docstring: the first nominal; the frequency scales of
+    the others stratified over the band, ends included (``1 + s linspace(-1, 1, n-1)``, in
+    random order), k uniform; ``factors`` (n,) torque factors (default 1)."""
     rng = np.random.default_rng(seed)
     k0 = float(system.rayleigh_k)
     k = rng.uniform(k_floor(system, coords), K_MAX_FACTOR * k0, n)
-    s = rng.uniform(1 - freq_spread, 1 + freq_spread, n)
+    s = np.concatenate([[1.0], rng.permutation(1 + freq_spread * np.linspace(-1, 1, n - 1))])
     f = np.ones(n) if factors is None else np.asarray(factors, float)[:n]
-    k[0], s[0] = k0, 1.0
+    k[0] = k0
     return Spread(k, f, s)
 
 
+GRID_FREQS = 41
+
+
 def grid_spread(system: FlightTrain, coords, freq_spread=FREQ_SPREAD, factor=1.0) -> Spread:
-    """The corners and midlines of the spread (5 frequencies x 5 k): where the worst case
-    is reported."""
+    """Where the worst case is reported: 41 frequency scales across the band (1 % steps
+    for +/-20 %: a ramp of T s has spectral lobes 1/(T f) apart, 3.6 % for SPB2's 34 s ramp
+    and 0.81 Hz mode) x 5 values of k (floor, 0.5, 1, 2, 3 x)."""
     k0 = float(system.rayleigh_k)
     ks = np.asarray([k_floor(system, coords), 0.5 * k0, k0, 2 * k0, K_MAX_FACTOR * k0])
-    ss = 1 + freq_spread * np.linspace(-1, 1, 5)
+    ss = 1 + freq_spread * np.linspace(-1, 1, GRID_FREQS)
     kk, sss = np.meshgrid(ks, ss, indexing="ij")
     return Spread(kk.reshape(-1), np.full(kk.size, factor), sss.reshape(-1))
 
@@ -135,6 +140,12 @@ def objective_terms(metrics: LinearMetrics, reference: LinearMetrics):
     return jnp.sum(residuals(metrics, reference) ** 2, axis=-1)
 
 
-def log_objective(metrics: LinearMetrics, reference: LinearMetrics):
-    """log of the mean J over draws (what the Adam stage minimises)."""
-    return jnp.log(jnp.mean(objective_terms(metrics, reference)))
+#: the robust objective is the power mean (mean J^q)^(1/q) over draws: q = 1 is the plain
+#: average; q = 2 leans on the worst draws (towards the minimax an EI shaper solves)
+POWER = 2.0
+
+
+def log_objective(metrics: LinearMetrics, reference: LinearMetrics, power: float = POWER):
+    """log of the power mean of J over draws (what the Adam stage minimises)."""
+    j = objective_terms(metrics, reference)
+    return jnp.log(jnp.mean(j**power)) / power

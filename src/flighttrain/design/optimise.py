@@ -22,7 +22,15 @@ from ..errors import FlightTrainError
 from ..systems import FlightTrain
 from .evaluate import LinearMetrics
 from .move import Move
-from .objective import Spread, batched_metrics, batched_metrics_jit, log_objective, residuals
+from .objective import (
+    POWER,
+    Spread,
+    batched_metrics,
+    batched_metrics_jit,
+    log_objective,
+    objective_terms,
+    residuals,
+)
 from .profile import ShapeSpec, designed_profile, initial_beta
 from .shapers import trapezoid
 
@@ -61,10 +69,17 @@ def log_j(beta, pb: Problem):
     return log_objective(_metrics(beta, pb), pb.reference)
 
 
-def flat_residuals(beta, pb: Problem):
-    """The residual vector (flat), ``sum r^2`` = the mean J."""
-    r = residuals(_metrics(beta, pb), pb.reference)
+def flat_residuals(beta, args):
+    """The residual vector (flat), each draw's weighted by ``sqrt(w_d)``:
+    ``sum r^2 = sum_d w_d J_d / N``."""
+    pb, weights = args
+    r = residuals(_metrics(beta, pb), pb.reference) * jnp.sqrt(weights)[:, None]
     return r.reshape(-1) / np.sqrt(r.shape[0])
+
+
+@eqx.filter_jit
+def _draw_objective(beta, pb: Problem):
+    return objective_terms(_metrics(beta, pb), pb.reference)
 
 
 _log_j_jit = eqx.filter_jit(log_j)
@@ -96,12 +111,22 @@ class Search:
     lm_steps: int
 
 
-def polish(pb: Problem, beta, max_steps: int = DEFAULT_LM_STEPS):
-    """Levenberg-Marquardt from ``beta``; returns ``(beta, steps)`` (no raise on max steps)."""
+def polish(pb: Problem, beta, max_steps: int = DEFAULT_LM_STEPS, rounds: int = 3):
+    """Levenberg-Marquardt from ``beta``; returns ``(beta, steps)`` (no raise on max steps).
+
+    With several draws, iteratively reweighted: round ``i`` weights draw d by
+    ``J_d^{q-1}`` at the round's start (normalised), the least-squares form of the power
+    mean's gradient (`POWER`); one round for a single model."""
     solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-14)
-    sol = optx.least_squares(flat_residuals, solver, jnp.asarray(beta), args=pb,
-                             max_steps=max_steps, throw=False)
-    return sol.value, int(sol.stats["num_steps"])
+    n = int(pb.spread.k.shape[0])
+    beta, total = jnp.asarray(beta), 0
+    for _ in range(rounds if n > 1 else 1):
+        j = _draw_objective(beta, pb)
+        w = (j / jnp.max(j)) ** (POWER - 1) if n > 1 else jnp.ones(1)
+        sol = optx.least_squares(flat_residuals, solver, beta, args=(pb, w),
+                                 max_steps=max_steps // (rounds if n > 1 else 1), throw=False)
+        beta, total = sol.value, total + int(sol.stats["num_steps"])
+    return beta, total
 
 
 def optimise(

@@ -51,8 +51,8 @@ DEFINITIONS = dict(
     phase_pp_deg="from the ramp's start to one period after its end: includes the quasi-static "
     "deflection while the drive pushes (the thesis's window, stretched by the ramp)",
     residual_energy_j="energy of the oscillating pitch-coupled modes at each ramp's end (linear)",
-    spread="linear engine over a 5 x 5 grid: pitch-mode frequency x (1 - s ... 1 + s) through "
-    "gravity, Rayleigh k from its floor to 3x the calibrated value",
+    spread="linear engine over a 41 x 5 grid: pitch-mode frequency x (1 - s ... 1 + s) "
+    "through gravity, Rayleigh k x (floor, 0.5, 1, 2, 3)",
     ratio="trapezoid's value over the profile's",
 )
 
@@ -137,7 +137,8 @@ def _robustness(system, profiles, modes) -> dict:
 
 def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main,
             n_knots) -> tuple:
-    extras = sorted({round(f * modes.period_s, 6) for f in PARETO_PERIODS} | {main[0]})
+    extras = sorted({f * modes.period_s for f in PARETO_PERIODS
+                     if abs(f * modes.period_s - main[0]) > 1e-6} | {main[0]})
     points = []
     for e in extras:
         if e == main[0]:
@@ -153,7 +154,7 @@ def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main
             extra_s=float(e), extra_periods=float(e / modes.period_s), worst_pp_deg=worst,
             ratio_to_trapezoid=float(trap_worst / worst),
             within_budget=bool(e <= budget + 1e-9),
-            one_period=bool(abs(e - modes.period_s) < 1e-6),
+            one_period=bool(abs(e - modes.period_s) < 1e-6 * modes.period_s),
         ))
     return tuple(points)
 
@@ -186,7 +187,9 @@ def run_design(
     constraints = [check_constraints(p) for p in profiles]
     progress("nonlinear check of every profile")
     step = modes.fastest_period_s / 40
-    responses = [nonlinear_response(system, p, modes.period_s, step, factor) for p in profiles]
+    span = max(float(p.start.duration_s) for p in profiles) + 3 * modes.period_s + 1.0
+    responses = [nonlinear_response(system, p, modes.period_s, step, factor, span_s=span)
+                 for p in profiles]
     for p, r in zip(profiles, responses):
         if r.result != 0:
             raise FlightTrainError(f"design: the nonlinear solve of {p.name} failed "
