@@ -155,6 +155,7 @@ def quick_run(quad, tmp_path_factory):
     return run, out
 
 
+@pytest.mark.slow
 def test_outputs_and_csv_replay(quick_run, quad):
     run, out = quick_run
     design = json.loads((out / "design.json").read_text())
@@ -181,6 +182,7 @@ def test_outputs_and_csv_replay(quick_run, quad):
             assert abs(got - want) <= max(0.01 * want, 1e-7 * trap)
 
 
+@pytest.mark.slow
 def test_design_meets_nominal_target(quick_run):
     run, _ = quick_run
     t = run.result.targets
@@ -193,6 +195,7 @@ def test_design_meets_nominal_target(quick_run):
     assert np.degrees(float(lin.ring_pp[0])) == pytest.approx(d.linear_start_pp_deg, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_report_section(quick_run):
     html = report_section(quick_run[0].result, b"\x89PNG fake")
     assert html.startswith("<section") and html.endswith("</section>")
