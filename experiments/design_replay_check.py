@@ -43,9 +43,9 @@ def replay(csv: Path, windows: list[tuple[float, float]]) -> list[float]:
 
         sel = (all_t >= t0) & (all_t <= t1)
         sol = solve_ivp(rhs, (t0, t1), y, method="DOP853", rtol=1e-12, atol=1e-18,
-                        t_eval=all_t[sel] if sel.any() else None)
+                        dense_output=bool(sel.any()))
         if sel.any():
-            out[sel] = sol.y[0]
+            out[sel] = sol.sol(all_t[sel])[0]
         y = sol.y[:, -1]
     pps = []
     for (a, w) in windows:
@@ -63,7 +63,7 @@ def main(run: Path) -> None:
         df = pd.read_csv(csv, usecols=["time_s", "telescope_rate_deg_s"])
         rate = df["telescope_rate_deg_s"].to_numpy()
         tt = df["time_s"].to_numpy()
-        moving = tt[rate > 0]
+        moving = tt[rate > 1e-9 * rate.max()]
         start_end = tt[np.argmax(rate >= rate.max() * (1 - 1e-12))]
         stop_end = moving[-1] if len(moving) else t_on
         stop_end = tt[np.searchsorted(tt, stop_end, side="right")] if stop_end < tt[-1] else stop_end

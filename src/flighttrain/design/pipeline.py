@@ -138,7 +138,7 @@ def _robustness(system, profiles, modes) -> dict:
 def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main,
             n_knots) -> tuple:
     extras = sorted({f * modes.period_s for f in PARETO_PERIODS
-                     if abs(f * modes.period_s - main[0]) > 1e-6} | {main[0]})
+                     if abs(f * modes.period_s - main[0]) > 1e-3 * modes.period_s} | {main[0]})
     points = []
     for e in extras:
         if e == main[0]:
@@ -154,7 +154,7 @@ def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main
             extra_s=float(e), extra_periods=float(e / modes.period_s), worst_pp_deg=worst,
             ratio_to_trapezoid=float(trap_worst / worst),
             within_budget=bool(e <= budget + 1e-9),
-            one_period=bool(abs(e - modes.period_s) < 1e-6 * modes.period_s),
+            one_period=bool(abs(e - modes.period_s) < 1e-3 * modes.period_s),
         ))
     return tuple(points)
 
