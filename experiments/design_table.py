@@ -53,7 +53,7 @@ def pareto(runs: list[Path]) -> str:
         if not d.get("pareto"):
             continue
         out.append(f"\n### Pareto front: {d['system']} / {d['scenario']} "
-                   f"(robust, {d['spread']['draws']} draws; worst over the 5 x 5 spread grid)\n")
+                   f"(robust, {d['spread']['draws']} draws; worst over the 41 x 5 spread grid, worst of start and stop)\n")
         out.append("| extra time (s) | extra / period | worst ring-down P-P (deg) "
                    "| trapezoid's worst / this | within budget | |")
         out.append("|---|---|---|---|---|---|")
