@@ -116,15 +116,18 @@ def polish(pb: Problem, beta, max_steps: int = DEFAULT_LM_STEPS, rounds: int = 3
 
     With several draws, iteratively reweighted: round ``i`` weights draw d by
     ``J_d^{q-1}`` at the round's start (normalised), the least-squares form of the power
-    mean's gradient (`POWER`); one round for a single model."""
+    mean's gradient (`POWER`), ``max_steps`` shared by the rounds; a single model gets one
+    round of ``rounds * max_steps`` (it converges to ~0 where a long search pays off)."""
     solver = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-14)
     n = int(pb.spread.k.shape[0])
     beta, total = jnp.asarray(beta), 0
     for _ in range(rounds if n > 1 else 1):
         j = _draw_objective(beta, pb)
         w = (j / jnp.max(j)) ** (POWER - 1) if n > 1 else jnp.ones(1)
+        # robust: the steps shared by the rounds; nominal: one round of all of them
+        steps = max_steps // rounds if n > 1 else max_steps * rounds
         sol = optx.least_squares(flat_residuals, solver, beta, args=(pb, w),
-                                 max_steps=max_steps // (rounds if n > 1 else 1), throw=False)
+                                 max_steps=steps, throw=False)
         beta, total = sol.value, total + int(sol.stats["num_steps"])
     return beta, total
 
