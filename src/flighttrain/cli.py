@@ -904,16 +904,19 @@ def design_command(
     move_s: Optional[float] = typer.Option(None, help="custom move: trapezoid's duration (s)"),
     calibration: Optional[Path] = typer.Option(None, help="calibration.json (k, torque factor)"),
     robust: int = typer.Option(0, help="model draws for the robust design (0: nominal)"),
-    max_extra_s: Optional[float] = typer.Option(None, help="extra move time allowed (s); "
-                                                "default max(5 % of the move, one period)"),
-    max_torque: Optional[float] = typer.Option(None, help="drive's peak torque (N m)"),
-    out: Optional[Path] = typer.Option(None, help="output folder"),
+    max_extra_s: Optional[float] = typer.Option(
+        None, help=f"extra move time allowed (s) {_default('max(5 % of the move, one period)')}"),
+    max_torque: Optional[float] = typer.Option(
+        None, help=f"drive's peak torque (N m) {_default('the thesis trapezoid')}"),
+    out: Optional[Path] = _out_opt("out/design_<system>_<move>[_robust]"),
+    overwrite: bool = _overwrite_opt(),
 ):
     """Design the telescope's slew profile so the gondola stays still; write profile.csv,
     baseline_*.csv, design.json and design.png."""
+    _check_system_name(system)
+    _compute_setup(pin=True)
     from . import design as dz
-    from .outputs import prepare_out_dir
-    from .runtime import pin_to_one_core
+    from .outputs import check_out_dir, staged_out_dir
 
     sys_ = _system(system, False)
     factor, draws = 1.0, None
@@ -932,20 +935,20 @@ def design_command(
     move = dz.move_for(sys_, scenario=scenario, rpm=rpm, move_deg=move_deg, move_s=move_s,
                        max_torque_nm=max_torque)
     options = dz.DesignOptions(robust_draws=robust, max_extra_s=max_extra_s)
-    out = prepare_out_dir(out or Path("out") / f"design_{sys_.name}_{move.label}"
-                          f"{'_robust' if robust else ''}")
-    pin_to_one_core()
+    final = check_out_dir(out or Path("out") / f"design_{sys_.name}_{move.label}"
+                          f"{'_robust' if robust else ''}", overwrite=overwrite)
     t0 = time.perf_counter()
-    with console.status("designing...") as status:
-        run = dz.run_design(sys_, move, options, factor=factor, factor_draws=draws,
-                            progress=lambda msg: status.update(msg + "..."))
-        dz.write_outputs(run, out)
+    with staged_out_dir(final, overwrite=overwrite, command="design") as tmp:
+        with console.status("designing...") as status:
+            run = dz.run_design(sys_, move, options, factor=factor, factor_draws=draws,
+                                progress=lambda msg: status.update(msg + "..."))
+            dz.write_outputs(run, tmp)
     t = run.result.targets
     console.print(f"designed: ring-down P-P {t['nominal_ratio']:.3g}x below the trapezoid "
                   f"(nonlinear), {t['extra_s']:.3g} s extra of {t['budget_s']:.3g} s"
                   + (f"; worst over the spread {t['spread_ratio']:.3g}x" if "spread_ratio" in t
                      else "") + f" ({time.perf_counter() - t0:.1f} s)")
-    console.print(f"wrote {out}/profile.csv, baseline_*.csv, design.json, design.png")
+    console.print(f"wrote {final}/profile.csv, baseline_*.csv, design.json, design.png")
 
 
 def pp_markdown(rows: list[dict]) -> str:
