@@ -898,11 +898,16 @@ def _diagnosis_summary(diag, result) -> None:
 @app.command("design")
 def design_command(
     system: str = typer.Argument(..., help="quad, single, spb2, or a system .toml file"),
-    scenario: Optional[str] = typer.Option(None, help="SPB2 scenario: pm6 or p6m90"),
-    rpm: Optional[int] = typer.Option(None, help="small-scale run by advertised rpm: 4, 10, 20"),
-    move_deg: Optional[float] = typer.Option(None, help="custom move: total angle (deg)"),
-    move_s: Optional[float] = typer.Option(None, help="custom move: trapezoid's duration (s)"),
-    calibration: Optional[Path] = typer.Option(None, help="calibration.json (k, torque factor)"),
+    scenario: Optional[str] = typer.Option(
+        None, help=f"SPB2 scenario: pm6 or p6m90 {_default('pm6 for spb2')}"),
+    rpm: Optional[int] = typer.Option(
+        None, help=f"small-scale run by advertised rpm: 4, 10, 20 {_default('20 for the rig')}"),
+    move_deg: Optional[float] = typer.Option(
+        None, help=f"custom move: total angle (deg) {_default('the scenario or run')}"),
+    move_s: Optional[float] = typer.Option(
+        None, help=f"custom move: trapezoid's duration (s) {_default('the scenario or run')}"),
+    calibration: Optional[Path] = typer.Option(
+        None, help=f"calibration.json (k, torque factor) {_default('the system file, factor 1')}"),
     robust: int = typer.Option(0, help="model draws for the robust design (0: nominal)"),
     max_extra_s: Optional[float] = typer.Option(
         None, help=f"extra move time allowed (s) {_default('max(5 % of the move, one period)')}"),
