@@ -15,6 +15,8 @@ check it against the diffrax solve).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -51,8 +53,12 @@ class LinearModel(eqx.Module):
         return a, g
 
 
+@eqx.filter_jit
 def linearise(system: FlightTrain, mode: str = "exact") -> LinearModel:
-    """The linear model of ``system`` about rest, all matrices by autodiff."""
+    """The linear model of ``system`` about rest, all matrices by autodiff.
+
+    Jitted (one compiled program per system structure and ``mode``; inlined when called
+    inside another trace): run eagerly it was ~250 separate XLA compilations."""
     q0 = jnp.zeros(system.n_dof)
     mass = mass_matrix(system, q0, mode)
     stiffness = jax.hessian(lambda q: potential_energy(system, q))(q0)
@@ -101,13 +107,9 @@ def dominant_pitch_mode(system: FlightTrain, mode: str = "exact", lin: LinearMod
 
 def dominant_pitch_period(system: FlightTrain, mode: str = "exact") -> Float[Array, ""]:
     """Damped period (s) of `dominant_pitch_mode`: ``2 pi / Im(lam)`` of the damped
-    eigenvalue nearest to its undamped ``i omega``."""
-    lin = linearise(system, mode)
-    _, omega = dominant_pitch_mode(system, mode, lin)
-    a, _ = lin.state_matrices()
-    lam = jnp.linalg.eigvals(a)
-    nearest = lam[jnp.argmin(jnp.abs(lam - 1j * omega))]
-    return 2 * jnp.pi / jnp.abs(jnp.imag(nearest))
+    eigenvalue nearest to its undamped ``i omega``. (Computed by the compiled program of
+    `mode_table`, so a command that needs both compiles once.)"""
+    return _mode_data(system, mode).period_s
 
 
 def modal_decomposition(lin: LinearModel):
@@ -239,6 +241,28 @@ def linear_trajectory(
     )
 
 
+class _ModeData(NamedTuple):
+    omega: Array  # (n,) rad/s, undamped, ascending
+    shapes: Array  # (n, n) mass-normalised undamped shapes (columns)
+    lam: Array  # (2n,) complex damped eigenvalues (of the modal decomposition), 1/s
+    dominant: Array  # () index of the dominant pitch mode
+    period_s: Array  # () damped period of the dominant pitch mode, s
+
+
+@eqx.filter_jit
+def _mode_data(system: FlightTrain, mode: str) -> _ModeData:
+    """What `mode_table` and `dominant_pitch_period` need, in one compiled program (inside
+    another trace the unused outputs are dropped)."""
+    lin = linearise(system, mode)
+    omega, shapes = undamped_modes(lin)
+    lam, *_ = modal_decomposition(lin)
+    dom_idx, dom_omega = dominant_pitch_mode(system, mode, lin)
+    a, _ = lin.state_matrices()
+    lam_all = jnp.linalg.eigvals(a)
+    nearest = lam_all[jnp.argmin(jnp.abs(lam_all - 1j * dom_omega))]
+    return _ModeData(omega, shapes, lam, dom_idx, 2 * jnp.pi / jnp.abs(jnp.imag(nearest)))
+
+
 def mode_table(system: FlightTrain, mode: str = "exact") -> list[dict]:
     """One row per mode: frequency (Hz), period (s), damping ratio, shape and pitch share.
 
@@ -246,11 +270,8 @@ def mode_table(system: FlightTrain, mode: str = "exact") -> list[dict]:
     matching damped eigenvalue, ``-Re(lam)/|lam|``. A direction with no restoring force
     (the shared yaw) is reported with frequency 0 and its damping time constant.
     """
-    lin = linearise(system, mode)
-    omega, shapes = undamped_modes(lin)
-    lam, *_ = modal_decomposition(lin)
-    dom_idx, _ = dominant_pitch_mode(system, mode, lin)
-    omega, shapes, lam = np.asarray(omega), np.asarray(shapes), np.asarray(lam)
+    data = _mode_data(system, mode)
+    omega, shapes, lam, dom_idx = (np.asarray(x) for x in data[:4])
     names = system.coordinate_names
     rows = []
     zero = 1e-6 * omega.max()

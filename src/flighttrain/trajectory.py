@@ -30,7 +30,8 @@ class Trajectory(eqx.Module):
     ``t`` (N,) s; ``q``, ``qdot`` (N, n) rad, rad/s; ``window_t``/``window_pitch``
     (2 n_moves, N_WINDOW): one dominant pitch period after each motor-on and each
     motor-off (rows alternate on/off), for the P-P metrics; ``num_steps`` accepted
-    solver steps; ``result`` diffrax's result code (0 = success).
+    solver steps; ``result`` 0 on success, else a failure code (`flighttrain.simulate.check_result`
+    names it).
     """
 
     t: Float[Array, " N"]
@@ -103,6 +104,19 @@ def settle_time(t, pitch_deg, t_off, threshold_deg) -> Float[Array, ""]:
     return jnp.where(jnp.isfinite(last), last - t_off, 0.0)
 
 
+@eqx.filter_jit
+def _summary_values(traj: Trajectory, scenario: Scenario, threshold_deg):
+    """The arrays of `summary`, in one compiled program (run eagerly, op by op, they cost
+    a second of small compilations)."""
+    start, stop = start_stop_pp_deg(traj)
+    pitch = traj.pitch_deg
+    max_abs = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.rad2deg(jnp.max(jnp.abs(traj.window_pitch))))
+    t_off = scenario.motor_off[-1]
+    settle = settle_time(traj.t, pitch, t_off, threshold_deg)
+    settle_10 = settle_time(traj.t, pitch, t_off, 0.1 * max_abs)
+    return start, stop, max_abs, settle, settle_10
+
+
 def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) -> dict:
     """Run metrics (deg, s) as plain floats.
 
@@ -110,10 +124,9 @@ def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) ->
     ``max_abs_pitch_deg``, ``settle_time_s`` (|pitch| below ``threshold_deg`` after
     the last motor-off) and ``settle_time_10pct_s`` (below 10% of the max |pitch|).
     """
-    start, stop = start_stop_pp_deg(traj)
-    pitch = traj.pitch_deg
-    max_abs = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.rad2deg(jnp.max(jnp.abs(traj.window_pitch))))
-    t_off = scenario.motor_off[-1]
+    start, stop, max_abs, settle, settle_10 = _summary_values(
+        traj, scenario, jnp.asarray(threshold_deg, dtype=float)
+    )
     return dict(
         start_pp_deg=float(start[0]),
         stop_pp_deg=float(stop[-1]),
@@ -121,8 +134,8 @@ def summary(traj: Trajectory, scenario: Scenario, threshold_deg: float = 0.1) ->
         stop_pp_deg_per_move=[float(x) for x in stop],
         max_abs_pitch_deg=float(max_abs),
         settle_threshold_deg=float(threshold_deg),
-        settle_time_s=float(settle_time(traj.t, pitch, t_off, threshold_deg)),
-        settle_time_10pct_s=float(settle_time(traj.t, pitch, t_off, 0.1 * max_abs)),
+        settle_time_s=float(settle),
+        settle_time_10pct_s=float(settle_10),
         solver_steps=int(traj.num_steps),
         solver_rejected_steps=int(traj.num_rejected),
     )
