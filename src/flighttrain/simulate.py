@@ -15,8 +15,8 @@ Default tolerances (rtol 1e-10, atol 1e-12 rad) keep P-P converged to < 1e-6 rel
 from __future__ import annotations
 
 import equinox as eqx
-import equinox.internal as eqxi
 import diffrax
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -28,6 +28,37 @@ from .linear import dominant_pitch_period
 from .systems import FlightTrain
 from .torque import Scenario
 from .trajectory import Trajectory, window_times
+
+# diffrax's failure codes, in the order of `Trajectory.result` (0 = success); the
+# public comparison of `diffrax.RESULTS` items replaces reading their private value.
+_FAILURES = tuple(
+    name
+    for name in ("max_steps_reached", "singular", "breakdown", "dt_min_reached", "event_occurred")
+    if hasattr(diffrax.RESULTS, name)
+)
+
+
+def _result_code(result) -> Array:
+    """``Trajectory.result`` of a diffrax result: 0 on success, else 1 + the index of the
+    failure in `_FAILURES` (-1 for one not listed there)."""
+    code = jnp.where(result == diffrax.RESULTS.successful, 0, -1)
+    for i, name in enumerate(_FAILURES):
+        code = jnp.where(result == getattr(diffrax.RESULTS, name), i + 1, code)
+    return code.astype(jnp.int32)
+
+
+@jax.custom_batching.custom_vmap
+def _any_in_batch(pred):
+    """``any(pred)``, and under `jax.vmap` the any over the whole batch (unbatched), so a
+    `lax.cond` on it stays a branch instead of becoming a select of both sides."""
+    return jnp.any(pred)
+
+
+@_any_in_batch.def_vmap
+def _any_in_batch_vmap(axis_size, in_batched, pred):
+    del axis_size, in_batched
+    return jnp.any(pred), False
+
 
 class SolverConfig(eqx.Module):
     """Tolerances and limits of the nonlinear solve."""
@@ -129,7 +160,7 @@ def solve(
             dt = t1 - t0
             stale = first_step | made_jump  # FSAL value missing (first step) or invalid
             f0 = lax.cond(
-                eqxi.unvmap_any(stale),
+                _any_in_batch(stale),
                 lambda: jnp.where(stale, terms.vf(t0, y0, args), f0),
                 lambda: f0,
             )
@@ -178,7 +209,7 @@ def solve(
         window_pitch=y_all[n_t:, system.pitch_index].reshape(window_t.shape),
         num_steps=sol.stats["num_accepted_steps"],
         num_rejected=sol.stats["num_rejected_steps"],
-        result=sol.result._value,
+        result=_result_code(sol.result),
         pitch_index=system.pitch_index,
         roll_index=system.roll_index,
         yaw_index=system.yaw_index,
@@ -190,7 +221,10 @@ def check_result(traj: Trajectory, what: str = "solve") -> Trajectory:
     codes = np.atleast_1d(np.asarray(traj.result))
     if np.any(codes != 0):
         bad = int(codes[codes != 0][0])
-        msg = diffrax.RESULTS[bad] if hasattr(diffrax.RESULTS, "__getitem__") else str(bad)
+        if 1 <= bad <= len(_FAILURES):
+            msg = diffrax.RESULTS[getattr(diffrax.RESULTS, _FAILURES[bad - 1])]
+        else:
+            msg = f"diffrax result code {bad}"
         raise FlightTrainError(
             f"{what}: the ODE solver failed ({msg}); try a larger --max-steps or looser "
             "tolerances, or check the system for unphysical values"
