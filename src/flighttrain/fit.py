@@ -735,6 +735,9 @@ class FitResult:
     effects: tuple = ()
     free: np.ndarray | None = None
     excluded: tuple = ()
+    # (engine, problem, theta, residuals per suspension) of the last Levenberg-Marquardt pass: the
+    # predictions at the fitted theta without compiling the engine's residuals again
+    _final_residuals: tuple | None = dataclasses.field(default=None, repr=False)
 
     def value(self, name: str) -> float:
         return self.parameters[name]["value"]
@@ -754,7 +757,12 @@ class FitResult:
     def predictions(self, engine: str | None = None) -> dict[str, np.ndarray]:
         """Model pitch (deg) per suspension at the data's times, (R, N)."""
         eng = engine or self.engine
-        res = _jit_residuals(self.problem, jnp.asarray(self.theta), eng)
+        final = self._final_residuals
+        if (final is not None and eng == final[0] and final[1] is self.problem
+                and np.array_equal(final[2], self.theta)):
+            res = final[3]  # the residuals of the fit's last Jacobian pass, at this theta
+        else:
+            res = _jit_residuals(self.problem, jnp.asarray(self.theta), eng)
         return {
             s: np.asarray(res[s])
             / np.where(np.asarray(self.problem.w[s]) > 0, np.asarray(self.problem.w[s]), np.inf)
@@ -1046,9 +1054,14 @@ def levenberg_marquardt(
 GN_TOL = 1e-3
 
 
-@eqx.filter_jit
-def problem_loss_jit(problem, theta, engine):
-    return problem.loss(theta, engine)
+def problem_loss_jit(problem, theta, engine) -> float:
+    """`Problem.loss` from the compiled residuals (`_jit_residuals`) and the prior, so the
+    loss, the predictions and the model P-P share one compilation per engine."""
+    res = _jit_residuals(problem, jnp.asarray(theta), engine)
+    prior = np.asarray(_prior_jit(problem, jnp.asarray(theta)))
+    return 0.5 * sum(float(np.sum(np.asarray(r) ** 2)) for r in res.values()) + 0.5 * float(
+        np.sum(prior**2)
+    )
 
 
 def fit(
@@ -1136,6 +1149,9 @@ def fit(
         effects,
         free=free,
         excluded=tuple(exclude_runs),
+    )
+    result._final_residuals = (
+        engine, problem, np.array(theta), {s: r for s, (r, _) in blocks.items()}
     )
     result.wall_s = time.perf_counter() - t_start
     return result
