@@ -34,13 +34,21 @@ CASES = {
     "pm6": ("spb2", "SPB2 pm6"),
     "p6m90": ("spb2", "SPB2 p6m90"),
 }
+# issue 12's targets (the earlier ones: diffrax 10x, compile 30 s, linear 1000x, 1e-3)
 TARGETS = dict(
-    speedup_diffrax=10.0,
-    compile_s=30.0,
+    speedup_diffrax=30.0,
+    compile_s=10.0,
     batch_speedup=100.0,
-    speedup_linear=1000.0,
-    linear_pp_rel_err=1e-3,
+    speedup_linear=3000.0,
+    linear_pp_rel_err=1e-6,
     agree_max_deg=1e-6,
+    cli_speedup_cold=10.0,  # flighttrain simulate, whole process, vs the peer's
+    cli_speedup_warm=20.0,
+    help_s=1.5,  # --help and input errors
+    fit_cold_s=60.0,
+    fit_warm_s=20.0,
+    diagnose_cold_s=180.0,
+    report_cold_s=300.0,
 )
 # The batch: quad 20 rpm over a Rayleigh k x torque factor grid.
 BATCH_K = (3.0, 15.0, 40)  # N m s: linspace(3, 15, 40)
@@ -159,6 +167,32 @@ def worker_peer(case: str, out: Path) -> dict:
         peer_peak_mem_mb=_peak_mb(),
         pinned=pinned,
     )
+
+
+def worker_peer_process(case: str, out: Path) -> dict:
+    """The peer as a whole process, like ``flighttrain simulate``: derive, solve at the
+    command's default output grid (`flighttrain.simulate.default_times`) and write the
+    same four CSV columns. The driver times this process from outside."""
+    import numpy as np
+
+    pinned = _pin()
+    import flighttrain
+    from benchmarks.peer_scipy import derive, simulate_peer
+    from flighttrain.simulate import default_times
+
+    system = flighttrain.load_system(CASES[case][0])
+    scenario = _scenario(case)
+    ts = default_times(scenario)
+    model = derive(system, "exact")
+    res = simulate_peer(model, scenario, ts, rtol=RTOL, atol=ATOL)
+    q = np.rad2deg(res["q"])
+    cols = [ts, q[:, system.pitch_index], q[:, system.roll_index], q[:, system.yaw_index]]
+    np.savetxt(
+        out / f"peer_process_{case}.csv", np.column_stack(cols), delimiter=",",
+        header="time_s,pitch_deg,roll_deg,yaw_deg", comments="", fmt="%.9g",
+    )
+    return dict(samples=int(ts.size), derive_s=model.derive_s, solve_s=res["wall_s"],
+                pinned=pinned)
 
 
 def worker_flighttrain(case: str, out: Path) -> dict:
@@ -334,36 +368,149 @@ def worker_peer_batch(n_grid: int, n_peer: int, out: Path) -> dict:
 
 
 def worker_fit(out: Path) -> dict:
-    """Time ``flighttrain fit data/imu/smallscale`` (a subprocess; its peak memory is the
-    largest RSS among this wrapper's children)."""
-    import resource
+    """Time ``flighttrain fit data/imu/smallscale`` as a whole process, cold (a fresh,
+    empty persistent compile cache) and then warm (the same cache)."""
     import shutil
 
-    exe = shutil.which("flighttrain", path=str(Path(sys.executable).parent)) or "flighttrain"
+    exe = _exe()
     probe = subprocess.run([exe, "fit", "--help"], capture_output=True, text=True)
     if probe.returncode != 0:
         return dict(fit_s=None, note="`flighttrain fit --help` failed: no fit command yet")
     data = ROOT / "data" / "imu" / "smallscale"
-    # from scratch: the persistent compilation cache off, so compilation is timed too
-    env = dict(os.environ, FLIGHTTRAIN_CACHE="0", COLUMNS="120")
-    t0 = time.perf_counter()
-    proc = subprocess.run(
-        [exe, "fit", str(data), "--out", str(out / "fit")],
-        capture_output=True, text=True, cwd=ROOT, env=env,
-    )
-    wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    if proc.returncode != 0:
-        return dict(fit_s=None, note=f"fit exited {proc.returncode}: {proc.stderr.strip()[-300:]}")
+    env = _cache_env(out / "cache_fit")
+    cold = _run_timed([exe, "fit", str(data), "--out", str(out / "fit")], env, 1800)
+    if cold["rc"] != 0:
+        return dict(fit_s=None, note=f"fit exited {cold['rc']}: {cold['stderr_tail']}")
     # keep what the fit found next to its timing (the per-run figures stay behind)
     keep = ROOT / "benchmarks" / "results" / "fit_smallscale"
     keep.mkdir(parents=True, exist_ok=True)
     for name in ("calibration.json", "pp_comparison.md"):
         if (out / "fit" / name).exists():
             shutil.copyfile(out / "fit" / name, keep / name)
-    (keep / "fit_stdout.txt").write_text(proc.stdout, encoding="utf-8")
-    return dict(fit_s=wall, fit_peak_mem_mb=peak, runs=_count_runs(data), compile_cache="off",
-                kept=str(keep.relative_to(ROOT)))
+    (keep / "fit_stdout.txt").write_text(cold["stdout"], encoding="utf-8")
+    warm = _run_timed([exe, "fit", str(data), "--out", str(out / "fit_warm")], env, 1800)
+    return dict(fit_s=cold["wall_s"], fit_peak_mem_mb=cold["peak_mb"], runs=_count_runs(data),
+                compile_cache="cold (fresh cache folder)", warm_s=warm["wall_s"],
+                warm_rc=warm["rc"], load_before=cold["load_before"],
+                load_after=warm["load_after"], kept=str(keep.relative_to(ROOT)))
+
+
+def _exe() -> str:
+    import shutil
+
+    return shutil.which("flighttrain", path=str(Path(sys.executable).parent)) or "flighttrain"
+
+
+def _cache_env(cache: Path) -> dict:
+    """The environment of a timed command: its own persistent compile cache folder
+    (``XDG_CACHE_HOME``), so the first command in it is cold and the next warm."""
+    cache.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, COLUMNS="120", XDG_CACHE_HOME=str(cache))
+    env.pop("FLIGHTTRAIN_CACHE", None)
+    return env
+
+
+def _run_timed(cmd: list[str], env: dict | None, timeout: float) -> dict:
+    """Run ``cmd`` as a whole process: wall time (s) from spawn to exit, exit code, its own
+    peak RSS (MB, ``wait4``), the load average around it and the tails of its output."""
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, cwd=ROOT, env=env)
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        except BaseException:
+            proc.kill()
+            raise
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        fo.seek(0)
+        fe.seek(0)
+        stdout, stderr = fo.read().decode(errors="replace"), fe.read().decode(errors="replace")
+    del timeout  # the commands here finish; a hung one is seen in the log
+    return dict(wall_s=wall, rc=proc.returncode, peak_mb=usage.ru_maxrss / 1024.0,
+                load_before=load_before, load_after=os.getloadavg(),
+                stdout=stdout[-4000:], stderr_tail=stderr.strip()[-300:])
+
+
+HELP_COMMANDS = (
+    ("flighttrain --help", ["--help"]),
+    ("flighttrain simulate --help", ["simulate", "--help"]),
+    ("input error: flighttrain simulate nosuch", ["simulate", "nosuch"]),
+)
+CLI_CASES = ("pm6", "p6m90")
+
+
+def bench_cli(cases: list[str], tmp: Path, log) -> dict:
+    """Whole processes: the help and input-error paths (best of 3), and ``flighttrain
+    simulate spb2 --scenario CASE`` cold (fresh compile cache) and warm (the same cache,
+    best of 2) against the peer's whole process (derive + solve + write the CSV)."""
+    import numpy as np
+
+    exe = _exe()
+    env = _cache_env(tmp / "cache_help")
+    help_ = {}
+    for label, args in HELP_COMMANDS:
+        runs = [_run_timed([exe, *args], env, 120) for _ in range(3)]
+        help_[label] = dict(wall_s=min(r["wall_s"] for r in runs), rc=runs[0]["rc"],
+                            load=runs[0]["load_before"])
+    sim = {}
+    peer_env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    )
+    for case in [c for c in cases if c in CLI_CASES]:
+        log(f"cli: peer process {case}")
+        peer = _run_timed([sys.executable, str(Path(__file__).resolve()), "--worker",
+                           "peer-process", case, "--tmp", str(tmp)], peer_env, 1800)
+        if peer["rc"] != 0:
+            raise RuntimeError(f"peer process {case} failed: {peer['stderr_tail']}")
+        cmd = [exe, "simulate", "spb2", "--scenario", case, "--out", str(tmp / f"sim_{case}")]
+        cache_env = _cache_env(tmp / f"cache_sim_{case}")
+        log(f"cli: flighttrain simulate {case} (cold, warm x2)")
+        cold = _run_timed(cmd, cache_env, 1800)
+        warm = [_run_timed(cmd, cache_env, 1800) for _ in range(2)]
+        if cold["rc"] != 0:
+            raise RuntimeError(f"simulate {case} failed: {cold['stderr_tail']}")
+        ours = np.loadtxt(tmp / f"sim_{case}" / "trajectory.csv", delimiter=",", skiprows=1)
+        theirs = np.loadtxt(tmp / f"peer_process_{case}.csv", delimiter=",", skiprows=1)
+        warm_s = min(r["wall_s"] for r in warm)
+        sim[case] = dict(
+            command=" ".join(["flighttrain", *cmd[1:-2]]),
+            peer_process_s=peer["wall_s"],
+            peer_peak_mem_mb=peer["peak_mb"],
+            cold_s=cold["wall_s"],
+            warm_s=warm_s,
+            peak_mem_mb=cold["peak_mb"],
+            speedup_cold=peer["wall_s"] / cold["wall_s"],
+            speedup_warm=peer["wall_s"] / warm_s,
+            rows=int(ours.shape[0]),
+            agree_max_deg=float(np.max(np.abs(ours[:, 1:] - theirs[:, 1:]))),
+            load=dict(peer=peer["load_before"], cold=cold["load_before"],
+                      warm=warm[-1]["load_after"]),
+        )
+    return dict(help=help_, simulate=sim)
+
+
+def bench_pipeline(stages: list[str], tmp: Path, log) -> dict:
+    """``flighttrain diagnose data/imu/smallscale`` and ``flighttrain report`` as whole
+    processes with a fresh compile cache (the fit is timed by `worker_fit`)."""
+    exe = _exe()
+    data = ROOT / "data" / "imu" / "smallscale"
+    out = {}
+    commands = dict(
+        diagnose=[exe, "diagnose", str(data), "--out", str(tmp / "diagnosis")],
+        report=[exe, "report", str(data), "--out", str(tmp / "report")],
+    )
+    for stage in [s for s in stages if s in commands]:
+        log(f"pipeline: {stage} (cold)")
+        r = _run_timed(commands[stage], _cache_env(tmp / f"cache_{stage}"), 3600)
+        out[stage] = dict(
+            command=" ".join(["flighttrain", *commands[stage][1:3]]), cold_s=r["wall_s"],
+            rc=r["rc"], peak_mem_mb=r["peak_mb"], load_before=r["load_before"],
+            load_after=r["load_after"],
+            **({"note": r["stderr_tail"]} if r["rc"] != 0 else {}),
+        )
+    return out
 
 
 def _count_runs(data: Path) -> int | None:
@@ -451,6 +598,11 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-chunk", type=int, default=50)
     ap.add_argument("--peer-batch-n", type=int, default=20)
     ap.add_argument("--no-fit", action="store_true")
+    ap.add_argument("--sections", default="cases,batch,cli,pipeline",
+                    help="which parts to run: cases, batch, cli, pipeline")
+    ap.add_argument("--pipeline", default="fit",
+                    help="pipeline commands to time: fit, diagnose, report (diagnose and "
+                         "report take minutes each)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "latest.json"))
     a = ap.parse_args(argv)
@@ -460,6 +612,8 @@ def main(argv=None) -> int:
         tmp = Path(a.tmp)
         if kind == "peer":
             res = worker_peer(rest[0], tmp)
+        elif kind == "peer-process":
+            res = worker_peer_process(rest[0], tmp)
         elif kind == "flighttrain":
             res = worker_flighttrain(rest[0], tmp)
         elif kind == "batch":
@@ -478,7 +632,12 @@ def main(argv=None) -> int:
     if a.quick:
         a.batch_n, a.peer_batch_n, a.no_fit = 100, 4, True
     cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    sections = {x.strip() for x in a.sections.split(",") if x.strip()}
     t_start = time.perf_counter()
+
+    def log(text):
+        print(f"[{time.perf_counter() - t_start:6.0f} s] {text}", flush=True)
+
     report = dict(
         settings=dict(
             rtol=RTOL,
@@ -495,10 +654,12 @@ def main(argv=None) -> int:
         batch={},
         fit_s=None,
         fit={},
+        cli={},
+        pipeline={},
     )
     with tempfile.TemporaryDirectory(prefix="ftbench_") as tmpd:
         tmp = Path(tmpd)
-        for case in cases:
+        for case in cases if "cases" in sections else []:
             print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: peer ...", flush=True)
             peer = _spawn(["peer", case], tmp, timeout=600)
             print(
@@ -519,49 +680,62 @@ def main(argv=None) -> int:
             )
             report["cases"][case] = row
 
-        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: peer loop ...", flush=True)
-        pb = _spawn(["peer-batch", str(a.batch_n), str(a.peer_batch_n)], tmp, timeout=900)
-        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (pinned) ...", flush=True)
-        bp = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "pin"], tmp, timeout=900)
-        print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (unpinned) ...", flush=True)
-        bu = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "nopin"], tmp, timeout=900)
-        peer_pitch = np.load(tmp / "peer_batch.npz")
-        ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]
-        batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
-        best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
-        report["batch"] = dict(
-            system="quad",
-            scenario="smallscale 20 rpm",
-            grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=a.batch_n),
-            peer_s_per_point=pb["peer_s_per_point"],
-            peer_runs=pb["peer_runs"],
-            peer_derive_s_total=pb["peer_derive_s"],
-            vmapped_s_per_point=bp["vmapped_s_per_point"],
-            vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
-            speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
-            speedup_best=pb["peer_s_per_point"] / best,
-            chunk=a.batch_chunk,
-            vmapped_compile_s=bp["vmapped_compile_s"],
-            steps_min=bp["steps_min"],
-            steps_max=bp["steps_max"],
-            failed=bp["failed"],
-            agree_max_deg=batch_agree,
-            linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
-            linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
-            linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
-            peak_mem_mb=dict(
-                peer=pb["peer_peak_mem_mb"],
-                vmapped=bp["vmapped_peak_mem_mb"],
-                vmapped_unpinned=bu["vmapped_peak_mem_mb"],
-            ),
-        )
-        if a.no_fit:
+        if "batch" in sections:
+            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: peer loop ...", flush=True)
+            pb = _spawn(["peer-batch", str(a.batch_n), str(a.peer_batch_n)], tmp, timeout=900)
+            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (pinned) ...", flush=True)
+            bp = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "pin"], tmp, timeout=900)
+            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (unpinned) ...", flush=True)
+            bu = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "nopin"], tmp, timeout=900)
+            peer_pitch = np.load(tmp / "peer_batch.npz")
+            ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]
+            batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
+            best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
+            report["batch"] = dict(
+                system="quad",
+                scenario="smallscale 20 rpm",
+                grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=a.batch_n),
+                peer_s_per_point=pb["peer_s_per_point"],
+                peer_runs=pb["peer_runs"],
+                peer_derive_s_total=pb["peer_derive_s"],
+                vmapped_s_per_point=bp["vmapped_s_per_point"],
+                vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
+                speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
+                speedup_best=pb["peer_s_per_point"] / best,
+                chunk=a.batch_chunk,
+                vmapped_compile_s=bp["vmapped_compile_s"],
+                steps_min=bp["steps_min"],
+                steps_max=bp["steps_max"],
+                failed=bp["failed"],
+                agree_max_deg=batch_agree,
+                linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
+                linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
+                linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
+                peak_mem_mb=dict(
+                    peer=pb["peer_peak_mem_mb"],
+                    vmapped=bp["vmapped_peak_mem_mb"],
+                    vmapped_unpinned=bu["vmapped_peak_mem_mb"],
+                ),
+            )
+        if "cli" in sections:
+            report["cli"] = bench_cli(cases, tmp, log)
+        stages = [x.strip() for x in a.pipeline.split(",") if x.strip()]
+        if a.no_fit or "pipeline" not in sections or "fit" not in stages:
             report["fit"] = dict(note="skipped (--no-fit)")
         else:
-            print(f"[{time.perf_counter() - t_start:6.0f} s] fit ...", flush=True)
-            fit = _spawn(["fit"], tmp, timeout=1800)
+            log("pipeline: fit (cold, then warm)")
+            fit = _spawn(["fit"], tmp, timeout=3600)
             report["fit_s"] = fit.get("fit_s")
             report["fit"] = fit
+        if "pipeline" in sections:
+            report["pipeline"] = bench_pipeline(stages, tmp, log)
+            if report["fit_s"] is not None:
+                report["pipeline"]["fit"] = dict(
+                    command="flighttrain fit data/imu/smallscale", cold_s=report["fit_s"],
+                    warm_s=report["fit"].get("warm_s"), runs=report["fit"].get("runs"),
+                    load_before=report["fit"].get("load_before"),
+                    load_after=report["fit"].get("load_after"),
+                )
     report["total_s"] = time.perf_counter() - t_start
     try:
         report["machine"]["load_avg_at_end"] = os.getloadavg()
@@ -639,12 +813,46 @@ def format_report(r: dict) -> str:
             f"{_ratio_note(b['speedup'], t['batch_speedup'])} (best of pinned/unpinned "
             f"{b['speedup_best']:.1f}x)"
         )
+    lines.extend(_format_cli_pipeline(r))
     m = r["machine"]
     lines.append(
         f"machine: {m['cpu_count']} cores, {m['cpu_model']}; load avg at start "
         f"{m.get('load_avg_at_start')}, end {m.get('load_avg_at_end')}; total {r['total_s']:.0f} s"
     )
     return "\n".join(lines)
+
+
+def _format_cli_pipeline(r: dict) -> list[str]:
+    t = r["targets"]
+    lines = []
+    cli = r.get("cli") or {}
+    for label, h in (cli.get("help") or {}).items():
+        lines.append(f"  cli     {label} < {t['help_s']} s: {h['wall_s']:.2f} s (rc {h['rc']}) "
+                     f"{_ratio_note(h['wall_s'], t['help_s'], False)}")
+    for case, c in (cli.get("simulate") or {}).items():
+        lines.append(
+            f"  cli     simulate {case}: peer process {c['peer_process_s']:.1f} s, ours cold "
+            f"{c['cold_s']:.1f} s ({c['speedup_cold']:.1f}x, target {t['cli_speedup_cold']:.0f}x "
+            f"{_ratio_note(c['speedup_cold'], t['cli_speedup_cold'])}), warm {c['warm_s']:.1f} s "
+            f"({c['speedup_warm']:.1f}x, target {t['cli_speedup_warm']:.0f}x "
+            f"{_ratio_note(c['speedup_warm'], t['cli_speedup_warm'])}); {c['rows']} rows, agree "
+            f"{c['agree_max_deg']:.1e} deg"
+        )
+    pipe = r.get("pipeline") or {}
+    limits = dict(fit=("fit_cold_s", "fit_warm_s"), diagnose=("diagnose_cold_s", None),
+                  report=("report_cold_s", None))
+    for stage, p in pipe.items():
+        cold_t, warm_t = limits.get(stage, (None, None))
+        text = f"  pipeline {p.get('command', stage)}: cold {p['cold_s']:.1f} s"
+        if cold_t:
+            text += f" (<= {t[cold_t]:.0f} s {_ratio_note(p['cold_s'], t[cold_t], False)})"
+        if warm_t and p.get("warm_s") is not None:
+            text += (f", warm {p['warm_s']:.1f} s (<= {t[warm_t]:.0f} s "
+                     f"{_ratio_note(p['warm_s'], t[warm_t], False)})")
+        if p.get("rc"):
+            text += f" FAILED rc {p['rc']}: {p.get('note', '')}"
+        lines.append(text)
+    return lines
 
 
 if __name__ == "__main__":
