@@ -649,7 +649,10 @@ def _run_jacobians(problem: Problem, theta, engine: str, susp: str):
             return (model.predict(gg, nn, run, engine) - y) * w
 
         params = jnp.concatenate([g, nu])
-        return res(params), jax.jacfwd(res)(params)
+        # the residuals as the Jacobian pass's primal (has_aux): one solve per run, one
+        # trace, instead of a second, separate forward solve
+        jac, r = jax.jacfwd(lambda p: (lambda v: (v, v))(res(p)), has_aux=True)(params)
+        return r, jac
 
     return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
 
