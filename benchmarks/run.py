@@ -681,11 +681,11 @@ def main(argv=None) -> int:
             report["cases"][case] = row
 
         if "batch" in sections:
-            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: peer loop ...", flush=True)
+            log("batch: peer loop ...")
             pb = _spawn(["peer-batch", str(a.batch_n), str(a.peer_batch_n)], tmp, timeout=900)
-            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (pinned) ...", flush=True)
+            log("batch: vmapped (pinned) ...")
             bp = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "pin"], tmp, timeout=900)
-            print(f"[{time.perf_counter() - t_start:6.0f} s] batch: vmapped (unpinned) ...", flush=True)
+            log("batch: vmapped (unpinned) ...")
             bu = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "nopin"], tmp, timeout=900)
             peer_pitch = np.load(tmp / "peer_batch.npz")
             ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]

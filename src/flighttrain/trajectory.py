@@ -30,8 +30,8 @@ class Trajectory(eqx.Module):
     ``t`` (N,) s; ``q``, ``qdot`` (N, n) rad, rad/s; ``window_t``/``window_pitch``
     (2 n_moves, N_WINDOW): one dominant pitch period after each motor-on and each
     motor-off (rows alternate on/off), for the P-P metrics; ``num_steps`` accepted
-    solver steps; ``result`` 0 on success, else a failure code (`flighttrain.simulate.check_result`
-    names it).
+    solver steps; ``result`` 0 on success, else a failure code (named by
+    `flighttrain.simulate.check_result`).
     """
 
     t: Float[Array, " N"]
