@@ -803,7 +803,8 @@ def format_report(r: dict) -> str:
             f"{_ratio_note(c['speedup_diffrax'], t['speedup_diffrax'])}; compile < {t['compile_s']:.0f} s: "
             f"{c['compile_s']:.1f} s {_ratio_note(c['compile_s'], t['compile_s'], False)}; linear >= "
             f"{t['speedup_linear']:.0f}x: {c['speedup_linear']:.0f}x "
-            f"{_ratio_note(c['speedup_linear'], t['speedup_linear'])}; linear P-P err <= 1e-3: "
+            f"{_ratio_note(c['speedup_linear'], t['speedup_linear'])}; linear P-P err <= "
+            f"{t['linear_pp_rel_err']:.0e}: "
             f"{_ratio_note(c['linear_pp_rel_err'], t['linear_pp_rel_err'], False)}; agreement <= 1e-6 deg: "
             f"{_ratio_note(c['agree_max_deg'], t['agree_max_deg'], False)}"
         )
