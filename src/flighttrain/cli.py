@@ -14,6 +14,7 @@ imported (JAX is imported only inside the commands that compute), so ``--help``,
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -139,7 +140,20 @@ def _check_scenario_args(scenario: Optional[str], rpm: Optional[int]) -> None:
 
 
 def _compute_setup(pin: bool = False) -> None:
-    """Before the first computation: the XLA compile cache, and optionally one core."""
+    """Before the first computation: the XLA compile cache, and optionally one core.
+
+    The command line also makes equinox's runtime checks return NaN instead of raising
+    through a host callback (``EQX_ON_ERROR=nan``, unless the environment sets it): JAX
+    never writes a program with a host callback to its persistent compilation cache, so
+    with them every solve recompiled in every process. The only such checks in the
+    programs the commands run are diffrax's checks of the ``SaveAt`` times, which
+    `flighttrain.simulate.solve` builds sorted and within range itself; solver failures
+    come back through ``Trajectory.result``. Set here, in the process the command line
+    owns, not at ``import flighttrain``, so that a library user's own ``eqx.error_if``
+    keeps raising.
+    """
+    if "equinox" not in sys.modules:
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
     _enable_compile_cache()
     if pin:
         from .runtime import pin_to_one_core
@@ -513,6 +527,9 @@ def report_command(
     pp_table: Optional[Path] = typer.Option(
         None, "--pp-table", help="published start/stop P-P table (CSV): a real-data calibration "
         "source beside the folder's (the answer's source when the folder is synthetic)"),
+    design: list[Path] = typer.Option(
+        [], "--design", help="a folder written by `flighttrain design`: its move-design "
+        "section goes on the page (repeat for several) [default: none]"),
 ):
     """Fit, diagnose, transfer, propagate, sweep: write report.html and report.json."""
     import os
@@ -531,6 +548,10 @@ def report_command(
     rec = fitmod.load_recipe(recipe) if recipe else None
     if pp_table is not None:
         fitmod.measured_table(pp_table)  # a bad table fails here, before any work
+    if design:
+        from .report import load_designs
+
+        load_designs(design)  # a folder that holds no design fails here, before any work
     _print_notes(dataset)
     diagnose_args = ("--time-col", time_col, "--pitch-col", pitch_col, "--time-unit", time_unit,
                      "--suspension", suspension, "--outliers", outliers)
@@ -546,7 +567,8 @@ def report_command(
             rep = build_report(data_dir, tmp, recipe=rec, engine=engine, n_draws=draws,
                                seed=seed, diagnose=diagnose, profile=profile, check=check,
                                progress=cb, status=status, dataset=dataset,
-                               diagnose_args=diagnose_args, pp_table=pp_table)
+                               diagnose_args=diagnose_args, pp_table=pp_table,
+                               designs=design)
     out = final
     if stages_json is not None:
         stages_json.parent.mkdir(parents=True, exist_ok=True)

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import FlightTrainError
+
 SCENARIOS = ("pm6", "p6m90")
 SCENARIO_LABELS = {"pm6": "+/-6 deg (12 deg, 666.67 s)", "p6m90": "+6/-90 deg (96 deg, 5333.33 s)"}
 THRESHOLD_DEG = 0.1
@@ -494,6 +496,7 @@ def build_report(
     status: Callable[[str], None] | None = None,
     dataset=None,
     diagnose_args: Sequence[str] = (),
+    designs: Sequence[str | Path] = (),
 ) -> dict:
     """Run every stage and write ``report.json``, ``report.html`` and their companions.
 
@@ -508,7 +511,9 @@ def build_report(
     beside the folder's, and the answer's source when the folder is synthetic;
     `progress(stage, i, n)` and `status(text)` callbacks; `dataset` the folder already
     loaded (with the CLI's column, unit, suspension and outlier options), `diagnose_args`
-    those options for the diagnosis subprocess.
+    those options for the diagnosis subprocess; `designs` folders written by
+    ``flighttrain design`` (each with ``design.json`` and ``design.png``): their move-design
+    sections go on the page (`load_designs`).
 
     **Returns:** the content of ``report.json``.
     """
@@ -523,6 +528,7 @@ def build_report(
 
     say = status or (lambda s: None)
     data_dir = Path(data_dir)
+    design_json, design_figs = load_designs(designs)
     pp_frame = fitmod.measured_table(pp_table) if pp_table is not None else None
     out = prepare_out_dir(out, inputs=(data_dir,))
     stages = Stages()
@@ -886,7 +892,9 @@ def build_report(
         assumptions=_assumptions(spb2_json, struct_json, pred.checks, diag, main_susp, rules),
         answer=dict(_answer(spb2_json, struct_json, rules), **answer_json),
         answer_table=answer_mod.answer_rows(sources_json, rules),
+        design=design_json,
     )
+    figures.update(design_figs)
     stages.times["total"] = stages.total
     report["stages_s"] = dict(stages.times)
     report["machine"] = dict(
@@ -904,6 +912,46 @@ def build_report(
     report["stages_s"]["total"] = stages.total
     write_json(out / "report.json", report)
     return report
+
+
+def load_designs(folders: Sequence[str | Path]) -> tuple[list[dict], dict[str, str]]:
+    """Read the results of ``flighttrain design`` runs for the page: per folder its
+    absolute path and ``design.json`` (checked by `DesignResult.from_json`), and
+    ``design.png`` as a base64 figure ``design_<i>``. A folder without them raises
+    `FlightTrainError` naming it, before any other stage runs."""
+    from .design.result import DesignResult
+
+    entries, figs = [], {}
+    for i, folder in enumerate(folders):
+        folder = Path(folder).resolve()
+        path = folder / "design.json"
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise FlightTrainError(f"--design {folder}: cannot read design.json ({err})")
+        DesignResult.from_json(d, source=str(path))
+        entries.append(dict(folder=str(folder), result=d))
+        png = folder / "design.png"
+        if png.is_file():
+            figs[f"design_{i}"] = base64.b64encode(png.read_bytes()).decode()
+    return entries, figs
+
+
+def _design_html(designs: list[dict], figures: dict[str, str]) -> list[str]:
+    """The move-design sections (`flighttrain.design.report_section`), one per run."""
+    if not designs:
+        return []
+    from .design.render import report_section
+    from .design.result import DesignResult
+
+    parts = []
+    for i, entry in enumerate(designs):
+        png = figures.get(f"design_{i}")
+        parts.append(report_section(DesignResult.from_json(entry["result"]),
+                                    base64.b64decode(png) if png else None))
+        parts.append(f"<p class='note'>From <code>{html.escape(entry['folder'])}</code> "
+                     "(<code>flighttrain design</code>; its profile CSVs are there).</p>")
+    return parts
 
 
 def _worst_phase_settle(spb2_json, mode, rules, threshold_deg=None) -> None:
@@ -1766,6 +1814,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             left=(0, 1),
         )
     )
+    parts.extend(_design_html(rep.get("design", []), figures))
     st = rep["stages_s"]
     parts.append(
         "<p class='note'>Stage times (s): "

@@ -104,6 +104,24 @@ class DesignResult:
         d["profiles"] = {p.name: p.as_dict() for p in self.profiles}
         return d
 
+    @classmethod
+    def from_json(cls, d: dict, *, source: str = "design.json") -> DesignResult:
+        """The inverse of `to_json` (as read back from ``design.json``); a file that is not
+        one raises `FlightTrainError` naming `source` and the missing field."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [n for n in names if n not in d]
+        if missing:
+            raise FlightTrainError(f"{source}: not a design.json (missing {', '.join(missing)})")
+        try:
+            profiles = tuple(
+                ProfileResult(**{**p, "residual_energy_j": tuple(p["residual_energy_j"])})
+                for p in d["profiles"].values())
+            pareto = (None if d["pareto"] is None
+                      else tuple(ParetoPoint(**x) for x in d["pareto"]))
+        except (TypeError, KeyError, AttributeError) as err:
+            raise FlightTrainError(f"{source}: a profile or Pareto entry is malformed ({err})")
+        return cls(**{**{n: d[n] for n in names}, "profiles": profiles, "pareto": pareto})
+
 
 def csv_rows(profile: Profile) -> dict[str, np.ndarray]:
     """The CSV's columns (module docstring)."""

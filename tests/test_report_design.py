@@ -1,0 +1,62 @@
+"""The report's move-design section: `flighttrain report --design DIR` reads the folder a
+`flighttrain design` run wrote and puts its section on the page."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from flighttrain.cli import main
+from flighttrain.errors import FlightTrainError
+from flighttrain.report import _design_html, load_designs
+
+RESULTS = Path(__file__).parents[1] / "experiments" / "results" / "design"
+SET_01 = Path(__file__).parent / "data" / "blind_ci" / "set_01"
+
+
+def _design_folder(tmp_path: Path, name: str = "spb2_pm6") -> Path:
+    folder = tmp_path / name
+    folder.mkdir()
+    shutil.copy(RESULTS / f"{name}_design.json", folder / "design.json")
+    shutil.copy(RESULTS / f"{name}_design.png", folder / "design.png")
+    return folder
+
+
+def test_design_section_on_the_page(tmp_path):
+    folder = _design_folder(tmp_path)
+    entries, figs = load_designs([folder])
+    assert entries[0]["folder"] == str(folder.resolve())
+    d = json.loads((folder / "design.json").read_text())
+    assert entries[0]["result"] == d
+    assert set(figs) == {"design_0"}
+    page = "\n".join(_design_html(entries, figs))
+    assert f"design-{d['system']}-{d['scenario']}" in page
+    assert "data:image/png;base64," in page
+    # every profile of the run has its row, with its nonlinear start P-P as written
+    for name, prof in d["profiles"].items():
+        assert f"<td>{name}</td>" in page
+        assert f"{prof['nominal_start_pp_deg']:.3g}" in page
+    assert _design_html([], {}) == []
+
+
+def test_design_folder_without_design_json_is_refused(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(FlightTrainError, match="cannot read design.json"):
+        load_designs([empty])
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "design.json").write_text(json.dumps({"system": "spb2"}))
+    with pytest.raises(FlightTrainError, match="not a design.json"):
+        load_designs([broken])
+
+
+def test_report_cli_refuses_a_bad_design_before_writing(tmp_path, capsys):
+    out = tmp_path / "rep"
+    code = main(["report", str(SET_01), "--design", str(tmp_path / "nothing"),
+                 "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "design.json" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
