@@ -3,9 +3,16 @@
     python experiments/blind_benchmark.py                  # full: 3 sets per effect + 3 with none
     python experiments/blind_benchmark.py --render         # rewrite the .md/.png from the .json
     python experiments/blind_benchmark.py --layout ci --effects none,backlash,com_shift \\
-        --per-effect 1 --write-only tests/data/blind_ci     # the small sets the tests use
+        --per-effect 1 --none 1 --threshold-noise-rms 0 \\
+        --write-only tests/data/blind_ci                    # the small sets the tests use
 
-Every set is made by `experiments/generators.py` (the TRUTH side): the package's `exact`
+Family a (this table): `experiments/generators.py`. Family b, forms outside every
+candidate (`experiments/generators_b.py`), and the pre-registered run:
+
+    python experiments/blind_benchmark.py --registry experiments/blind/registry.toml \\
+        [--family a|b] [--dev SEED] [--part headline|curve] [--limit N]
+
+(`experiments/blind_registered.py`). Every set is made by `experiments/generators.py` (the TRUTH side): the package's `exact`
 rigid-body model (nonlinear solve) with a random Rayleigh k and torque factor per
 suspension, and one hidden effect in its generator form, which differs from the form of
 the candidate it should be found as (`flighttrain.effects`):
@@ -16,7 +23,7 @@ the candidate it should be found as (`flighttrain.effects`):
 | torque_ramp | raised-cosine edges | linear (trapezoid) edges |
 | coulomb_friction | tanh(qdot / 1e-4), all joints, nonlinear M(q) | arctan(qdot / 2e-4), rest M |
 | quadratic_drag | c w_y abs(w_y) on the payload's body pitch rate | c qdot_i abs(qdot_i) |
-| sensor_lowpass | causal 2nd-order Butterworth (cutoff f_c) | 1st-order RC (tau) |
+| sensor_lowpass | causal 2nd-order Butterworth (cutoff f_c) | continuous 2nd-order low-pass, free tau and damping zeta (contains the Butterworth) |
 | gyro_drift | bias + random walk | a linear drift per run |
 | com_shift | exact COM geometry, cos/sin of the elevation | torque linear in the travel |
 
@@ -104,6 +111,8 @@ def draw_effect(name: str, rng) -> dict:
             bias_deg_s=float(rng.choice([-1, 1])) * loguniform(rng, 1e-5, 1e-4),
             random_walk_deg_sqrt_s=loguniform(rng, 1e-4, 5e-4),
         )
+    if name == "gradual_stop":
+        return dict(peak_brake_torque_nm=loguniform(rng, 0.2, 3.0), min_rundown_s=rng.uniform(0.3, 0.7))
     if name == "com_shift":
         return dict(
             offset_along_m=float(rng.choice([-1, 1])) * rng.uniform(0.001, 0.004),
@@ -239,6 +248,7 @@ MAGNITUDE = {
     "quadratic_drag": ("coefficient", 1.0),
     "sensor_lowpass": ("cutoff_hz", -1.0),
     "com_shift": ("offset_along_m", 1.0),
+    "gradual_stop": ("peak_brake_torque_nm", -1.0),
 }
 
 
@@ -269,12 +279,17 @@ def generate(
     layout_name: str,
     seed: int,
     noise_after_filter: bool = False,
+    threshold_noise_rms: float = None,
 ) -> list[dict]:
+    """Draw and write the sets; ``threshold_noise_rms`` (default `THRESHOLD_NOISE_RMS`):
+    draws whose change stays below that many noise rms are scaled up (0: never)."""
+    if threshold_noise_rms is None:
+        threshold_noise_rms = THRESHOLD_NOISE_RMS
     layout = LAYOUTS[layout_name]
     rng = np.random.default_rng(seed)
     systems = {s: flighttrain.load_system(s) for s in layout["suspensions"]}
     susp = "single" if "single" in layout["suspensions"] else layout["suspensions"][0]
-    threshold = THRESHOLD_NOISE_RMS * NOISE[susp]
+    threshold = threshold_noise_rms * NOISE[susp]
     sets = []
     for name in kinds:
         for k in range(n_none if name == "none" else per_effect):
@@ -551,6 +566,13 @@ def main(argv=None) -> int:
         "the noise spectrum then shows no filter",
     )
     ap.add_argument(
+        "--threshold-noise-rms",
+        type=float,
+        default=THRESHOLD_NOISE_RMS,
+        help="scale draws whose largest change is below this many noise rms up to it "
+        "(0: keep every draw as drawn; the CI sets were made so)",
+    )
+    ap.add_argument(
         "--render",
         action="store_true",
         help="only rewrite blind_benchmark.{md,png} from the results' blind_benchmark.json",
@@ -572,7 +594,7 @@ def main(argv=None) -> int:
     data_dir = args.write_only or args.data_dir
     sets = generate(
         data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed,
-        args.noise_after_filter,
+        args.noise_after_filter, args.threshold_noise_rms,
     )
     truth_file = data_dir.parent / f"{data_dir.name}_truth.json"
     truth_file.write_text(

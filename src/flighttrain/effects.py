@@ -226,8 +226,9 @@ class Backlash(Effect):
         return {"contact_s": 0.5, "dead_deg": 1e-7}
 
     def extra_starts(self):
-        # a dead zone of several degrees (a quarter second at 4 rpm)
-        return ({"contact_s": 0.08, "dead_deg": 6.0},)
+        # a dead zone of 6 deg at the motor is 0.2 deg at the telescope after the 1:30
+        # reducer (params.toml gear_ratio): 0.2 / 0.72 deg/s = a quarter second at 4 rpm
+        return ({"contact_s": 0.08, "dead_deg": 0.2},)
 
     def modify_input(self, inp, p, ctx):
         (on, length, v), _ = _pulses(ctx)
