@@ -518,13 +518,14 @@ def quantise(x: np.ndarray, step: float = RESOLUTION_DEG) -> np.ndarray:
 
 
 def draw_run(system, rpm: int, seed: int, *, t_on: float, t_off: float, after_off_s: float,
-             noise_rms_deg: float) -> dict:
+             noise_rms_deg: float, motor_time_error_s: float = MOTOR_TIME_ERROR_S) -> dict:
     """The random draws of one run, in their fixed order (shared by `record_run` and the
-    tuner): the motor clock offset, the initial free oscillation, the sample times.
-    Returns them with the generator ``rng`` (which then draws drift and noise)."""
+    tuner): the motor clock offset (U(-e, e), e = ``motor_time_error_s``), the initial
+    free oscillation, the sample times. Returns them with the generator ``rng`` (which
+    then draws drift and noise)."""
     rng = np.random.default_rng(seed)
     # 1. the true motor times (one clock offset for on and off)
-    offset = float(rng.uniform(-MOTOR_TIME_ERROR_S, MOTOR_TIME_ERROR_S))
+    offset = float(rng.uniform(-motor_time_error_s, motor_time_error_s))
     # 2. the initial free oscillation in the dominant pitch mode
     amp_deg = float(rng.uniform(0.0, INIT_AMP_MAX_FRACTION)) * noise_rms_deg
     phase = float(rng.uniform(0.0, 2 * math.pi))
@@ -550,6 +551,7 @@ def record_run(
     noise_rms_deg: float,
     lowpass_hz: float | None = None,
     noise_after_filter: bool = False,
+    motor_time_error_s: float = MOTOR_TIME_ERROR_S,
 ):
     """One synthetic clockwise run of the small-scale rig, as the phone would record it.
 
@@ -557,7 +559,7 @@ def record_run(
     free oscillation in the dominant pitch mode (pitch amplitude U(0, 0.3) noise_rms,
     random phase), driven by the nominal Table 4.3 impulse x ``torque_factor`` reshaped by
     the drive ``effects`` at the TRUE motor times (the noted ``t_on``/``t_off`` shifted by
-    one clock offset U(-0.3, 0.3) s: hand-noted times), plus the gravity and dissipation
+    one clock offset U(-e, e) s, e = ``motor_time_error_s``, 0.3 s by default: hand-noted times), plus the gravity and dissipation
     effects; sampled at 100 Hz with +/-1 ms jitter (times rounded to 1e-5 s). Recorder:
     + gyro drift + white sensor noise, then the low-pass (``lowpass_hz``, or the
     ``sensor_lowpass`` effect; run from a 3 s pre-roll so its noise is stationary at the
@@ -580,7 +582,7 @@ def record_run(
     t_off = MOTOR_OFF_S[rpm] if t_off is None else float(t_off)
     system = system.replace(rayleigh_k=float(rayleigh_k))
     draw = draw_run(system, rpm, seed, t_on=t_on, t_off=t_off, after_off_s=after_off_s,
-                    noise_rms_deg=noise_rms_deg)
+                    noise_rms_deg=noise_rms_deg, motor_time_error_s=motor_time_error_s)
     rng, t = draw["rng"], draw["t"]
     offset, on_true, off_true = draw["offset"], draw["on_true"], draw["off_true"]
     amp_deg, phase, q0, qd0 = draw["amp_deg"], draw["phase"], draw["q0"], draw["qd0"]
