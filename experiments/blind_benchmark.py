@@ -136,11 +136,18 @@ def draw_truth(name: str, rng) -> dict:
 
 
 def make_set(
-    folder: Path, truth: dict, layout: dict, systems: dict, noise_after_filter: bool = False
+    folder: Path, truth: dict, layout: dict, systems: dict, noise_after_filter: bool = False,
+    record=None, effects: dict | None = None, motor_time_error_s: float = gen.MOTOR_TIME_ERROR_S,
 ) -> dict:
-    """Write one data set (imu-format layout); returns the per-run truth info."""
+    """Write one data set (imu-format layout); returns the per-run truth info.
+
+    ``record``: the run generator (default `generators.record_run`; family b passes
+    `generators_b.record_run` with its ``effects`` instances); the files written do not
+    depend on which (no family label in the data)."""
     name = truth["effect"]
-    effects = {} if name == "none" else {name: truth["effect_params"]}
+    record = gen.record_run if record is None else record
+    if effects is None:
+        effects = {} if name == "none" else {name: truth["effect_params"]}
     runs, rows, infos = {}, [], []
     for susp in layout["suspensions"]:
         for rpm in layout["rpms"]:
@@ -149,7 +156,7 @@ def make_set(
                 lp = MANIFEST_LOWPASS[susp]
                 if name == "sensor_lowpass":
                     lp = None  # the hidden filter is the recorder's only one, and unnamed
-                t, rec, noise_free, info = gen.record_run(
+                t, rec, noise_free, info = record(
                     systems[susp],
                     rpm,
                     trial,
@@ -163,6 +170,7 @@ def make_set(
                     noise_rms_deg=NOISE[susp],
                     lowpass_hz=lp,
                     noise_after_filter=noise_after_filter,
+                    motor_time_error_s=motor_time_error_s,
                 )
                 rid = f"{susp}_{rpm:02d}rpm_cw_t{trial}"
                 runs[rid + ".csv"] = (t, rec)
@@ -544,6 +552,11 @@ def figure(summ, results, path: Path) -> None:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a == "--registry" or a.startswith("--registry=") for a in argv):
+        from experiments import blind_registered
+
+        return blind_registered.main(argv)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--layout", choices=sorted(LAYOUTS), default="full")
     ap.add_argument("--effects", default=",".join(("none",) + EFFECTS))

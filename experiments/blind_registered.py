@@ -1,0 +1,344 @@
+"""The pre-registered blind benchmark of `flighttrain diagnose` (issue 13).
+
+    python experiments/blind_benchmark.py --registry experiments/blind/registry.toml \\
+        [--family a|b] [--dev SEED] [--part headline|curve] [--limit N] [--workers 2]
+
+Plans every set of the registry (`experiments/blind/registry.toml`) from its master
+seed (the registered one, or a dev seed with ``--dev``), then per set, in a process
+pool: draws the truth, measures the effect's size in noise units (scaling it to the
+level on the detection curve), writes the folder (SYNTHETIC, no family label) and runs
+`diagnose` on the folder alone. Each finished set is appended to a partial file
+(``<name>.partial.jsonl``): a rerun of the same command resumes. When all planned sets
+are done it writes ``<name>.{json,md,png}``, ``name`` = ``blind_registered`` (or
+``blind_dev_<seed>`` with ``--dev``; a dev run never writes the registered name),
+scored by `experiments/blind_scoring.py`. ``--family``/``--part``/``--limit`` select
+from the full plan (set ids and seeds do not change). Exit 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from experiments import blind_scoring as scoring  # noqa: E402
+from experiments.blind_registry import Registry, RegistryError, load_registry  # noqa: E402
+
+RESULTS = ROOT / "experiments" / "results"
+REF_RPM = 20
+
+
+def plan(reg: Registry, master_seed: int) -> list[dict]:
+    """Every set of the registration: ``dict(set_id, family, effect, part, level, seed)``,
+    in a shuffled order (ids reveal neither family nor effect)."""
+    rng = np.random.default_rng([master_seed, reg.version])
+    specs = []
+    for fam in reg.sets.families:
+        for eff in reg.sets.effects:
+            specs += [dict(family=fam, effect=eff, part="headline", level=None)] * reg.sets.per_effect
+        specs += [dict(family=fam, effect="none", part="headline", level=None)] * reg.sets.n_none
+    fams = reg.sets.families
+    for eff in reg.sets.effects:
+        for lvl in reg.curve.levels_noise:
+            specs += [dict(family=fams[k % len(fams)], effect=eff, part="curve", level=lvl)
+                      for k in range(reg.curve.per_level)]
+    order = rng.permutation(len(specs))
+    seeds = rng.integers(1, 2**31 - 1, size=len(specs))
+    return [dict(specs[j], set_id=f"set_{i + 1:03d}", seed=int(seeds[i])) for i, j in enumerate(order)]
+
+
+def _records(family: str):
+    from experiments import generators as gen
+    from experiments import generators_b as gb
+
+    if family == "a":
+        return gen.record_run, lambda name, p: p
+    return gb.record_run, gb.make_effect
+
+
+def draw_set(spec: dict, reg: Registry) -> dict:
+    """The set's truth before scaling: base draws (k, torque factor, run seed) as the
+    family-a benchmark, the family's effect parameters, the magnitude parameter drawn in
+    its physical range (log-uniform when registered so), the motor-time error."""
+    from experiments import blind_benchmark as bb
+    from experiments import generators_b as gb
+
+    rng = np.random.default_rng(spec["seed"])
+    truth = bb.draw_truth(spec["effect"], rng)
+    if spec["family"] == "b":
+        truth["effect_params"] = gb.draw_params(spec["effect"], rng)
+    truth["motor_time_error_s"] = float(rng.choice(reg.motor_time_error_s))
+    if spec["effect"] != "none":
+        pr = reg.physical[spec["effect"]]
+        lo, hi = pr.lo, pr.hi
+        mag = math.exp(rng.uniform(math.log(lo), math.log(hi))) if pr.log else rng.uniform(lo, hi)
+        if spec["part"] == "curve":
+            mag = math.sqrt(lo * hi)  # the scaling's start
+        old = truth["effect_params"].get(pr.param, 1.0)
+        truth["effect_params"][pr.param] = math.copysign(mag, old)
+    return truth
+
+
+def _reference_record(truth: dict, with_effect: bool, systems: dict, reg: Registry, family: str):
+    """The noise-free 20 rpm reference-suspension record (deg), trial 1, the set's seed."""
+    from experiments import blind_benchmark as bb
+    from experiments import generators as gen
+
+    record, make = _records(family)
+    name, susp = truth["effect"], reg.noise_reference
+    effects = {name: make(name, truth["effect_params"])} if with_effect else {}
+    lp = None if (name == "sensor_lowpass" and with_effect) else bb.MANIFEST_LOWPASS[susp]
+    layout = bb.LAYOUTS[reg.layout]
+    _, _, noise_free, _ = record(
+        systems[susp], REF_RPM, 1, rayleigh_k=truth["rayleigh_k"][susp],
+        torque_factor=truth["torque_factor"][susp], effects=effects, seed=truth["seed"],
+        t_on=20.0, t_off=gen.MOTOR_OFF_S[REF_RPM], after_off_s=layout["after_off_s"],
+        noise_rms_deg=bb.NOISE[susp], lowpass_hz=lp, motor_time_error_s=truth["motor_time_error_s"],
+    )
+    return noise_free
+
+
+def effect_size_noise(truth: dict, systems: dict, reg: Registry, family: str, base=None) -> float:
+    """The effect's largest change of the reference record in noise rms (drift: its
+    largest excursion over that record, drawn with the set's seed)."""
+    from experiments import blind_benchmark as bb
+    from experiments import generators as gen
+
+    noise = bb.NOISE[reg.noise_reference]
+    if truth["effect"] == "none":
+        return float("nan")
+    if truth["effect"] == "gyro_drift":
+        _, make = _records(family)
+        t = np.arange(0, gen.MOTOR_OFF_S[REF_RPM] + bb.LAYOUTS[reg.layout]["after_off_s"], 0.01)
+        d = make("gyro_drift", truth["effect_params"])
+        if isinstance(d, dict):
+            d = gen.GyroDrift(**d)
+        return float(np.max(np.abs(d.sample(t, np.random.default_rng(truth["seed"]))))) / noise
+    if base is None:
+        base = _reference_record(truth, False, systems, reg, family)
+    with_eff = _reference_record(truth, True, systems, reg, family)
+    return float(np.max(np.abs(with_eff - base))) / noise
+
+
+def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8):
+    """Scale the magnitude parameter until the size is within the registry's tolerance
+    of ``level`` (noise units); secant in log-log. Returns (size, tries)."""
+    pr = reg.physical[truth["effect"]]
+    p = truth["effect_params"]
+    base = None if truth["effect"] == "gyro_drift" else _reference_record(truth, False, systems, reg, family)
+    slope = -1.0 if pr.inverse else 1.0
+    prev = None
+    size = effect_size_noise(truth, systems, reg, family, base)
+    for tries in range(1, max_tries + 1):
+        if size > 0 and abs(size / level - 1) <= reg.curve.scale_tolerance:
+            return size, tries
+        val = abs(p[pr.param])
+        if prev is not None and prev[1] > 0 and size > 0 and prev[0] != val:
+            est = math.log(size / prev[1]) / math.log(val / prev[0])
+            if math.isfinite(est) and abs(est) > 0.1:
+                slope = math.copysign(min(abs(est), 5.0), est)
+        step = (level / max(size, 1e-9)) ** (1.0 / slope)
+        new = val * min(max(step, 0.05), 20.0)
+        if pr.param == "cutoff_hz":
+            new = min(new, 45.0)
+        prev = (val, size)
+        p[pr.param] = math.copysign(new, p[pr.param])
+        size = effect_size_noise(truth, systems, reg, family, base)
+    return size, max_tries
+
+
+def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
+    """Worker: draw, size (and scale), write and diagnose one set; returns its row
+    (with the truth, which stays out of the data folder)."""
+    import flighttrain
+    from experiments import blind_benchmark as bb
+    from flighttrain.diagnose import diagnose
+    from flighttrain.imu import load_folder
+
+    t0 = time.perf_counter()
+    reg = load_registry(Path(reg_path))
+    layout = bb.LAYOUTS[reg.layout]
+    systems = {s: flighttrain.load_system(s) for s in ("quad", "single")}
+    truth = draw_set(spec, reg)
+    fam = spec["family"]
+    dropped = False
+    if spec["part"] == "curve":
+        size, _ = scale_to_level(truth, systems, reg, fam, spec["level"])
+        dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
+    else:
+        size = effect_size_noise(truth, systems, reg, fam)
+    row = dict(spec, truth=spec["effect"], magnitude_noise=size, effect_params=truth["effect_params"],
+               motor_time_error_s=truth["motor_time_error_s"], dropped=dropped, verdict=None)
+    if spec["effect"] != "none":
+        row["beyond_physical"] = not reg.physical[spec["effect"]].contains(
+            truth["effect_params"][reg.physical[spec["effect"]].param])
+    if dropped:
+        return dict(row, wall_s=time.perf_counter() - t0)
+    record, make = _records(fam)
+    effects = {} if spec["effect"] == "none" else {spec["effect"]: make(spec["effect"], truth["effect_params"])}
+    folder = Path(data_dir) / spec["set_id"]
+    bb.make_set(folder, truth, layout, systems, record=record, effects=effects,
+                motor_time_error_s=truth["motor_time_error_s"])
+    m = reg.method
+    res = diagnose(load_folder(folder), candidates=None if m["candidates"] == "all" else m["candidates"],
+                   max_effects=int(m["max_effects"]), cv=m["cv"])
+    top = res["ranking"][0]
+    return dict(row, verdict=res["verdict"], top=top["effect"], z_top=top["z_min"],
+                ranking=[dict(effect=e["effect"], z_min=e["z_min"], delta_bic=e["delta_bic"])
+                         for e in res["ranking"]],
+                wall_s=time.perf_counter() - t0)
+
+
+def method_commit() -> str:
+    """``git rev-parse HEAD`` of the checkout (``+dirty`` with uncommitted changes)."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def read_partial(path: Path, header: dict) -> list[dict]:
+    """Rows already done; `RegistryError` when the file belongs to another run."""
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    if not lines:
+        return []
+    old = json.loads(lines[0])
+    for key in ("registry_sha256", "master_seed", "commit"):
+        if old.get(key) != header[key]:
+            raise RegistryError(f"{path}: partial results of another run ({key} {old.get(key)} != "
+                                f"{header[key]}); move it away to start afresh")
+    rows = []
+    for i, line in enumerate(lines[1:], start=2):
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i != len(lines):  # a torn last line (killed mid-write) is dropped
+                raise RegistryError(f"{path}:{i}: unreadable line") from None
+    return rows
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def finish(rows, reg, header, out: Path, wall_s: float, families) -> dict:
+    """Score the rows and write ``out``.json/.md/.png."""
+    from experiments import blind_report
+
+    used = [r for r in rows if not r.get("dropped") and r.get("verdict") is not None]
+    doc = dict(
+        commit=header["commit"], command=header["command"], registry=header["registry"],
+        registry_sha256=header["registry_sha256"], master_seed=header["master_seed"],
+        dev=header["dev"], resumed_sets=header.get("resumed_sets", 0), synthetic="SYNTHETIC sets: experiments/generators.py (a), "
+        "experiments/generators_b.py (b), seeds per set below",
+        n_sets=len(used), n_dropped=sum(bool(r.get("dropped")) for r in rows),
+        **scoring.score(used, reg.sets.effects, families), wall_s=wall_s, sets=rows,
+    )
+    _write_atomic(out.with_suffix(".json"), json.dumps(doc, indent=1, default=float) + "\n")
+    _write_atomic(out.with_suffix(".md"), blind_report.markdown(doc, reg))
+    blind_report.figure(doc, out.with_suffix(".png"))
+    return doc
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description="the pre-registered blind benchmark (issue 13)")
+    ap.add_argument("--registry", type=Path, required=True)
+    ap.add_argument("--family", choices=("a", "b"), default=None)
+    ap.add_argument("--dev", type=int, default=None, metavar="SEED", help="a dev master seed")
+    ap.add_argument("--part", choices=("headline", "curve"), default=None)
+    ap.add_argument("--limit", type=int, default=None, help="only the first N selected sets")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--results", type=Path, default=RESULTS)
+    ap.add_argument("--data-dir", type=Path, default=ROOT / "out" / "blind_registered")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
+    try:
+        reg = load_registry(args.registry)
+        if args.dev is not None:
+            reg.seeds.check_dev(args.dev)
+        if args.limit is not None and args.limit < 1:
+            raise RegistryError("--limit must be >= 1")
+        return _run(args, argv, reg)
+    except RegistryError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished sets are in the partial file; rerun to resume", file=sys.stderr)
+        return 130
+
+
+def _run(args, argv, reg: Registry) -> int:
+    seed = reg.seeds.registered if args.dev is None else args.dev
+    name = "blind_registered" if args.dev is None else f"blind_dev_{seed}"
+    sel = [s for s in plan(reg, seed)
+           if (args.family is None or s["family"] == args.family)
+           and (args.part is None or s["part"] == args.part)]
+    sel = sel[: args.limit] if args.limit else sel
+    tag = "".join(f"_{k}{v}" for k, v in (("family", args.family), ("part", args.part),
+                                          ("limit", args.limit)) if v is not None)
+    out = args.results / (name + tag)
+    header = dict(registry=str(args.registry), master_seed=seed, dev=args.dev is not None,
+                  registry_sha256=hashlib.sha256(args.registry.read_bytes()).hexdigest(),
+                  commit=method_commit(), command="python experiments/blind_benchmark.py " + " ".join(argv))
+    args.results.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial.jsonl")
+    rows = read_partial(partial, header)
+    done = {r["set_id"] for r in rows}
+    todo = [s for s in sel if s["set_id"] not in done]
+    if not partial.exists() or not rows:
+        partial.write_text(json.dumps(header) + "\n")
+    data_dir = args.data_dir / f"seed_{seed}"
+    print(f"{len(sel)} sets selected, {len(sel) - len(todo)} done, {len(todo)} to run", flush=True)
+    t0 = time.perf_counter()
+    ctx = multiprocessing.get_context("spawn")  # JAX does not survive a fork
+    with ProcessPoolExecutor(max_workers=max(1, args.workers), mp_context=ctx) as pool:
+        futs = [pool.submit(run_one, s, str(args.registry), str(data_dir)) for s in todo]
+        try:
+            for f in as_completed(futs):
+                row = f.result()
+                with partial.open("a") as fh:
+                    fh.write(json.dumps(row, default=float) + "\n")
+                rows.append(row)
+                print(f"{row['set_id']}: verdict {row['verdict']} ({row['magnitude_noise']:.2f} "
+                      f"noise units) {row['wall_s']:.0f} s", flush=True)
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+    families = [args.family] if args.family else list(reg.sets.families)
+    keep = {s["set_id"] for s in sel}
+    header["resumed_sets"] = len(sel) - len(todo)  # wall_s is this invocation's only
+    doc = finish([r for r in rows if r["set_id"] in keep], reg, header, out,
+                 time.perf_counter() - t0, families)
+    print(f"wrote {out}.json/.md/.png ({doc['n_sets']} sets scored)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
