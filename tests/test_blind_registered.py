@@ -1,0 +1,109 @@
+"""The registered blind runner's plumbing: the plan, family-blind folders, resumable
+partial files, the results schema, bad input. No diagnosis and no rigid-body solve."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import blind_benchmark as bb
+from experiments import blind_registered as br
+from experiments.blind_registry import RegistryError, load_registry
+
+REG_PATH = Path(__file__).resolve().parents[1] / "experiments" / "blind" / "registry.toml"
+
+
+@pytest.fixture(scope="module")
+def reg():
+    return load_registry(REG_PATH)
+
+
+def test_plan_counts_seeds_and_blind_ids(reg):
+    p = br.plan(reg, reg.seeds.registered)
+    head = [s for s in p if s["part"] == "headline"]
+    assert len(head) == reg.sets.n_per_family * len(reg.sets.families) >= 100
+    assert len({s["set_id"] for s in p}) == len(p) and len({s["seed"] for s in p}) == len(p)
+    assert p == br.plan(reg, reg.seeds.registered)  # fixed by the seed
+    dev = br.plan(reg, reg.seeds.dev_range[0])
+    assert {s["seed"] for s in dev}.isdisjoint({s["seed"] for s in p})
+    # the id order is shuffled: family a is not the first half
+    fam_a = [int(s["set_id"][4:]) for s in p if s["family"] == "a"]
+    assert np.mean(fam_a) == pytest.approx(len(p) / 2, rel=0.15)
+    for e in reg.sets.effects:
+        for lvl in reg.curve.levels_noise:
+            assert sum(s["effect"] == e and s["level"] == lvl for s in p) == reg.curve.per_level
+
+
+def test_draw_set_in_the_physical_range(reg):
+    for fam in ("a", "b"):
+        for e in reg.sets.effects:
+            t = br.draw_set(dict(family=fam, effect=e, part="headline", level=None, seed=7), reg)
+            pr = reg.physical[e]
+            assert pr.contains(t["effect_params"][pr.param]), (fam, e)
+            assert t["motor_time_error_s"] in reg.motor_time_error_s
+
+
+def _fake_record(tag):
+    def record(system, rpm, trial, **kw):
+        t = np.arange(0, 5, 0.01)
+        y = np.sin(t) * rpm * 1e-3
+        return t, y, y, dict(start_pp_deg=1.0, stop_pp_deg=1.0, end_offset_deg=0.0, family=tag)
+
+    return record
+
+
+def test_written_folders_carry_no_family_label(tmp_path):
+    truth = dict(effect="backlash", effect_params={}, rayleigh_k={"quad": 1, "single": 1},
+                 torque_factor={"quad": 1, "single": 1}, seed=3)
+    layout = bb.LAYOUTS["full"]
+    for tag in ("a", "b"):
+        bb.make_set(tmp_path / tag, truth, layout, {"quad": None, "single": None},
+                    record=_fake_record(tag), effects={"backlash": object()})
+    files = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert files == sorted(p.name for p in (tmp_path / "b").iterdir()) and len(files) == 14
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
+
+
+def _header():
+    return dict(registry="r.toml", master_seed=1000, dev=True, registry_sha256="ab" * 32,
+                commit="c0ffee", command="python experiments/blind_benchmark.py --registry r.toml")
+
+
+def test_partial_file_resumes_and_refuses_another_run(tmp_path):
+    path = tmp_path / "x.partial.jsonl"
+    path.write_text(json.dumps(_header()) + "\n" + json.dumps(dict(set_id="set_001")) + "\n"
+                    + '{"set_id": "set_0')  # a torn last line
+    assert [r["set_id"] for r in br.read_partial(path, _header())] == ["set_001"]
+    with pytest.raises(RegistryError, match="commit"):
+        br.read_partial(path, dict(_header(), commit="other"))
+
+
+def test_results_schema(tmp_path, reg):
+    rows = []
+    for k, (truth, verdict, m) in enumerate([("backlash", "backlash", 8.0), ("backlash", "none", 1.0),
+                                             ("com_shift", "com_shift", 4.0), ("none", "none", float("nan"))]):
+        rows.append(dict(set_id=f"set_{k:03d}", family="b", part="headline", truth=truth,
+                         effect=truth, verdict=verdict, magnitude_noise=m, dropped=False))
+    doc = br.finish(rows, reg, _header(), tmp_path / "blind_dev_1000", 12.0, ["b"])
+    saved = json.loads((tmp_path / "blind_dev_1000.json").read_text())
+    for key in ("commit", "command", "n_sets", "families", "detection_limits", "wall_s"):
+        assert key in saved
+    fam = saved["families"]["b"]
+    for key in ("n_sets", "top1_above_limit", "wrong_name_above_limit", "false_effect_rate_none",
+                "none_below_limit", "confusion"):
+        assert key in fam
+    assert set(saved["detection_limits"]["backlash"]) >= {"mag50_noise", "mag90_noise"}
+    assert doc["n_sets"] == 4
+    md = (tmp_path / "blind_dev_1000.md").read_text()
+    assert "DEV SMOKE" in md and "can and cannot see" in md
+    assert (tmp_path / "blind_dev_1000.png").stat().st_size > 1000
+
+
+def test_bad_input_exits_2(tmp_path, capsys):
+    assert br.main(["--registry", str(tmp_path / "none.toml")]) == 2
+    assert "no such registry file" in capsys.readouterr().err
+    assert br.main(["--registry", str(REG_PATH), "--dev", "5"]) == 2
+    err = capsys.readouterr().err
+    assert "outside dev_range" in err and err.count("\n") == 1
