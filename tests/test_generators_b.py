@@ -128,3 +128,21 @@ def test_draws_make_every_effect():
         gb.make_effect(name, gb.draw_params(name, rng))
     with pytest.raises(ValueError, match="family b has no effect"):
         gb.draw_params("warp_drive", rng)
+
+
+@pytest.mark.slow
+def test_family_b_without_effect_is_family_a():
+    """The tabulated drive of family b reproduces family a's analytic rectangles (same
+    draws, same solve): the two families differ only in the effect forms."""
+    import flighttrain
+    from experiments import generators as gen
+
+    system = flighttrain.load_system("quad")
+    kw = dict(rayleigh_k=40.0, torque_factor=0.7, seed=11, t_on=20.0, after_off_s=20.0,
+              noise_rms_deg=0.012, lowpass_hz=None)
+    ta, ra, na, _ = gen.record_run(system, 20, 1, effects={}, **kw)
+    tb, rb, nb, _ = gb.record_run(system, 20, 1, effects={}, **kw)
+    assert np.array_equal(ta, tb)
+    scale = np.max(np.abs(na))
+    assert np.max(np.abs(na - nb)) < 0.01 * scale  # the 1 ms table edges vs hard edges
+    assert np.std(rb - nb) == pytest.approx(0.012, rel=0.1)  # the recorded noise
