@@ -12,7 +12,8 @@ candidate (`experiments/generators_b.py`), and the pre-registered run:
     python experiments/blind_benchmark.py --registry experiments/blind/registry.toml \\
         [--family a|b] [--dev SEED] [--part headline|curve] [--limit N]
 
-(`experiments/blind_registered.py`). Every set is made by `experiments/generators.py` (the TRUTH side): the package's `exact`
+(`experiments/blind_registered.py`). Every set is made by `experiments/generators.py`
+(the TRUTH side): the package's `exact`
 rigid-body model (nonlinear solve) with a random Rayleigh k and torque factor per
 suspension, and one hidden effect in its generator form, which differs from the form of
 the candidate it should be found as (`flighttrain.effects`):
@@ -23,7 +24,7 @@ the candidate it should be found as (`flighttrain.effects`):
 | torque_ramp | raised-cosine edges | linear (trapezoid) edges |
 | coulomb_friction | tanh(qdot / 1e-4), all joints, nonlinear M(q) | arctan(qdot / 2e-4), rest M |
 | quadratic_drag | c w_y abs(w_y) on the payload's body pitch rate | c qdot_i abs(qdot_i) |
-| sensor_lowpass | causal 2nd-order Butterworth (cutoff f_c) | continuous 2nd-order low-pass, free tau and damping zeta (contains the Butterworth) |
+| sensor_lowpass | causal 2nd-order Butterworth (cutoff f_c) | 2nd-order low-pass, free tau, zeta |
 | gyro_drift | bias + random walk | a linear drift per run |
 | com_shift | exact COM geometry, cos/sin of the elevation | torque linear in the travel |
 
@@ -112,7 +113,9 @@ def draw_effect(name: str, rng) -> dict:
             random_walk_deg_sqrt_s=loguniform(rng, 1e-4, 5e-4),
         )
     if name == "gradual_stop":
-        return dict(peak_brake_torque_nm=loguniform(rng, 0.2, 3.0), min_rundown_s=rng.uniform(0.3, 0.7))
+        return dict(
+            peak_brake_torque_nm=loguniform(rng, 0.2, 3.0), min_rundown_s=rng.uniform(0.3, 0.7)
+        )
     if name == "com_shift":
         return dict(
             offset_along_m=float(rng.choice([-1, 1])) * rng.uniform(0.001, 0.004),

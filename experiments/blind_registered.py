@@ -49,16 +49,22 @@ def plan(reg: Registry, master_seed: int) -> list[dict]:
     specs = []
     for fam in reg.sets.families:
         for eff in reg.sets.effects:
-            specs += [dict(family=fam, effect=eff, part="headline", level=None)] * reg.sets.per_effect
+            specs += [
+                dict(family=fam, effect=eff, part="headline", level=None)
+            ] * reg.sets.per_effect
         specs += [dict(family=fam, effect="none", part="headline", level=None)] * reg.sets.n_none
     fams = reg.sets.families
     for eff in reg.sets.effects:
         for lvl in reg.curve.levels_noise:
-            specs += [dict(family=fams[k % len(fams)], effect=eff, part="curve", level=lvl)
-                      for k in range(reg.curve.per_level)]
+            specs += [
+                dict(family=fams[k % len(fams)], effect=eff, part="curve", level=lvl)
+                for k in range(reg.curve.per_level)
+            ]
     order = rng.permutation(len(specs))
     seeds = rng.integers(1, 2**31 - 1, size=len(specs))
-    return [dict(specs[j], set_id=f"set_{i + 1:03d}", seed=int(seeds[i])) for i, j in enumerate(order)]
+    return [
+        dict(specs[j], set_id=f"set_{i + 1:03d}", seed=int(seeds[i])) for i, j in enumerate(order)
+    ]
 
 
 def _records(family: str):
@@ -104,10 +110,19 @@ def _reference_record(truth: dict, with_effect: bool, systems: dict, reg: Regist
     lp = None if (name == "sensor_lowpass" and with_effect) else bb.MANIFEST_LOWPASS[susp]
     layout = bb.LAYOUTS[reg.layout]
     _, _, noise_free, _ = record(
-        systems[susp], REF_RPM, 1, rayleigh_k=truth["rayleigh_k"][susp],
-        torque_factor=truth["torque_factor"][susp], effects=effects, seed=truth["seed"],
-        t_on=20.0, t_off=gen.MOTOR_OFF_S[REF_RPM], after_off_s=layout["after_off_s"],
-        noise_rms_deg=bb.NOISE[susp], lowpass_hz=lp, motor_time_error_s=truth["motor_time_error_s"],
+        systems[susp],
+        REF_RPM,
+        1,
+        rayleigh_k=truth["rayleigh_k"][susp],
+        torque_factor=truth["torque_factor"][susp],
+        effects=effects,
+        seed=truth["seed"],
+        t_on=20.0,
+        t_off=gen.MOTOR_OFF_S[REF_RPM],
+        after_off_s=layout["after_off_s"],
+        noise_rms_deg=bb.NOISE[susp],
+        lowpass_hz=lp,
+        motor_time_error_s=truth["motor_time_error_s"],
     )
     return noise_free
 
@@ -139,7 +154,11 @@ def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8
     of ``level`` (noise units); secant in log-log. Returns (size, tries)."""
     pr = reg.physical[truth["effect"]]
     p = truth["effect_params"]
-    base = None if truth["effect"] == "gyro_drift" else _reference_record(truth, False, systems, reg, family)
+    base = (
+        None
+        if truth["effect"] == "gyro_drift"
+        else _reference_record(truth, False, systems, reg, family)
+    )
     slope = -1.0 if pr.inverse else 1.0
     prev = None
     size = effect_size_noise(truth, systems, reg, family, base)
@@ -164,8 +183,9 @@ def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8
 def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     """Worker: draw, size (and scale), write and diagnose one set; returns its row
     (with the truth, which stays out of the data folder)."""
-    import flighttrain
     from experiments import blind_benchmark as bb
+
+    import flighttrain
     from flighttrain.diagnose import diagnose
     from flighttrain.imu import load_folder
 
@@ -181,35 +201,71 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
     else:
         size = effect_size_noise(truth, systems, reg, fam)
-    row = dict(spec, truth=spec["effect"], magnitude_noise=size, effect_params=truth["effect_params"],
-               motor_time_error_s=truth["motor_time_error_s"], dropped=dropped, verdict=None)
+    row = dict(
+        spec,
+        truth=spec["effect"],
+        magnitude_noise=size,
+        effect_params=truth["effect_params"],
+        motor_time_error_s=truth["motor_time_error_s"],
+        dropped=dropped,
+        verdict=None,
+    )
     if spec["effect"] != "none":
         row["beyond_physical"] = not reg.physical[spec["effect"]].contains(
-            truth["effect_params"][reg.physical[spec["effect"]].param])
+            truth["effect_params"][reg.physical[spec["effect"]].param]
+        )
     if dropped:
         return dict(row, wall_s=time.perf_counter() - t0)
     record, make = _records(fam)
-    effects = {} if spec["effect"] == "none" else {spec["effect"]: make(spec["effect"], truth["effect_params"])}
+    effects = (
+        {}
+        if spec["effect"] == "none"
+        else {spec["effect"]: make(spec["effect"], truth["effect_params"])}
+    )
     folder = Path(data_dir) / spec["set_id"]
-    bb.make_set(folder, truth, layout, systems, record=record, effects=effects,
-                motor_time_error_s=truth["motor_time_error_s"])
+    bb.make_set(
+        folder,
+        truth,
+        layout,
+        systems,
+        record=record,
+        effects=effects,
+        motor_time_error_s=truth["motor_time_error_s"],
+    )
     m = reg.method
-    res = diagnose(load_folder(folder), candidates=None if m["candidates"] == "all" else m["candidates"],
-                   max_effects=int(m["max_effects"]), cv=m["cv"])
+    res = diagnose(
+        load_folder(folder),
+        candidates=None if m["candidates"] == "all" else m["candidates"],
+        max_effects=int(m["max_effects"]),
+        cv=m["cv"],
+    )
     top = res["ranking"][0]
-    return dict(row, verdict=res["verdict"], top=top["effect"], z_top=top["z_min"],
-                ranking=[dict(effect=e["effect"], z_min=e["z_min"], delta_bic=e["delta_bic"])
-                         for e in res["ranking"]],
-                wall_s=time.perf_counter() - t0)
+    return dict(
+        row,
+        verdict=res["verdict"],
+        top=top["effect"],
+        z_top=top["z_min"],
+        ranking=[
+            dict(effect=e["effect"], z_min=e["z_min"], delta_bic=e["delta_bic"])
+            for e in res["ranking"]
+        ],
+        wall_s=time.perf_counter() - t0,
+    )
 
 
 def method_commit() -> str:
     """``git rev-parse HEAD`` of the checkout (``+dirty`` with uncommitted changes)."""
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
@@ -225,8 +281,10 @@ def read_partial(path: Path, header: dict) -> list[dict]:
     old = json.loads(lines[0])
     for key in ("registry_sha256", "master_seed", "commit"):
         if old.get(key) != header[key]:
-            raise RegistryError(f"{path}: partial results of another run ({key} {old.get(key)} != "
-                                f"{header[key]}); move it away to start afresh")
+            raise RegistryError(
+                f"{path}: partial results of another run ({key} {old.get(key)} != "
+                f"{header[key]}); move it away to start afresh"
+            )
     rows = []
     for i, line in enumerate(lines[1:], start=2):
         try:
@@ -249,12 +307,20 @@ def finish(rows, reg, header, out: Path, wall_s: float, families) -> dict:
 
     used = [r for r in rows if not r.get("dropped") and r.get("verdict") is not None]
     doc = dict(
-        commit=header["commit"], command=header["command"], registry=header["registry"],
-        registry_sha256=header["registry_sha256"], master_seed=header["master_seed"],
-        dev=header["dev"], resumed_sets=header.get("resumed_sets", 0), synthetic="SYNTHETIC sets: experiments/generators.py (a), "
+        commit=header["commit"],
+        command=header["command"],
+        registry=header["registry"],
+        registry_sha256=header["registry_sha256"],
+        master_seed=header["master_seed"],
+        dev=header["dev"],
+        resumed_sets=header.get("resumed_sets", 0),
+        synthetic="SYNTHETIC sets: experiments/generators.py (a), "
         "experiments/generators_b.py (b), seeds per set below",
-        n_sets=len(used), n_dropped=sum(bool(r.get("dropped")) for r in rows),
-        **scoring.score(used, reg.sets.effects, families), wall_s=wall_s, sets=rows,
+        n_sets=len(used),
+        n_dropped=sum(bool(r.get("dropped")) for r in rows),
+        **scoring.score(used, reg.sets.effects, families),
+        wall_s=wall_s,
+        sets=rows,
     )
     _write_atomic(out.with_suffix(".json"), json.dumps(doc, indent=1, default=float) + "\n")
     _write_atomic(out.with_suffix(".md"), blind_report.markdown(doc, reg))
@@ -289,23 +355,36 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: finished sets are in the partial file; rerun to resume", file=sys.stderr)
+        print(
+            "interrupted: finished sets are in the partial file; rerun to resume", file=sys.stderr
+        )
         return 130
 
 
 def _run(args, argv, reg: Registry) -> int:
     seed = reg.seeds.registered if args.dev is None else args.dev
     name = "blind_registered" if args.dev is None else f"blind_dev_{seed}"
-    sel = [s for s in plan(reg, seed)
-           if (args.family is None or s["family"] == args.family)
-           and (args.part is None or s["part"] == args.part)]
+    sel = [
+        s
+        for s in plan(reg, seed)
+        if (args.family is None or s["family"] == args.family)
+        and (args.part is None or s["part"] == args.part)
+    ]
     sel = sel[: args.limit] if args.limit else sel
-    tag = "".join(f"_{k}{v}" for k, v in (("family", args.family), ("part", args.part),
-                                          ("limit", args.limit)) if v is not None)
+    tag = "".join(
+        f"_{k}{v}"
+        for k, v in (("family", args.family), ("part", args.part), ("limit", args.limit))
+        if v is not None
+    )
     out = args.results / (name + tag)
-    header = dict(registry=str(args.registry), master_seed=seed, dev=args.dev is not None,
-                  registry_sha256=hashlib.sha256(args.registry.read_bytes()).hexdigest(),
-                  commit=method_commit(), command="python experiments/blind_benchmark.py " + " ".join(argv))
+    header = dict(
+        registry=str(args.registry),
+        master_seed=seed,
+        dev=args.dev is not None,
+        registry_sha256=hashlib.sha256(args.registry.read_bytes()).hexdigest(),
+        commit=method_commit(),
+        command="python experiments/blind_benchmark.py " + " ".join(argv),
+    )
     args.results.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial.jsonl")
     rows = read_partial(partial, header)
@@ -325,8 +404,11 @@ def _run(args, argv, reg: Registry) -> int:
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row, default=float) + "\n")
                 rows.append(row)
-                print(f"{row['set_id']}: verdict {row['verdict']} ({row['magnitude_noise']:.2f} "
-                      f"noise units) {row['wall_s']:.0f} s", flush=True)
+                print(
+                    f"{row['set_id']}: verdict {row['verdict']} ({row['magnitude_noise']:.2f} "
+                    f"noise units) {row['wall_s']:.0f} s",
+                    flush=True,
+                )
         except BaseException:
             for f in futs:
                 f.cancel()
@@ -334,8 +416,14 @@ def _run(args, argv, reg: Registry) -> int:
     families = [args.family] if args.family else list(reg.sets.families)
     keep = {s["set_id"] for s in sel}
     header["resumed_sets"] = len(sel) - len(todo)  # wall_s is this invocation's only
-    doc = finish([r for r in rows if r["set_id"] in keep], reg, header, out,
-                 time.perf_counter() - t0, families)
+    doc = finish(
+        [r for r in rows if r["set_id"] in keep],
+        reg,
+        header,
+        out,
+        time.perf_counter() - t0,
+        families,
+    )
     print(f"wrote {out}.json/.md/.png ({doc['n_sets']} sets scored)")
     return 0
 

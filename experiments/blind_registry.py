@@ -12,9 +12,10 @@ file, the table and the field. Nothing here draws or runs anything.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import tomllib
 
 KNOWN_EFFECTS = (
     "backlash",
@@ -51,11 +52,25 @@ class Seeds:
 
     def __post_init__(self):
         w = "[seeds]"
-        _need(isinstance(self.registered, int) and self.registered > 0, w, "registered must be a positive integer")
+        _need(
+            isinstance(self.registered, int) and self.registered > 0,
+            w,
+            "registered must be a positive integer",
+        )
         lo, hi = self.dev_range
-        _need(0 < lo <= hi, w, f"dev_range {list(self.dev_range)} must be [lo, hi] with 0 < lo <= hi")
-        _need(not lo <= self.registered <= hi, w, f"registered seed {self.registered} lies in the dev_range")
-        _need(self.registered not in self.forbidden, w, f"registered seed {self.registered} is forbidden (tuned on)")
+        _need(
+            0 < lo <= hi, w, f"dev_range {list(self.dev_range)} must be [lo, hi] with 0 < lo <= hi"
+        )
+        _need(
+            not lo <= self.registered <= hi,
+            w,
+            f"registered seed {self.registered} lies in the dev_range",
+        )
+        _need(
+            self.registered not in self.forbidden,
+            w,
+            f"registered seed {self.registered} is forbidden (tuned on)",
+        )
         bad = [s for s in self.forbidden if lo <= s <= hi]
         _need(not bad, w, f"dev_range holds forbidden seed(s) {bad}")
 
@@ -75,11 +90,23 @@ class SetPlan:
     def __post_init__(self):
         w = "[sets]"
         for f in self.families:
-            _need(f in KNOWN_FAMILIES, w, f"family {f!r} unknown (known: {', '.join(KNOWN_FAMILIES)})")
-        _need(len(set(self.families)) == len(self.families) > 0, w, "families must be distinct, at least one")
+            _need(
+                f in KNOWN_FAMILIES, w, f"family {f!r} unknown (known: {', '.join(KNOWN_FAMILIES)})"
+            )
+        _need(
+            len(set(self.families)) == len(self.families) > 0,
+            w,
+            "families must be distinct, at least one",
+        )
         for e in self.effects:
-            _need(e in KNOWN_EFFECTS, w, f"effect {e!r} unknown (known: {', '.join(KNOWN_EFFECTS)})")
-        _need(len(set(self.effects)) == len(self.effects) > 0, w, "effects must be distinct, at least one")
+            _need(
+                e in KNOWN_EFFECTS, w, f"effect {e!r} unknown (known: {', '.join(KNOWN_EFFECTS)})"
+            )
+        _need(
+            len(set(self.effects)) == len(self.effects) > 0,
+            w,
+            "effects must be distinct, at least one",
+        )
         _need(self.per_effect >= 1 and self.n_none >= 1, w, "per_effect and n_none must be >= 1")
 
     @property
@@ -97,7 +124,11 @@ class DetectionCurve:
         w = "[detection_curve]"
         lv = self.levels_noise
         _need(len(lv) >= 5, w, f"levels_noise needs at least 5 magnitudes (has {len(lv)})")
-        _need(all(v > 0 for v in lv) and list(lv) == sorted(set(lv)), w, "levels_noise must be positive and increasing")
+        _need(
+            all(v > 0 for v in lv) and list(lv) == sorted(set(lv)),
+            w,
+            "levels_noise must be positive and increasing",
+        )
         _need(self.per_level >= 1, w, "per_level must be >= 1")
         _need(0 < self.scale_tolerance < 1, w, "scale_tolerance must lie in (0, 1)")
 
@@ -119,8 +150,11 @@ class PhysicalRange:
         w = f"[physical.{self.effect}]"
         _need(self.effect in KNOWN_EFFECTS, w, "unknown effect")
         _need(bool(self.param), w, "param is empty")
-        _need(math.isfinite(self.lo) and math.isfinite(self.hi) and 0 < self.lo < self.hi, w,
-              f"need 0 < lo < hi (lo {self.lo}, hi {self.hi})")
+        _need(
+            math.isfinite(self.lo) and math.isfinite(self.hi) and 0 < self.lo < self.hi,
+            w,
+            f"need 0 < lo < hi (lo {self.lo}, hi {self.hi})",
+        )
         _need(len(self.reason.strip()) >= 20, w, "reason must say where the range comes from")
 
     def contains(self, value: float) -> bool:
@@ -142,16 +176,34 @@ class Registry:
     physical: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        _need(self.layout in KNOWN_LAYOUTS, "layout", f"{self.layout!r} unknown (known: {', '.join(KNOWN_LAYOUTS)})")
-        _need(self.noise_reference in ("single", "quad"), "noise_reference", "must be single or quad")
+        _need(
+            self.layout in KNOWN_LAYOUTS,
+            "layout",
+            f"{self.layout!r} unknown (known: {', '.join(KNOWN_LAYOUTS)})",
+        )
+        _need(
+            self.noise_reference in ("single", "quad"), "noise_reference", "must be single or quad"
+        )
         missing = [e for e in self.sets.effects if e not in self.physical]
         _need(not missing, "[physical]", f"no range for {', '.join(missing)}")
-        _need(len(self.motor_time_error_s) >= 2 and all(0 < v <= 2 for v in self.motor_time_error_s),
-              "[generator.motor_time_error_s]", "values: at least two half-widths in (0, 2] s")
+        _need(
+            len(self.motor_time_error_s) >= 2 and all(0 < v <= 2 for v in self.motor_time_error_s),
+            "[generator.motor_time_error_s]",
+            "values: at least two half-widths in (0, 2] s",
+        )
         _need(float(self.scoring.get("z_crit", 0)) > 0, "[scoring]", "z_crit must be > 0")
-        for key in ("top1_above_limit", "wrong_name_above_limit_max", "false_effect_rate_none_max", "none_below_limit"):
+        for key in (
+            "top1_above_limit",
+            "wrong_name_above_limit_max",
+            "false_effect_rate_none_max",
+            "none_below_limit",
+        ):
             v = self.scoring.get("targets", {}).get(key)
-            _need(isinstance(v, (int, float)) and 0 <= v <= 1, "[scoring] targets", f"{key} must be in [0, 1]")
+            _need(
+                isinstance(v, (int, float)) and 0 <= v <= 1,
+                "[scoring] targets",
+                f"{key} must be in [0, 1]",
+            )
 
 
 def _get(table: dict, key: str, where: str, kind):
@@ -197,16 +249,22 @@ def parse_registry(doc: dict, path: str = "<registry>") -> Registry:
                 n_none=_get(st, "n_none", "[sets]", int),
             ),
             curve=DetectionCurve(
-                levels_noise=tuple(float(v) for v in _get(dc, "levels_noise", "[detection_curve]", list)),
+                levels_noise=tuple(
+                    float(v) for v in _get(dc, "levels_noise", "[detection_curve]", list)
+                ),
                 per_level=_get(dc, "per_level", "[detection_curve]", int),
-                scale_tolerance=float(_get(dc, "scale_tolerance", "[detection_curve]", (int, float))),
+                scale_tolerance=float(
+                    _get(dc, "scale_tolerance", "[detection_curve]", (int, float))
+                ),
             ),
             method=dict(_get(doc, "method", "top level", dict)),
             motor_time_error_s=tuple(
                 float(v) for v in _get(mte, "values", "[generator.motor_time_error_s]", list)
             ),
             scoring=dict(_get(doc, "scoring", "top level", dict)),
-            physical={e: _physical(e, t) for e, t in _get(doc, "physical", "top level", dict).items()},
+            physical={
+                e: _physical(e, t) for e, t in _get(doc, "physical", "top level", dict).items()
+            },
         )
     except RegistryError as err:
         raise RegistryError(f"{path}: {err}") from None

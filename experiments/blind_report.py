@@ -8,8 +8,6 @@ import math
 from pathlib import Path
 
 
-
-
 def _pct(v) -> str:
     return "-" if v is None else f"{v:.0%}"
 
@@ -23,15 +21,23 @@ def limit_rows(doc: dict, reg) -> list[str]:
     and how many times the trials (noise / sqrt(n)) would bring mag90 into that range."""
     rows = []
     for eff, d in doc["detection_limits"].items():
-        phys = [r["magnitude_noise"] for r in doc["sets"]
-                if r["truth"] == eff and r["part"] == "headline" and r.get("verdict") is not None]
+        phys = [
+            r["magnitude_noise"]
+            for r in doc["sets"]
+            if r["truth"] == eff and r["part"] == "headline" and r.get("verdict") is not None
+        ]
         top = max(phys) if phys else None
         m90 = d["mag90_noise"]
-        trials = "-" if (m90 is None or not top) else (
-            "in view" if top >= m90 else f"x{math.ceil((m90 / top) ** 2)}")
+        trials = (
+            "-"
+            if (m90 is None or not top)
+            else ("in view" if top >= m90 else f"x{math.ceil((m90 / top) ** 2)}")
+        )
         flag = " (censored below)" if d["below_tested"] else ""
-        rows.append(f"| {eff} | {_num(d['mag50_noise'])}{flag} | {_num(m90)} | "
-                    f"{_num(top)} | {trials} | {d['n_sets']} |")
+        rows.append(
+            f"| {eff} | {_num(d['mag50_noise'])}{flag} | {_num(m90)} | "
+            f"{_num(top)} | {trials} | {d['n_sets']} |"
+        )
     return rows
 
 
@@ -43,7 +49,8 @@ def markdown(doc: dict, reg) -> str:
         f"SYNTHETIC sets from `{doc['registry']}` (sha256 {doc['registry_sha256'][:12]}), master "
         f"seed {doc['master_seed']}; method commit `{doc['commit']}`; command `{doc['command']}`. "
         f"{doc['n_sets']} sets scored ({doc['n_dropped']} dropped: size off its level), "
-        f"{doc['resumed_sets']} resumed; wall time of the last invocation {doc['wall_s'] / 60:.1f} min.",
+        f"{doc['resumed_sets']} resumed; wall time of the last invocation "
+        f"{doc['wall_s'] / 60:.1f} min.",
         "",
         "## Per family (headline sets: magnitudes in the physical range)",
         "",
@@ -52,20 +59,30 @@ def markdown(doc: dict, reg) -> str:
         "|---|---|---|---|---|---|",
     ]
     for f, s in doc["families"].items():
-        lines.append(f"| {f} | {s['n_sets']} | {_pct(s['top1_above_limit'])} ({s['n_above_limit']}) | "
-                     f"{_pct(s['wrong_name_above_limit'])} | {_pct(s['false_effect_rate_none'])} | "
-                     f"{_pct(s['none_below_limit'])} ({s['n_below_limit']}) |")
+        lines.append(
+            f"| {f} | {s['n_sets']} | {_pct(s['top1_above_limit'])} ({s['n_above_limit']}) | "
+            f"{_pct(s['wrong_name_above_limit'])} | {_pct(s['false_effect_rate_none'])} | "
+            f"{_pct(s['none_below_limit'])} ({s['n_below_limit']}) |"
+        )
     for f, s in doc["families"].items():
         cols = [c for c in next(iter(s["confusion"].values()))]
-        lines += ["", f"### Confusion matrix, family {f} (rows: hidden, columns: verdict)", "",
-                  "| hidden \\ verdict | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        lines += [
+            "",
+            f"### Confusion matrix, family {f} (rows: hidden, columns: verdict)",
+            "",
+            "| hidden \\ verdict | " + " | ".join(cols) + " |",
+            "|---|" + "---|" * len(cols),
+        ]
         for t, row in s["confusion"].items():
             lines.append(f"| {t} | " + " | ".join(str(row.get(c, 0)) for c in cols) + " |")
     lines += [
-        "", "## What this rig can and cannot see (detection limits, all families pooled)", "",
+        "",
+        "## What this rig can and cannot see (detection limits, all families pooled)",
+        "",
         "Magnitude: the effect's largest change of the noise-free 20 rpm "
         f"{reg.noise_reference}-rope record in noise rms. Trials: how many times more trials "
-        "(noise falling as 1/sqrt(n)) bring the largest physical magnitude to mag90.", "",
+        "(noise falling as 1/sqrt(n)) bring the largest physical magnitude to mag90.",
+        "",
         "| effect | mag50 | mag90 | largest physical | trials to see it | sets |",
         "|---|---|---|---|---|---|",
         *limit_rows(doc, reg),
@@ -89,10 +106,12 @@ def figure(doc: dict, path: Path) -> None:
     ax.axhline(0.9, color="0.5", ls="--", lw=0.8)
     ax.axhline(0.5, color="0.5", ls=":", lw=0.8)
     ax.set_xscale("log")
-    ax.set(xlabel="effect magnitude (noise rms)", ylabel="P(correct verdict), isotonic fit",
-           title=("DEV SMOKE, " if doc["dev"] else "") + "detection curves (SYNTHETIC sets)",
-           ylim=(-0.05, 1.05))
+    ax.set(
+        xlabel="effect magnitude (noise rms)",
+        ylabel="P(correct verdict), isotonic fit",
+        title=("DEV SMOKE, " if doc["dev"] else "") + "detection curves (SYNTHETIC sets)",
+        ylim=(-0.05, 1.05),
+    )
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-

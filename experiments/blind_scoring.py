@@ -99,9 +99,14 @@ def detection_limit(effect: str, magnitudes, correct) -> DetectionLimit:
     m50, low50 = _crossing(x, fit, 0.5)
     m90, low90 = _crossing(x, fit, 0.9)
     return DetectionLimit(
-        effect=effect, mag50_noise=m50, mag90_noise=m90, n_sets=int(ok.sum()),
-        below_tested=low50 or low90, above_tested=m90 is None,
-        fit_x=tuple(float(v) for v in np.exp(x)), fit_p=tuple(float(v) for v in fit),
+        effect=effect,
+        mag50_noise=m50,
+        mag90_noise=m90,
+        n_sets=int(ok.sum()),
+        below_tested=low50 or low90,
+        above_tested=m90 is None,
+        fit_x=tuple(float(v) for v in np.exp(x)),
+        fit_p=tuple(float(v) for v in fit),
     )
 
 
@@ -135,9 +140,11 @@ def family_summary(rows: list[dict], limits: dict[str, DetectionLimit], effects)
         top1_above_limit=_rate(outcome(r["truth"], r["verdict"]) == "top1" for r in hi),
         wrong_name_above_limit=_rate(outcome(r["truth"], r["verdict"]) == "wrong_name" for r in hi),
         false_effect_rate_none=_rate(r["verdict"] != "none" for r in none),
-        none_below_limit=_rate(outcome(r["truth"], r["verdict"]) != "wrong_name"
-                               and not outcome(r["truth"], r["verdict"]) == "class_without_truth"
-                               for r in lo),
+        none_below_limit=_rate(
+            outcome(r["truth"], r["verdict"]) != "wrong_name"
+            and not outcome(r["truth"], r["verdict"]) == "class_without_truth"
+            for r in lo
+        ),
         n_below_limit=len(lo),
         confusion=confusion,
     )
@@ -150,15 +157,27 @@ def score(rows: list[dict], effects, families) -> dict:
     for e in effects:
         rs = [r for r in rows if r["truth"] == e]
         if rs:
-            limits[e] = detection_limit(e, [r["magnitude_noise"] for r in rs],
-                                        [outcome(e, r["verdict"]) == "top1" for r in rs])
-    fams = {f: family_summary([r for r in rows if r["family"] == f], limits, effects)
-            for f in families if any(r["family"] == f for r in rows)}
+            limits[e] = detection_limit(
+                e,
+                [r["magnitude_noise"] for r in rs],
+                [outcome(e, r["verdict"]) == "top1" for r in rs],
+            )
+    fams = {
+        f: family_summary([r for r in rows if r["family"] == f], limits, effects)
+        for f in families
+        if any(r["family"] == f for r in rows)
+    }
     return dict(
         families=fams,
-        detection_limits={e: dict(mag50_noise=d.mag50_noise, mag90_noise=d.mag90_noise,
-                                  n_sets=d.n_sets, below_tested=d.below_tested,
-                                  above_tested=d.above_tested,
-                                  fit=dict(magnitude_noise=list(d.fit_x), p_correct=list(d.fit_p)))
-                          for e, d in limits.items()},
+        detection_limits={
+            e: dict(
+                mag50_noise=d.mag50_noise,
+                mag90_noise=d.mag90_noise,
+                n_sets=d.n_sets,
+                below_tested=d.below_tested,
+                above_tested=d.above_tested,
+                fit=dict(magnitude_noise=list(d.fit_x), p_correct=list(d.fit_p)),
+            )
+            for e, d in limits.items()
+        },
     )

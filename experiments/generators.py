@@ -559,8 +559,9 @@ def record_run(
     free oscillation in the dominant pitch mode (pitch amplitude U(0, 0.3) noise_rms,
     random phase), driven by the nominal Table 4.3 impulse x ``torque_factor`` reshaped by
     the drive ``effects`` at the TRUE motor times (the noted ``t_on``/``t_off`` shifted by
-    one clock offset U(-e, e) s, e = ``motor_time_error_s``, 0.3 s by default: hand-noted times), plus the gravity and dissipation
-    effects; sampled at 100 Hz with +/-1 ms jitter (times rounded to 1e-5 s). Recorder:
+    one clock offset U(-e, e) s, e = ``motor_time_error_s``, 0.3 s by default: hand-noted
+    times), plus the gravity and dissipation effects; sampled at 100 Hz with +/-1 ms
+    jitter (times rounded to 1e-5 s). Recorder:
     + gyro drift + white sensor noise, then the low-pass (``lowpass_hz``, or the
     ``sensor_lowpass`` effect; run from a 3 s pre-roll so its noise is stationary at the
     first sample), then quantisation to 0.001 deg. With a low-pass the

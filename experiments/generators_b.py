@@ -4,16 +4,22 @@ Family (a) is `experiments/generators.py`; this module reuses its rig constants,
 draws (`generators.draw_run`), rigid-body solve and writer, and replaces the effect
 forms (issue 13). Candidate forms are those of `flighttrain.effects`:
 
-| effect | family (b) form (this module) | candidate form |
-|---|---|---|
-| backlash | Kelvin-Voigt contact train: motor at speed crosses the gap, spring-dashpot impacts with restitution e, flights against the load, simulated | one rectangle after a delay |
-| torque_ramp | first-order lag of each 0.5 s rectangle, or quintic S-curve edges | linear edges |
-| gradual_stop | Coulomb + viscous run-down: -T_pk exp(-t/tau) until the drive stops | constant brake torque |
-| coulomb_friction | smooth sign x/sqrt(x^2+eps^2) on the RELATIVE joint rates | arctan on each coordinate |
-| quadratic_drag | drag on the payload's body: COM velocity |v|v and full body rate |w|w | c qdot|qdot| per coordinate |
-| sensor_lowpass | 4th-order Butterworth, or moving average + decimation + hold | 2nd-order low-pass |
-| gyro_drift | bias + angle random walk + rate random walk | linear drift per run |
-| com_shift | exact geometry, offsets along AND across the boresight | torque linear in travel |
+- backlash: a simulated Kelvin-Voigt contact train (motor at speed crosses the gap,
+  spring-dashpot impacts of restitution e, flights against the load); candidate: one
+  rectangle after a delay
+- torque_ramp: a first-order lag of each 0.5 s rectangle, or quintic S-curve edges;
+  candidate: linear edges
+- gradual_stop: a Coulomb + viscous run-down, -T_pk exp(-t/tau) until the drive stops;
+  candidate: a constant brake torque
+- coulomb_friction: smooth sign x/sqrt(x^2+eps^2) on the RELATIVE joint rates;
+  candidate: arctan on each (absolute) coordinate
+- quadratic_drag: drag on the payload's body, COM velocity |v|v and body rate |w|w;
+  candidate: c qdot|qdot| per coordinate
+- sensor_lowpass: a 4th-order Butterworth, or moving average + decimation + hold;
+  candidate: a 2nd-order low-pass
+- gyro_drift: bias + angle random walk + rate random walk; candidate: a linear drift
+- com_shift: exact geometry, offsets along AND across the boresight; candidate: a
+  torque linear in the travel
 
 Every drive and gravity torque is tabulated (`torque_table`, s and N m) and read by the
 solve through `jnp.interp`; a drive effect keeps the nominal impulse ``H = 0.5 tau``
@@ -31,8 +37,8 @@ from dataclasses import dataclass
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-
 from experiments import generators as gen
+
 from flighttrain.lagrangian import jacobians, mass_matrix
 from flighttrain.simulate import check_result, solve
 from flighttrain.torque import smallscale_scenario
@@ -276,7 +282,9 @@ class MovingAverageChain:
 
     def __post_init__(self):
         if not (self.window >= 1 and 1 <= self.decimation <= self.window):
-            raise ValueError(f"need 1 <= decimation <= window (got {self.decimation}, {self.window})")
+            raise ValueError(
+                f"need 1 <= decimation <= window (got {self.decimation}, {self.window})"
+            )
 
     def average(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
@@ -380,8 +388,16 @@ def _solver(system, effects: dict):
 
         @eqx.filter_jit
         def run(system, scenario, ts, y0, extra):
-            return solve(system, scenario, ts, y0, mode="exact", torque_fn=_table_torque_fn,
-                         force_fn=force_fn, extra=extra)
+            return solve(
+                system,
+                scenario,
+                ts,
+                y0,
+                mode="exact",
+                torque_fn=_table_torque_fn,
+                force_fn=force_fn,
+                extra=extra,
+            )
 
         _SOLVERS[key] = run
     return _SOLVERS[key]
@@ -412,10 +428,23 @@ def _record(physical, t, effects, rng, noise_rms_deg, declared_lp_hz):
     return gen.quantise(analog), noise_free, drift
 
 
-def record_run(system, rpm: int, trial: int, *, rayleigh_k: float, torque_factor: float,
-               effects: dict, seed: int, t_on: float = 20.0, t_off: float | None = None,
-               after_off_s: float = 60.0, noise_rms_deg: float, lowpass_hz: float | None = None,
-               noise_after_filter: bool = False, motor_time_error_s: float = gen.MOTOR_TIME_ERROR_S):
+def record_run(
+    system,
+    rpm: int,
+    trial: int,
+    *,
+    rayleigh_k: float,
+    torque_factor: float,
+    effects: dict,
+    seed: int,
+    t_on: float = 20.0,
+    t_off: float | None = None,
+    after_off_s: float = 60.0,
+    noise_rms_deg: float,
+    lowpass_hz: float | None = None,
+    noise_after_filter: bool = False,
+    motor_time_error_s: float = gen.MOTOR_TIME_ERROR_S,
+):
     """One synthetic clockwise run with family (b) ``effects`` (instances of this
     module's forms, keyed by the effect names); the signature and the returns
     ``(t, recorded_deg, noise_free_deg, info)`` are `generators.record_run`'s, the random
@@ -425,14 +454,28 @@ def record_run(system, rpm: int, trial: int, *, rayleigh_k: float, torque_factor
         raise ValueError("family b: noise_after_filter is not supported")
     t_off = gen.MOTOR_OFF_S[rpm] if t_off is None else float(t_off)
     system = system.replace(rayleigh_k=float(rayleigh_k))
-    d = gen.draw_run(system, rpm, seed, t_on=t_on, t_off=t_off, after_off_s=after_off_s,
-                     noise_rms_deg=noise_rms_deg, motor_time_error_s=motor_time_error_s)
+    d = gen.draw_run(
+        system,
+        rpm,
+        seed,
+        t_on=t_on,
+        t_off=t_off,
+        after_off_s=after_off_s,
+        noise_rms_deg=noise_rms_deg,
+        motor_time_error_s=motor_time_error_s,
+    )
     t = d["t"]
-    scenario = smallscale_scenario(rpm, torque_factor=torque_factor, t_on=d["on_true"],
-                                   t_off=d["off_true"], after_off_s=float(t[-1] - d["off_true"]) + 0.05)
+    scenario = smallscale_scenario(
+        rpm,
+        torque_factor=torque_factor,
+        t_on=d["on_true"],
+        t_off=d["off_true"],
+        after_off_s=float(t[-1] - d["off_true"]) + 0.05,
+    )
     scenario = dataclasses.replace(scenario, name="truth")
-    tab_t, tab_tau = _padded(*torque_table(rpm, torque_factor, d["on_true"], d["off_true"],
-                                           float(t[-1]) + 0.1, effects))
+    tab_t, tab_tau = _padded(
+        *torque_table(rpm, torque_factor, d["on_true"], d["off_true"], float(t[-1]) + 0.1, effects)
+    )
     extra = dict(tab_t=jnp.asarray(tab_t), tab_tau=jnp.asarray(tab_tau))
     if "coulomb_friction" in effects:
         cf = effects["coulomb_friction"]
@@ -441,20 +484,27 @@ def record_run(system, rpm: int, trial: int, *, rayleigh_k: float, torque_factor
         extra["drag"] = jnp.asarray(effects["quadratic_drag"].coefficient)
     n_pad = max(gen.PAD_SAMPLES, -(-t.size // 1000) * 1000)
     ts = np.concatenate([t, np.full(n_pad - t.size, t[-1])])
-    traj = _solver(system, effects)(system, scenario, jnp.asarray(ts),
-                                    (jnp.asarray(d["q0"]), jnp.asarray(d["qd0"])), extra)
+    traj = _solver(system, effects)(
+        system, scenario, jnp.asarray(ts), (jnp.asarray(d["q0"]), jnp.asarray(d["qd0"])), extra
+    )
     check_result(traj, f"family-b truth solve {system.name} {rpm} rpm trial {trial}")
     physical = np.rad2deg(np.asarray(traj.q[: t.size, system.pitch_index]))
     recorded, noise_free, drift = _record(physical, t, effects, d["rng"], noise_rms_deg, lowpass_hz)
     period = float(gen._period_jit(system))
     info = dict(
-        suspension=system.name, rpm=rpm, trial=trial, seed=int(seed),
-        motor_clock_offset_s=d["offset"], motor_on_true_s=d["on_true"],
-        motor_off_true_s=d["off_true"], motor_time_error_s=float(motor_time_error_s),
+        suspension=system.name,
+        rpm=rpm,
+        trial=trial,
+        seed=int(seed),
+        motor_clock_offset_s=d["offset"],
+        motor_on_true_s=d["on_true"],
+        motor_off_true_s=d["off_true"],
+        motor_time_error_s=float(motor_time_error_s),
         start_pp_deg=gen.window_pp(t, noise_free, t_on, period),
         stop_pp_deg=gen.window_pp(t, noise_free, t_off, period),
         end_offset_deg=float(np.mean(noise_free[t >= t[-1] - 10.0])),
-        drift_max_deg=float(np.max(np.abs(drift))), n_samples=int(t.size),
+        drift_max_deg=float(np.max(np.abs(drift))),
+        n_samples=int(t.size),
     )
     return t, recorded, noise_free, info
 
@@ -471,18 +521,33 @@ def draw_params(name: str, rng: np.random.Generator) -> dict:
     parameter gets a typical value the caller replaces with its registered draw."""
     sign = float(rng.choice([-1.0, 1.0]))
     table = {
-        "backlash": lambda: dict(gap_rad=0.1, contact_stiffness=_logu(rng, 200, 2000),
-                                 restitution=rng.uniform(0.2, 0.7), load_decel=_logu(rng, 3, 30)),
+        "backlash": lambda: dict(
+            gap_rad=0.1,
+            contact_stiffness=_logu(rng, 200, 2000),
+            restitution=rng.uniform(0.2, 0.7),
+            load_decel=_logu(rng, 3, 30),
+        ),
         "torque_ramp": lambda: dict(form=str(rng.choice(["lag", "scurve"])), rise_s=0.2),
-        "gradual_stop": lambda: dict(peak_brake_torque_nm=0.6, viscous_fraction=rng.uniform(0.3, 0.8)),
+        "gradual_stop": lambda: dict(
+            peak_brake_torque_nm=0.6, viscous_fraction=rng.uniform(0.3, 0.8)
+        ),
         "coulomb_friction": lambda: dict(torque_nm=0.01, eps_rad_s=5e-5),
         "quadratic_drag": lambda: dict(coefficient=1.0),
-        "sensor_lowpass": lambda: dict(form=str(rng.choice(["butterworth4", "moving_average"])),
-                                       cutoff_hz=1.0, decimation=int(rng.integers(2, 6))),
-        "gyro_drift": lambda: dict(bias_deg_s=sign * _logu(rng, 1e-5, 1e-3), random_walk_deg_sqrt_s=2e-4,
-                                   rate_walk_deg_s_sqrt_s=_logu(rng, 1e-6, 1e-4)),
-        "com_shift": lambda: dict(offset_along_m=sign * 1.7e-3, offset_perp_m=rng.uniform(-5e-3, 5e-3),
-                                  elevation0_deg=rng.uniform(80.0, 86.0)),
+        "sensor_lowpass": lambda: dict(
+            form=str(rng.choice(["butterworth4", "moving_average"])),
+            cutoff_hz=1.0,
+            decimation=int(rng.integers(2, 6)),
+        ),
+        "gyro_drift": lambda: dict(
+            bias_deg_s=sign * _logu(rng, 1e-5, 1e-3),
+            random_walk_deg_sqrt_s=2e-4,
+            rate_walk_deg_s_sqrt_s=_logu(rng, 1e-6, 1e-4),
+        ),
+        "com_shift": lambda: dict(
+            offset_along_m=sign * 1.7e-3,
+            offset_perp_m=rng.uniform(-5e-3, 5e-3),
+            elevation0_deg=rng.uniform(80.0, 86.0),
+        ),
     }
     if name == "none":
         return {}

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from experiments import blind_benchmark as bb
 from experiments import blind_registered as br
 from experiments.blind_registry import RegistryError, load_registry
@@ -54,12 +53,23 @@ def _fake_record(tag):
 
 
 def test_written_folders_carry_no_family_label(tmp_path):
-    truth = dict(effect="backlash", effect_params={}, rayleigh_k={"quad": 1, "single": 1},
-                 torque_factor={"quad": 1, "single": 1}, seed=3)
+    truth = dict(
+        effect="backlash",
+        effect_params={},
+        rayleigh_k={"quad": 1, "single": 1},
+        torque_factor={"quad": 1, "single": 1},
+        seed=3,
+    )
     layout = bb.LAYOUTS["full"]
     for tag in ("a", "b"):
-        bb.make_set(tmp_path / tag, truth, layout, {"quad": None, "single": None},
-                    record=_fake_record(tag), effects={"backlash": object()})
+        bb.make_set(
+            tmp_path / tag,
+            truth,
+            layout,
+            {"quad": None, "single": None},
+            record=_fake_record(tag),
+            effects={"backlash": object()},
+        )
     files = sorted(p.name for p in (tmp_path / "a").iterdir())
     assert files == sorted(p.name for p in (tmp_path / "b").iterdir()) and len(files) == 14
     for f in files:
@@ -67,14 +77,25 @@ def test_written_folders_carry_no_family_label(tmp_path):
 
 
 def _header():
-    return dict(registry="r.toml", master_seed=1000, dev=True, registry_sha256="ab" * 32,
-                commit="c0ffee", command="python experiments/blind_benchmark.py --registry r.toml")
+    return dict(
+        registry="r.toml",
+        master_seed=1000,
+        dev=True,
+        registry_sha256="ab" * 32,
+        commit="c0ffee",
+        command="python experiments/blind_benchmark.py --registry r.toml",
+    )
 
 
 def test_partial_file_resumes_and_refuses_another_run(tmp_path):
     path = tmp_path / "x.partial.jsonl"
-    path.write_text(json.dumps(_header()) + "\n" + json.dumps(dict(set_id="set_001")) + "\n"
-                    + '{"set_id": "set_0')  # a torn last line
+    path.write_text(
+        json.dumps(_header())
+        + "\n"
+        + json.dumps(dict(set_id="set_001"))
+        + "\n"
+        + '{"set_id": "set_0'
+    )  # a torn last line
     assert [r["set_id"] for r in br.read_partial(path, _header())] == ["set_001"]
     with pytest.raises(RegistryError, match="commit"):
         br.read_partial(path, dict(_header(), commit="other"))
@@ -82,17 +103,39 @@ def test_partial_file_resumes_and_refuses_another_run(tmp_path):
 
 def test_results_schema(tmp_path, reg):
     rows = []
-    for k, (truth, verdict, m) in enumerate([("backlash", "backlash", 8.0), ("backlash", "none", 1.0),
-                                             ("com_shift", "com_shift", 4.0), ("none", "none", float("nan"))]):
-        rows.append(dict(set_id=f"set_{k:03d}", family="b", part="headline", truth=truth,
-                         effect=truth, verdict=verdict, magnitude_noise=m, dropped=False))
+    for k, (truth, verdict, m) in enumerate(
+        [
+            ("backlash", "backlash", 8.0),
+            ("backlash", "none", 1.0),
+            ("com_shift", "com_shift", 4.0),
+            ("none", "none", float("nan")),
+        ]
+    ):
+        rows.append(
+            dict(
+                set_id=f"set_{k:03d}",
+                family="b",
+                part="headline",
+                truth=truth,
+                effect=truth,
+                verdict=verdict,
+                magnitude_noise=m,
+                dropped=False,
+            )
+        )
     doc = br.finish(rows, reg, _header(), tmp_path / "blind_dev_1000", 12.0, ["b"])
     saved = json.loads((tmp_path / "blind_dev_1000.json").read_text())
     for key in ("commit", "command", "n_sets", "families", "detection_limits", "wall_s"):
         assert key in saved
     fam = saved["families"]["b"]
-    for key in ("n_sets", "top1_above_limit", "wrong_name_above_limit", "false_effect_rate_none",
-                "none_below_limit", "confusion"):
+    for key in (
+        "n_sets",
+        "top1_above_limit",
+        "wrong_name_above_limit",
+        "false_effect_rate_none",
+        "none_below_limit",
+        "confusion",
+    ):
         assert key in fam
     assert set(saved["detection_limits"]["backlash"]) >= {"mag50_noise", "mag90_noise"}
     assert doc["n_sets"] == 4

@@ -1,10 +1,9 @@
 """The blind benchmark's pre-registration file and its checked loader."""
 
-import tomllib
 from pathlib import Path
 
 import pytest
-
+import tomllib
 from experiments.blind_registry import RegistryError, load_registry, parse_registry
 
 REG = Path(__file__).resolve().parents[1] / "experiments" / "blind" / "registry.toml"
@@ -31,11 +30,17 @@ def _doc():
         (lambda d: d["seeds"].__setitem__("registered", 20251214), r"\[seeds\].*forbidden"),
         (lambda d: d["sets"].__setitem__("effects", ["backlash", "warp"]), r"\[sets\].*'warp'"),
         (lambda d: d["detection_curve"].__setitem__("levels_noise", [1, 2, 4]), r"at least 5"),
-        (lambda d: d["physical"]["backlash"].__setitem__("lo", 1.0), r"\[physical.backlash\].*lo < hi"),
+        (
+            lambda d: d["physical"]["backlash"].__setitem__("lo", 1.0),
+            r"\[physical.backlash\].*lo < hi",
+        ),
         (lambda d: d["physical"]["backlash"].pop("reason"), r"\[physical.backlash\].*'reason'"),
         (lambda d: d["physical"].pop("com_shift"), r"\[physical\]: no range for com_shift"),
         (lambda d: d["sets"].__setitem__("per_effect", "12"), r"'per_effect' must be int"),
-        (lambda d: d["scoring"]["targets"].__setitem__("top1_above_limit", 90), r"top1_above_limit"),
+        (
+            lambda d: d["scoring"]["targets"].__setitem__("top1_above_limit", 90),
+            r"top1_above_limit",
+        ),
     ],
 )
 def test_bad_registry_names_the_field(edit, match):

@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-
 from experiments import blind_scoring as bs
 
 EFFECTS = ("backlash", "com_shift")
@@ -58,22 +57,72 @@ def _rows():
         for m in (1, 2, 4, 8, 16):
             for k in range(10):
                 v = "backlash" if m >= 4 else ("none" if k < 9 else "sensor_lowpass")
-                rows.append(dict(set_id=f"{fam}{m}{k}", family=fam, part="curve",
-                                 truth="backlash", verdict=v, magnitude_noise=m))
+                rows.append(
+                    dict(
+                        set_id=f"{fam}{m}{k}",
+                        family=fam,
+                        part="curve",
+                        truth="backlash",
+                        verdict=v,
+                        magnitude_noise=m,
+                    )
+                )
                 v = "com_shift" if m >= 2 else "none"
-                rows.append(dict(set_id=f"c{fam}{m}{k}", family=fam, part="curve",
-                                 truth="com_shift", verdict=v, magnitude_noise=m))
-        rows += [dict(set_id=f"h{fam}1", family=fam, part="headline", truth="backlash",
-                      verdict="backlash", magnitude_noise=10.0),
-                 dict(set_id=f"h{fam}2", family=fam, part="headline", truth="backlash",
-                      verdict="com_shift", magnitude_noise=20.0),
-                 dict(set_id=f"h{fam}3", family=fam, part="headline", truth="backlash",
-                      verdict="none", magnitude_noise=1.0),
-                 dict(set_id=f"h{fam}4", family=fam, part="headline", truth="com_shift",
-                      verdict="backlash|com_shift", magnitude_noise=5.0)]
-        rows += [dict(set_id=f"n{fam}{k}", family=fam, part="headline", truth="none",
-                      verdict="none" if k else "gyro_drift", magnitude_noise=float("nan"))
-                 for k in range(4)]
+                rows.append(
+                    dict(
+                        set_id=f"c{fam}{m}{k}",
+                        family=fam,
+                        part="curve",
+                        truth="com_shift",
+                        verdict=v,
+                        magnitude_noise=m,
+                    )
+                )
+        rows += [
+            dict(
+                set_id=f"h{fam}1",
+                family=fam,
+                part="headline",
+                truth="backlash",
+                verdict="backlash",
+                magnitude_noise=10.0,
+            ),
+            dict(
+                set_id=f"h{fam}2",
+                family=fam,
+                part="headline",
+                truth="backlash",
+                verdict="com_shift",
+                magnitude_noise=20.0,
+            ),
+            dict(
+                set_id=f"h{fam}3",
+                family=fam,
+                part="headline",
+                truth="backlash",
+                verdict="none",
+                magnitude_noise=1.0,
+            ),
+            dict(
+                set_id=f"h{fam}4",
+                family=fam,
+                part="headline",
+                truth="com_shift",
+                verdict="backlash|com_shift",
+                magnitude_noise=5.0,
+            ),
+        ]
+        rows += [
+            dict(
+                set_id=f"n{fam}{k}",
+                family=fam,
+                part="headline",
+                truth="none",
+                verdict="none" if k else "gyro_drift",
+                magnitude_noise=float("nan"),
+            )
+            for k in range(4)
+        ]
     return rows
 
 

@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-
 from experiments import generators_b as gb
 
 FS = 100.0
@@ -123,8 +122,16 @@ def test_decimation_holds_each_value():
 
 def test_draws_make_every_effect():
     rng = np.random.default_rng(1)
-    for name in ("backlash", "torque_ramp", "gradual_stop", "coulomb_friction", "quadratic_drag",
-                 "sensor_lowpass", "gyro_drift", "com_shift"):
+    for name in (
+        "backlash",
+        "torque_ramp",
+        "gradual_stop",
+        "coulomb_friction",
+        "quadratic_drag",
+        "sensor_lowpass",
+        "gyro_drift",
+        "com_shift",
+    ):
         gb.make_effect(name, gb.draw_params(name, rng))
     with pytest.raises(ValueError, match="family b has no effect"):
         gb.draw_params("warp_drive", rng)
@@ -134,12 +141,20 @@ def test_draws_make_every_effect():
 def test_family_b_without_effect_is_family_a():
     """The tabulated drive of family b reproduces family a's analytic rectangles (same
     draws, same solve): the two families differ only in the effect forms."""
-    import flighttrain
     from experiments import generators as gen
 
+    import flighttrain
+
     system = flighttrain.load_system("quad")
-    kw = dict(rayleigh_k=40.0, torque_factor=0.7, seed=11, t_on=20.0, after_off_s=20.0,
-              noise_rms_deg=0.012, lowpass_hz=None)
+    kw = dict(
+        rayleigh_k=40.0,
+        torque_factor=0.7,
+        seed=11,
+        t_on=20.0,
+        after_off_s=20.0,
+        noise_rms_deg=0.012,
+        lowpass_hz=None,
+    )
     ta, ra, na, _ = gen.record_run(system, 20, 1, effects={}, **kw)
     tb, rb, nb, _ = gb.record_run(system, 20, 1, effects={}, **kw)
     assert np.array_equal(ta, tb)
