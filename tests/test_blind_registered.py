@@ -150,3 +150,18 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert br.main(["--registry", str(REG_PATH), "--dev", "5"]) == 2
     err = capsys.readouterr().err
     assert "outside dev_range" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("effect, power", [("com_shift", 1.5), ("sensor_lowpass", -2.0)])
+def test_scale_to_level_converges_on_a_power_law(reg, monkeypatch, effect, power):
+    pr = reg.physical[effect]
+    monkeypatch.setattr(br, "_reference_record", lambda *a, **k: None)
+
+    def size(truth, systems, reg_, family, base=None):
+        return 3.0 * (abs(truth["effect_params"][pr.param]) / pr.lo) ** power
+
+    monkeypatch.setattr(br, "effect_size_noise", size)
+    truth = dict(effect=effect, effect_params={pr.param: -pr.lo * 2.0})
+    got, tries = br.scale_to_level(truth, {}, reg, "a", 8.0)
+    assert got == pytest.approx(8.0, rel=reg.curve.scale_tolerance) and tries <= 4
+    assert truth["effect_params"][pr.param] < 0  # the sign of the draw is kept
