@@ -301,8 +301,9 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def finish(rows, reg, header, out: Path, wall_s: float, families) -> dict:
-    """Score the rows and write ``out``.json/.md/.png."""
+def finish(rows, reg, header, out: Path, wall_s: float, families, limits_out=None) -> dict:
+    """Score the rows and write ``out``.json/.md/.png (and, for the complete registered
+    run, ``limits_out``.json/.md/.png: the detection limits alone)."""
     from experiments import blind_report
 
     used = [r for r in rows if not r.get("dropped") and r.get("verdict") is not None]
@@ -325,6 +326,12 @@ def finish(rows, reg, header, out: Path, wall_s: float, families) -> dict:
     _write_atomic(out.with_suffix(".json"), json.dumps(doc, indent=1, default=float) + "\n")
     _write_atomic(out.with_suffix(".md"), blind_report.markdown(doc, reg))
     blind_report.figure(doc, out.with_suffix(".png"))
+    if limits_out is not None:
+        keys = ("commit", "command", "registry_sha256", "master_seed", "detection_limits")
+        lim = {k: doc[k] for k in keys}
+        _write_atomic(limits_out.with_suffix(".json"), json.dumps(lim, indent=1) + "\n")
+        _write_atomic(limits_out.with_suffix(".md"), blind_report.limits_markdown(doc, reg))
+        blind_report.figure(doc, limits_out.with_suffix(".png"))
     return doc
 
 
@@ -423,6 +430,7 @@ def _run(args, argv, reg: Registry) -> int:
         out,
         time.perf_counter() - t0,
         families,
+        limits_out=args.results / "detection_limits" if (args.dev is None and not tag) else None,
     )
     print(f"wrote {out}.json/.md/.png ({doc['n_sets']} sets scored)")
     return 0

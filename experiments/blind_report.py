@@ -93,6 +93,26 @@ def markdown(doc: dict, reg) -> str:
     return "\n".join(lines) + "\n"
 
 
+def limits_markdown(doc: dict, reg) -> str:
+    """``detection_limits.md``: the table alone, with its provenance."""
+    head = (
+        f"SYNTHETIC registered sets (`{doc['registry']}`, master seed "
+        f"{doc['master_seed']}), method commit `{doc['commit']}`, command "
+        f"`{doc['command']}`. Magnitude: the effect's largest change of the noise-free "
+        f"20 rpm {reg.noise_reference}-rope record in noise rms."
+    )
+    lines = [
+        "# What this rig can and cannot see: detection limits of `flighttrain diagnose`",
+        "",
+        head,
+        "",
+        "| effect | mag50 | mag90 | largest physical | trials to see it | sets |",
+        "|---|---|---|---|---|---|",
+        *limit_rows(doc, reg),
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def figure(doc: dict, path: Path) -> None:
     import matplotlib
 

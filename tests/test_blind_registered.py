@@ -123,7 +123,18 @@ def test_results_schema(tmp_path, reg):
                 dropped=False,
             )
         )
-    doc = br.finish(rows, reg, _header(), tmp_path / "blind_dev_1000", 12.0, ["b"])
+    doc = br.finish(
+        rows,
+        reg,
+        _header(),
+        tmp_path / "blind_dev_1000",
+        12.0,
+        ["b"],
+        tmp_path / "detection_limits",
+    )
+    lim = json.loads((tmp_path / "detection_limits.json").read_text())
+    assert lim["commit"] == "c0ffee" and "backlash" in lim["detection_limits"]
+    assert "cannot see" in (tmp_path / "detection_limits.md").read_text()
     saved = json.loads((tmp_path / "blind_dev_1000.json").read_text())
     for key in ("commit", "command", "n_sets", "families", "detection_limits", "wall_s"):
         assert key in saved
