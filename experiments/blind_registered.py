@@ -404,10 +404,16 @@ def _run(args, argv, reg: Registry) -> int:
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")  # JAX does not survive a fork
     with ProcessPoolExecutor(max_workers=max(1, args.workers), mp_context=ctx) as pool:
-        futs = [pool.submit(run_one, s, str(args.registry), str(data_dir)) for s in todo]
+        futs = {pool.submit(run_one, s, str(args.registry), str(data_dir)): s for s in todo}
+        failed = []
         try:
             for f in as_completed(futs):
-                row = f.result()
+                try:
+                    row = f.result()
+                except Exception as err:  # one set's failure: reported, retried on a rerun
+                    failed.append(futs[f]["set_id"])
+                    print(f"{futs[f]['set_id']}: FAILED ({type(err).__name__}: {err})", flush=True)
+                    continue
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row, default=float) + "\n")
                 rows.append(row)
@@ -420,6 +426,13 @@ def _run(args, argv, reg: Registry) -> int:
             for f in futs:
                 f.cancel()
             raise
+    if failed:
+        print(
+            f"error: {len(failed)} set(s) failed ({', '.join(sorted(failed))}); no results "
+            "written, a rerun of the same command retries them",
+            file=sys.stderr,
+        )
+        return 1
     families = [args.family] if args.family else list(reg.sets.families)
     keep = {s["set_id"] for s in sel}
     header["resumed_sets"] = len(sel) - len(todo)  # wall_s is this invocation's only
