@@ -36,7 +36,7 @@ def limit_rows(doc: dict, reg) -> list[str]:
         flag = " (censored below)" if d["below_tested"] else ""
         rows.append(
             f"| {eff} | {_num(d['mag50_noise'])}{flag} | {_num(m90)} | "
-            f"{_num(top)} | {trials} | {d['n_sets']} |"
+            f"{'-' if top is None else f'{top:.3g}'} | {trials} | {d['n_sets']} |"
         )
     return rows
 
