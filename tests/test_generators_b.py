@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from experiments import generators_b as gb
+from experiments.blind_registry import KNOWN_EFFECTS
 
 FS = 100.0
 
@@ -122,16 +123,7 @@ def test_decimation_holds_each_value():
 
 def test_draws_make_every_effect():
     rng = np.random.default_rng(1)
-    for name in (
-        "backlash",
-        "torque_ramp",
-        "gradual_stop",
-        "coulomb_friction",
-        "quadratic_drag",
-        "sensor_lowpass",
-        "gyro_drift",
-        "com_shift",
-    ):
+    for name in KNOWN_EFFECTS:  # every effect the registry may name
         gb.make_effect(name, gb.draw_params(name, rng))
     with pytest.raises(ValueError, match="family b has no effect"):
         gb.draw_params("warp_drive", rng)
