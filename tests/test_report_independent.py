@@ -32,7 +32,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-SINGLE = Path(rp.__file__).parent / "systems" / "single.toml"
+SINGLE = Path(rp.__file__).parents[1] / "systems" / "single.toml"
 
 
 def _planar_frequencies_hz(g, m1, l1, m2, l2, inertia) -> list[float]:
