@@ -1,9 +1,9 @@
 """The report: report.json against the library, a self-contained page, a headless render.
 
-One reduced report (six runs of the reference folder, the linear fit engine, 64 draws,
-no profile, no nonlinear check, no sweeps, no diagnosis) is built once for the module;
-its numbers are recomputed here directly from the library with the same calibration
-and seed.
+One reduced report (eight runs of the reference folder, the linear fit engine, 64 draws,
+no profile, no nonlinear check, no sweeps, a diagnosis of two candidates) is built once
+per process (tests/golden/case.py, shared with tests/test_golden.py); its numbers are
+recomputed here directly from the library with the same calibration and seed.
 """
 
 import json
@@ -13,19 +13,19 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from flighttrain import load_system, torque
 from flighttrain import report as rp
 from flighttrain import transfer as tr
 from flighttrain import uncertainty as un
+from tests.golden import case
 
-EXAMPLE = Path(__file__).resolve().parent / "data" / "imu_folder_example"
-ROOT = Path(__file__).resolve().parents[1]
-PP_TABLE = ROOT / "data" / "thesis" / "measured_pp.csv"
-N_DRAWS = 64
-SEED = 7
+EXAMPLE = case.EXAMPLE
+ROOT = case.ROOT
+PP_TABLE = case.PP_TABLE
+N_DRAWS = case.N_DRAWS
+SEED = case.SEED
 SECTIONS = (
     "Answer table: scenario x rule x calibration source x torque variant",
     "Calibration sources",
@@ -40,34 +40,9 @@ SECTIONS = (
 )
 
 
-def _small_folder(dst: Path) -> Path:
-    """Three runs per suspension (4, 10, 20 rpm, first trial) of the reference folder."""
-    dst.mkdir()
-    man = pd.read_csv(EXAMPLE / "manifest.csv")
-    man = man[man.trial == 1]
-    for f in man.file:
-        shutil.copy(EXAMPLE / f, dst / f)
-    man.to_csv(dst / "manifest.csv", index=False)
-    return dst
-
-
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    root = tmp_path_factory.mktemp("report")
-    data = _small_folder(root / "data")
-    out = root / "out"
-    rep = rp.build_report(
-        data,
-        out,
-        engine="linear",
-        n_draws=N_DRAWS,
-        seed=SEED,
-        diagnose=False,
-        profile=False,
-        check=False,
-        sweeps=False,
-        pp_table=PP_TABLE,
-    )
+def built():
+    rep, out, _ = case.build()
     return rep, out
 
 
@@ -82,13 +57,11 @@ def test_report_json_has_the_required_keys(built):
                 assert set(s[key]) == {"median", "lo90", "hi90"}
                 assert s[key]["lo90"] <= s[key]["median"] <= s[key]["hi90"]
             assert 0.0 <= s["p_exceed_0p1deg"] <= 1.0
-    assert on_disk["meta"]["stages_skipped"] == [
-        "diagnosis",
-        "profile",
-        "nonlinear check",
-        "sweeps",
-    ]
-    assert on_disk["diagnosis"]["available"] is False
+    assert on_disk["meta"]["stages_skipped"] == ["profile", "nonlinear check", "sweeps"]
+    dg = on_disk["diagnosis"]
+    assert dg["available"] is True and dg["verdict"] in ("none", *case.CANDIDATES)
+    assert {e["effect"] for e in dg["ranking"]} == set(case.CANDIDATES)
+    assert (out / "diagnosis" / "diagnosis.json").exists()
 
 
 def test_report_numbers_equal_the_library(built):
@@ -143,8 +116,12 @@ def test_html_is_self_contained_with_every_section(built):
     # the numbers on the page are those of report.json
     s = rep["spb2"]["pm6"]["same_k"]["start_pp_deg"]
     assert rp._iv(s) in page
-    # left-out stages are said so on the page
-    assert "Sweeps were left out" in page and "diagnosis left out" in page
+    # left-out stages are said so on the page; the diagnosis's verdict is there
+    assert "Sweeps were left out" in page and "diagnosis left out" not in page
+    assert f"<b>Verdict:</b> {rep['diagnosis']['verdict']}" in page
+    left_out = dict(json.loads((out / "report.json").read_text(encoding="utf-8")),
+                    diagnosis=dict(available=False, note="diagnosis left out (--no-diagnose)"))
+    assert "diagnosis left out" in rp.render_html(left_out, {})
 
 
 def html_escape(s: str) -> str:

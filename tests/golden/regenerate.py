@@ -1,0 +1,49 @@
+"""Write the goldens of tests/test_golden.py anew from the code as it is now.
+
+Run from the repository root:
+
+    .venv/bin/python tests/golden/regenerate.py
+
+It builds the golden case (tests/golden/case.py: a reduced report of six runs of
+tests/data/imu_folder_example, with the diagnosis; about a minute) and writes
+``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
+test compares them (tests/golden/compare.py: temporary folders as placeholders, the
+run-dependent fields dropped). Regenerate only when a change is meant to move the
+numbers (a new optimiser, another P-P definition, a speed change that reorders sums),
+and say in the commit message which numbers moved, by how much and why: the golden test
+is what tells a pure refactor from a change of results.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from tests.golden import case, compare  # noqa: E402
+
+
+def main() -> int:
+    rep, out, data = case.build()
+    if not rep["diagnosis"].get("available"):
+        raise SystemExit(f"the golden case's diagnosis failed: {rep['diagnosis'].get('note')}")
+    outputs = compare.load_outputs(out, substitutions(out, data))
+    for name, obj in outputs.items():
+        path = case.GOLDEN / name
+        path.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        print(f"wrote {path.relative_to(case.ROOT)}")
+    return 0
+
+
+def substitutions(out: Path, data: Path) -> dict[str, str]:
+    """The run's folders and the repository root, as placeholders (longest first)."""
+    subs = {str(out.resolve()): "<OUT>", str(out): "<OUT>", str(data.resolve()): "<DATA>",
+            str(data): "<DATA>", str(case.ROOT): "<ROOT>"}
+    return dict(sorted(subs.items(), key=lambda kv: -len(kv[0])))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""Golden outputs: calibration.json, diagnosis.json and report.json of a small folder
+equal the committed goldens (tests/golden/) to 1e-12 relative.
+
+The case (tests/golden/case.py) is the reduced report tests/test_report.py checks, built
+once per process and shared: this test adds no computation of its own. A pure refactor
+leaves every number where it was; a change meant to move numbers regenerates the goldens
+(``.venv/bin/python tests/golden/regenerate.py``) and says in its commit which numbers
+moved, by how much and why. The fields that differ from run to run (wall times,
+timestamps, versions, the machine's load) are listed in tests/golden/compare.py
+(`RUN_DEPENDENT`); the run's temporary folders are compared as placeholders.
+"""
+
+import json
+
+import pytest
+
+from tests.golden import case, compare
+from tests.golden.regenerate import substitutions
+
+HOW_TO = (
+    "the outputs of the golden case differ from tests/golden/ (first differences above). "
+    "A pure refactor must leave them equal; a change meant to move numbers regenerates them "
+    "with `.venv/bin/python tests/golden/regenerate.py` and explains in its commit which "
+    "numbers moved, by how much and why."
+)
+
+
+@pytest.fixture(scope="module")
+def outputs():
+    _, out, data = case.build()
+    return compare.load_outputs(out, substitutions(out, data))
+
+
+@pytest.mark.parametrize("name", list(compare.OUTPUTS))
+def test_outputs_equal_the_goldens(outputs, name):
+    want = json.loads((case.GOLDEN / name).read_text(encoding="utf-8"))
+    diffs = compare.differences(outputs[name], want, where=name)
+    assert not diffs, "\n".join(diffs) + "\n" + HOW_TO
+
+
+def test_comparison_sees_a_change_at_the_tolerance():
+    """The comparison itself: 1e-12 relative passes, 1e-11 fails, keys must match, and
+    the run-dependent fields are dropped."""
+    want = {"a": [1.0, {"b": 2.0}], "c": "x"}
+    assert compare.differences({"a": [1.0 + 1e-13, {"b": 2.0}], "c": "x"}, want) == []
+    assert compare.differences({"a": [1.0 + 1e-11, {"b": 2.0}], "c": "x"}, want)
+    assert compare.differences({"a": [1.0, {}], "c": "x"}, want) == [".a[1].b: missing"]
+    assert compare.differences({"a": [1.0, {"b": 2.0}], "c": "y"}, want)
+    rep = compare.normalise({"stages_s": {"fit": 3.0}, "meta": {"created": "now", "seed": 7}},
+                            "report.json", {})
+    assert rep == {"meta": {"seed": 7}}
