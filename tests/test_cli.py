@@ -128,13 +128,17 @@ def test_package_import_turns_on_float64():
 
 
 def test_cli_constants_match_the_library():
-    """The argument checks made before JAX is imported use the library's values."""
-    from flighttrain import sweep, torque, transfer
+    """The argument checks made before JAX is imported use the library's values; the
+    modules that keep their own copy of a shared constant agree with flighttrain.constants."""
+    from flighttrain import answer, constants, fit, report, sweep, torque, transfer, uncertainty
 
     assert cli.SMALLSCALE_RPM == tuple(sorted(torque.SMALLSCALE_MOTORS))
     assert set(cli.SPB2_SCENARIO_NAMES) == set(torque.SPB2_SCENARIOS)
     assert cli.TRANSFER_RULES == tuple(transfer.RULES)
     assert cli.SETTLE_THRESHOLD_DEG == sweep.DEFAULT_SETTLE_DEG
+    assert constants.SUSPENSIONS == tuple(fit.SUSPENSIONS)
+    assert constants.THRESHOLD_DEG == uncertainty.THRESHOLD_DEG
+    assert answer.THRESHOLD_DEG is report.THRESHOLD_DEG is constants.THRESHOLD_DEG
 
 
 # ----------------------------------------------------------------------------- options
@@ -228,7 +232,7 @@ def test_ctrl_c_before_any_output(tmp_path, capsys, monkeypatch):
     def interrupt(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_compute_setup", interrupt)
+    monkeypatch.setattr(cli.common, "compute_setup", interrupt)
     assert _simulate(tmp_path / "sim") == 130
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert err == ["flighttrain: error: interrupted; nothing written"], err

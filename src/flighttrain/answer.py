@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-THRESHOLD_DEG = 0.1
+from .constants import THRESHOLD_DEG
+
 #: thesis section 5.2: measured float-altitude pitch motion (its reference [28])
 FLOAT_PITCH_DEG = 0.06
 #: the thesis's own telescope term in the section 5.2 budget (Table 5.4, pm6 stop P-P)

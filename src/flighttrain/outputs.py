@@ -160,17 +160,20 @@ def _atomic(path: Path, write) -> Path:
     return path
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """``obj`` as JSON writes it: numpy and jax values as Python numbers and lists, tuples
+    as lists, NaN as None, infinities as ``"inf"``/``"-inf"``, paths as strings (so that
+    ``jsonable(x) == json.loads(json.dumps(jsonable(x)))``)."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, (np.generic,)):
         return obj.item()
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if hasattr(obj, "shape") and hasattr(obj, "dtype"):  # jax arrays
-        return _jsonable(np.asarray(obj))
+        return jsonable(np.asarray(obj))
     if isinstance(obj, float) and not np.isfinite(obj):
         return None if np.isnan(obj) else ("inf" if obj > 0 else "-inf")
     if isinstance(obj, Path):
@@ -178,9 +181,12 @@ def _jsonable(obj):
     return obj
 
 
+_jsonable = jsonable  # the earlier private name
+
+
 def write_json(path: Path, data) -> Path:
     """JSON with numpy/jax values converted; NaN as null, infinities as strings."""
-    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
+    text = json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n"
     return _atomic(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 

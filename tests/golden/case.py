@@ -47,6 +47,7 @@ def build() -> tuple[dict, Path, Path]:
     """``(report, out, data)``: the content of report.json, the output folder and the data
     folder (in a temporary folder removed at exit). Built once per process."""
     from flighttrain import report as rp
+    from flighttrain.pipeline import DiagnosisOptions
 
     root = Path(tempfile.mkdtemp(prefix="flighttrain-golden-"))
     atexit.register(shutil.rmtree, root, ignore_errors=True)
@@ -59,7 +60,7 @@ def build() -> tuple[dict, Path, Path]:
         n_draws=N_DRAWS,
         seed=SEED,
         diagnose=True,
-        diagnose_args=("--effects", ",".join(CANDIDATES), "--max-effects", str(MAX_EFFECTS)),
+        diagnosis=DiagnosisOptions(candidates=CANDIDATES, max_effects=MAX_EFFECTS),
         profile=False,
         check=False,
         sweeps=False,

@@ -1,7 +1,7 @@
 """The report: from an IMU folder to an SPB2 prediction with its uncertainty, on one page.
 
-`build_report` (`flighttrain.pipeline`) runs every stage from scratch (no cached
-results): load the data, fit (`flighttrain.fit`), profile likelihoods
+`build_report` (in `flighttrain.pipeline`, re-exported here) runs every stage from
+scratch (no cached results): load the data, fit (`flighttrain.fit`), profile likelihoods
 (`flighttrain.uncertainty`), the sim-to-real diagnosis (`flighttrain.diagnose`),
 transfer to SPB2 (`flighttrain.transfer`), propagation of the parameter uncertainty and
 the structural variants, sweeps (`flighttrain.sweep`), figures. It writes
@@ -19,16 +19,8 @@ assumptions), `diagnosis_view` (the report's view of the diagnosis), `figures`,
 `html_answer` (the page), `stages` (wall times).
 """
 
-from .build import build_report
 from .designs import _design_html, load_designs  # noqa: F401 (re-exported for tests)
-from .diagnosis_view import (
-    DIAGNOSIS_TIMEOUT_S,
-    RANKING_KEYS,
-    diagnose_available,
-    diagnosed_calibration,
-    finish_diagnosis,
-    start_diagnosis,
-)
+from .diagnosis_view import RANKING_KEYS, DiagnosisView, diagnose_available, diagnosed_calibration
 from .figures import (
     data_figure,
     draws_figure,
@@ -43,9 +35,21 @@ from .html import _modes_table, render_html  # noqa: F401
 from .serialize import SCENARIO_LABELS, SCENARIOS, SUMMARY_KEYS, THRESHOLD_DEG
 from .stages import Stages
 
+
+
+def __getattr__(name):
+    """`build_report` and `DIAGNOSIS_TIMEOUT_S` live in `flighttrain.pipeline` (imported on
+    first use: the pipeline imports this package)."""
+    if name in ("build_report", "DIAGNOSIS_TIMEOUT_S"):
+        from .. import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 __all__ = [
     "CSS",
-    "DIAGNOSIS_TIMEOUT_S",
+    "DiagnosisView",
     "RANKING_KEYS",
     "SCENARIOS",
     "SCENARIO_LABELS",
@@ -57,13 +61,11 @@ __all__ = [
     "diagnose_available",
     "diagnosed_calibration",
     "draws_figure",
-    "finish_diagnosis",
     "k_sweep_figure",
     "load_designs",
     "prediction_figure",
     "profile_figure",
     "render_html",
     "section51_figure",
-    "start_diagnosis",
     "trajectory_figure",
 ]

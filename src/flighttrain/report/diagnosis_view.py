@@ -1,17 +1,11 @@
-"""The report's view of the sim-to-real diagnosis: run it, summarise its result, and
-the calibration refitted with the effect it selects."""
+"""The report's view of the sim-to-real diagnosis: a typed summary of its result
+(`DiagnosisView`, from the content of ``diagnosis.json``) and the calibration refitted
+with the effect it selects. The diagnosis itself runs in `flighttrain.pipeline`."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
-import json
-import os
-import subprocess
-import sys
-import threading
-import time
-from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -24,78 +18,71 @@ def diagnose_available() -> bool:
         return False
 
 
-def start_diagnosis(data_dir: Path, out: Path, args: Sequence[str] = ()):
-    """Start ``flighttrain diagnose DATA_DIR --out OUT ARGS`` in a subprocess (runs in
-    parallel with the rest of the report; its log is ``OUT/../diagnose.log``, beside the
-    folder the command writes atomically); ``None`` when the module is not there."""
-    if not diagnose_available():
-        return None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    log = open(out.parent / "diagnose.log", "w", encoding="utf-8")
-    env = dict(os.environ, FLIGHTTRAIN_PIN="0")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "flighttrain.cli", "diagnose", str(data_dir), "--out", str(out),
-         *args],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-    )
-    handle = dict(proc=proc, log=log, out=out, t0=time.perf_counter(), t_exit=None)
+@dataclasses.dataclass(frozen=True)
+class DiagnosisView:
+    """What the report shows of a diagnosis: whether there is one (`available`), its
+    `verdict`, the `selected` effects, the round-1 `ranking` (one dict per candidate, as
+    in diagnosis.json), its wall time `wall_s` (s, in its worker process), where its
+    diagnosis.json is (`path`) and a `note` (why there is none, or what its outcome
+    means for the calibration)."""
 
-    def watch():  # the subprocess's own wall time, whenever the report comes to wait
-        proc.wait()
-        handle["t_exit"] = time.perf_counter()
+    available: bool
+    note: str | None = None
+    wall_s: float | None = None
+    verdict: str | None = None
+    selected: tuple = ()
+    ranking: tuple = ()
+    path: str | None = None
 
-    threading.Thread(target=watch, daemon=True).start()
-    return handle
+    def __post_init__(self):
+        object.__setattr__(self, "selected", tuple(self.selected or ()))
+        object.__setattr__(self, "ranking", tuple(self.ranking or ()))
 
+    @classmethod
+    def from_payload(cls, payload: dict, *, wall_s: float | None = None,
+                     path: str | None = None) -> DiagnosisView:
+        """The view of a diagnosis.json content."""
+        ranking = payload.get("ranking", [])
+        return cls(available=True, wall_s=wall_s, verdict=payload.get("verdict"),
+                   selected=payload.get("selected", []),
+                   ranking=ranking if isinstance(ranking, list) else [], path=path)
 
-#: the longest the report waits for the diagnosis after its own stages are done (s)
-DIAGNOSIS_TIMEOUT_S = 900.0
+    @classmethod
+    def missing(cls, why: str, wall_s: float | None = None) -> DiagnosisView:
+        """No diagnosis: it failed or timed out (``why``); the report goes on."""
+        return cls(available=False, wall_s=wall_s,
+                   note=f"{why}; the report goes on without the sim-to-real diagnosis")
 
+    @classmethod
+    def left_out(cls) -> DiagnosisView:
+        return cls(available=False, note="diagnosis left out (--no-diagnose)")
 
-def finish_diagnosis(handle, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> dict:
-    """Wait for the diagnosis; its ``diagnosis.json`` summarised, or a note saying why not."""
-    if handle is None:
-        return dict(
-            available=False,
-            note="flighttrain.diagnose is not installed in this "
-            "version: the report goes on without the sim-to-real diagnosis",
-        )
-    proc = handle["proc"]
-    try:
-        code = proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        code = None
-    handle["log"].close()
-    t_exit = handle["t_exit"] if handle["t_exit"] is not None else time.perf_counter()
-    wall = t_exit - handle["t0"]
-    path = handle["out"] / "diagnosis.json"
-    log_path = handle["out"].parent / "diagnose.log"
-    tail = log_path.read_text(encoding="utf-8", errors="replace")[-600:]
-    if code != 0 or not path.exists():
-        why = f"timed out after {timeout_s:g} s" if code is None else f"exited with code {code}"
-        return dict(
-            available=False,
-            wall_s=wall,
-            note=f"flighttrain diagnose {why}; the report goes on without the sim-to-real "
-            "diagnosis. Log tail: " + " ".join(tail.split()),
-        )
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return dict(available=False, wall_s=wall, note=f"diagnosis.json unreadable ({exc})")
-    return dict(
-        available=True,
-        wall_s=wall,
-        verdict=data.get("verdict"),
-        selected=data.get("selected", []),
-        ranking=data.get("ranking", []),
-        path=str(path),
-        raw=data,
-    )
+    def refit(self, suspension: str, fallback=None):
+        """``(Calibrated, effect)`` of the selected effect (`diagnosed_calibration`)."""
+        return diagnosed_calibration(self.to_json(), suspension, fallback)
+
+    def with_outcome_note(self, effect: str | None) -> DiagnosisView:
+        """The view with a note on what a verdict without a propagated refit means."""
+        if not self.available:
+            return self
+        if effect not in (None, "none"):
+            note = (f"the diagnosis selects {effect!r} but reports no refitted k and "
+                    "torque factor; its effect on SPB2 is not propagated")
+        else:
+            note = ("the diagnosis selects no effect (none passes its held-out test): the "
+                    "calibration stands as fitted")
+        return dataclasses.replace(self, note=note)
+
+    def to_json(self) -> dict:
+        """report.json's ``diagnosis`` (the keys of earlier versions, in their order)."""
+        if not self.available:
+            out = {} if self.wall_s is None else dict(wall_s=self.wall_s)
+            return dict(available=False, **out, note=self.note)
+        out = dict(available=True, wall_s=self.wall_s, verdict=self.verdict,
+                   selected=list(self.selected), ranking=list(self.ranking), path=self.path)
+        if self.note is not None:
+            out["note"] = self.note
+        return out
 
 
 #: the columns of the diagnosis's ranking shown on the page (those present)

@@ -262,3 +262,35 @@ def _nominal_trajectories(target, scenarios, transfers, dt_full=0.1, dt_zoom=0.0
             )
     return out
 
+
+def report_figures(dataset, fitted, profiles: dict, pred, stages,
+             figures: dict) -> None:
+    """The data, fit, profile, trajectory and draw figures, added to ``figures`` (each
+    timed as stage ``figures``): `fitted` a `pipeline.FitOutcome`, `pred` a
+    `pipeline.SPB2Prediction`."""
+    from ..plots import fit_overview_figure, fit_run_figure
+
+    result = fitted.result
+    figures["data"] = stages.run("figures", data_figure, dataset)
+    figures["fit_overview"] = stages.run("figures", lambda: _png_saved(
+        fit_overview_figure(result.runs, fitted.pp_rows, result.parameters)))
+    preds = result.predictions()
+    for s in fitted.suspensions:
+        b = result.batches[s]
+        first = min(r.trial for r in b.runs)
+        for i, run in enumerate(b.runs):
+            if run.trial != first:
+                continue
+            figures[f"fit_{run.run_id}"] = stages.run("figures", lambda: _png_saved(
+                fit_run_figure(b.t[i], b.y[i], preds[s][i], b.mask[i], run.run_id,
+                               run.motor_on_s, run.motor_off_s, float(b.sigma[i]))))
+    if profiles:
+        figures["profile"] = stages.run("figures", profile_figure, profiles)
+    trajs = stages.run("figures", _nominal_trajectories, pred.target, pred.scenarios,
+                       pred.transfers)
+    for sc_name, sc in pred.scenarios.items():
+        figures[f"trajectory_{sc_name}"] = stages.run(
+            "figures", trajectory_figure, trajs[sc_name], float(sc.t_on[0]),
+            float(sc.motor_off[-1]),
+            f"SPB2 {sc_name}: payload pitch at the calibrated values, by transfer rule")
+    figures["draws"] = stages.run("figures", draws_figure, pred.main.draws, pred.rules)

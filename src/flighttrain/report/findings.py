@@ -83,9 +83,19 @@ def _answer(spb2, struct, rules) -> dict:
 
 
 def _assumptions(spb2, struct, checks, diag, susp, rules) -> list[dict]:
-    def med(sc, key, src):
-        return src[key]["median"]
+    """The assumptions behind the answer and their effect on it (pm6): those of the model
+    and its transfer, then those of the method."""
+    return _model_assumptions(spb2, struct, susp, rules) + _method_assumptions(struct, checks,
+                                                                             diag)
 
+
+def _med(sc, key, src):
+    return src[key]["median"]
+
+
+def _model_assumptions(spb2, struct, susp, rules) -> list[dict]:
+    """The transfer rule, the torque factor, the suspension, the exact model."""
+    med = _med
     sc = "pm6"
     base = spb2[sc]["same_k"]
     rows = []
@@ -140,6 +150,14 @@ def _assumptions(spb2, struct, checks, diag, susp, rules) -> list[dict]:
             values=dict(thesis=med(sc, "start_pp_deg", un_t), exact=med(sc, "start_pp_deg", un_e)),
         )
     )
+    return rows
+
+
+def _method_assumptions(struct, checks, diag) -> list[dict]:
+    """The linear fast path, no unmodelled effect, the torque, rest before the move."""
+    med = _med
+    sc = "pm6"
+    rows = []
     chk = max((c["max_rel_diff"] for c in checks.values()), default=None)
     rows.append(
         dict(

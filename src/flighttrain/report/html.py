@@ -16,7 +16,6 @@ from .serialize import SCENARIOS
 def render_html(rep: dict, figures: dict[str, str]) -> str:
     """The page, from the content of ``report.json`` alone (and the figures)."""
     m = rep["meta"]
-    rules = m["rules"]
     parts = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
         f"<title>{html.escape(m['title'])}</title><style>{CSS}</style></head><body>",
@@ -30,7 +29,32 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
     parts.append(_answer_html(rep))
     parts.append(_answer_table_html(rep))
     parts.append(_sources_html(rep))
-    # prediction table
+    parts.extend(_prediction_html(rep, figures))
+    parts.extend(_structural_html(rep))
+    parts.extend(_data_html(rep, figures))
+    parts.extend(_calibration_html(rep, figures))
+    parts.extend(_diagnosis_html(rep))
+    parts.extend(_transfer_html(rep))
+    parts.extend(_sweeps_html(rep, figures))
+    parts.extend(_modes_html(rep))
+    parts.extend(_assumptions_html(rep))
+    parts.extend(_design_html(rep.get("design", []), figures))
+    st = rep["stages_s"]
+    parts.append(
+        "<p class='note'>Stage times (s): "
+        + ", ".join(f"{k} {_f(v, 3)}" for k, v in st.items())
+        + "</p>"
+    )
+    parts.append("</body></html>")
+    return "\n".join(p for p in parts if p)
+
+
+
+
+def _prediction_html(rep: dict, figures: dict[str, str]) -> list[str]:
+    parts: list[str] = []
+    m = rep["meta"]
+    rules = rep["meta"]["rules"]
     parts.append("<h2>SPB2 prediction per scenario and transfer rule</h2>")
     parts.append(
         f"<p>Source: {html.escape(rep['answer'].get('source_label', ''))}. "
@@ -40,52 +64,54 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         f"maximum; and until below {m['settle_threshold_deg']} deg (a tenth of the "
         "requirement; 0 when never above it).</p>"
     )
-    rows = []
-    for sc in SCENARIOS:
-        for r in rules:
-            s = rep["spb2"][sc][r]
-            rows.append(
-                [
-                    f"{sc}",
-                    r,
-                    _iv(s["rayleigh_k"]),
-                    _iv(s["start_pp_deg"]),
-                    _iv(s["stop_pp_deg"]),
-                    _iv(s["stop_pp_envelope_deg"]) if "stop_pp_envelope_deg" in s else "-",
-                    _iv(s["max_abs_pitch_deg"]),
-                    _f(s["p_exceed_0p1deg"]),
-                    _f(s.get("p_pp_envelope_exceed_0p1deg", s["p_pp_exceed_0p1deg"])),
-                    _iv(s["settle_time_s"], 3),
-                    _settle_text(s["settle_time_abs_s"]),
-                    _settle_text(s["settle_time_worst_phase_s"])
-                    if "settle_time_worst_phase_s" in s
-                    else "-",
-                ]
-            )
-    parts.append(
-        _table(
-            [
-                "scenario",
-                "rule",
-                "SPB2 k (N m s)",
-                "start P-P (deg)",
-                "stop P-P, nominal timing (deg)",
-                "stop P-P, phase envelope (deg)",
-                "max |pitch| (deg)",
-                "P(|pitch| > 0.1)",
-                "P(P-P envelope > 0.1)",
-                "settle to 10% (s)",
-                f"settle to {m['settle_threshold_deg']} deg (10% of the budget), nominal timing",
-                "the same at the worst stop phase (estimate)",
-            ],
-            rows,
-            left=(0, 1),
-        )
-    )
+    rows = [_prediction_row(sc, r, rep["spb2"][sc][r]) for sc in SCENARIOS for r in rules]
+    parts.append(_table(_prediction_header(m["settle_threshold_deg"]), rows, left=(0, 1)))
     parts.append(_img(figures, "prediction", "prediction intervals"))
     parts.append(_img(figures, "draws", "draw histograms"))
     for sc in SCENARIOS:
         parts.append(_img(figures, f"trajectory_{sc}", f"trajectory {sc}"))
+    parts.append(_nonlinear_check_html(rep))
+    return parts
+
+
+def _prediction_row(sc: str, rule: str, s: dict) -> list[str]:
+    """One row of the prediction table: scenario ``sc``, ``rule``, its summary ``s``."""
+    return [
+        f"{sc}",
+        rule,
+        _iv(s["rayleigh_k"]),
+        _iv(s["start_pp_deg"]),
+        _iv(s["stop_pp_deg"]),
+        _iv(s["stop_pp_envelope_deg"]) if "stop_pp_envelope_deg" in s else "-",
+        _iv(s["max_abs_pitch_deg"]),
+        _f(s["p_exceed_0p1deg"]),
+        _f(s.get("p_pp_envelope_exceed_0p1deg", s["p_pp_exceed_0p1deg"])),
+        _iv(s["settle_time_s"], 3),
+        _settle_text(s["settle_time_abs_s"]),
+        _settle_text(s["settle_time_worst_phase_s"])
+        if "settle_time_worst_phase_s" in s
+        else "-",
+    ]
+
+
+def _prediction_header(settle_deg) -> list[str]:
+    return [
+        "scenario",
+        "rule",
+        "SPB2 k (N m s)",
+        "start P-P (deg)",
+        "stop P-P, nominal timing (deg)",
+        "stop P-P, phase envelope (deg)",
+        "max |pitch| (deg)",
+        "P(|pitch| > 0.1)",
+        "P(P-P envelope > 0.1)",
+        "settle to 10% (s)",
+        f"settle to {settle_deg} deg (10% of the budget), nominal timing",
+        "the same at the worst stop phase (estimate)",
+    ]
+
+
+def _nonlinear_check_html(rep: dict) -> str:
     chk = rep["checks"]["nonlinear"]
     if chk:
         crow = [
@@ -97,7 +123,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             ]
             for sc, c in chk.items()
         ]
-        parts.append(
+        return (
             "<p>Linear fast path against the nonlinear diffrax solve on a sample of "
             "draws (rtol 1e-8):</p>"
             + _table(
@@ -107,11 +133,14 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             )
         )
     else:
-        parts.append(
+        return (
             "<p class='warn'>The nonlinear check of the linear fast path was left out "
             "of this run.</p>"
         )
-    # finding 3 and structural
+
+
+def _structural_html(rep: dict) -> list[str]:
+    parts: list[str] = []
     parts.append(
         "<h2>The thesis's model against the exact model (finding 3), and other "
         "structural uncertainty</h2>"
@@ -179,7 +208,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             frows,
         )
     )
-    # data
+    return parts
+
+
+def _data_html(rep: dict, figures: dict[str, str]) -> list[str]:
+    parts: list[str] = []
     d = rep["data"]
     parts.append("<h2>The data</h2>")
     parts.append(
@@ -222,7 +255,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
     for msg in d["messages"]:
         parts.append(f"<p class='note'>{html.escape(msg)}</p>")
     parts.append(_img(figures, "data", "the runs"))
-    # calibration
+    return parts
+
+
+def _calibration_html(rep: dict, figures: dict[str, str]) -> list[str]:
+    parts: list[str] = []
     c = rep["calibration"]
     parts.append("<h2>The calibration</h2>")
     parts.append(
@@ -250,44 +287,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             ],
         )
     )
-    if c["profile"]:
-        prow = []
-        for s, dd in c["profile"].items():
-            for n, p in dd.items():
-                prow.append(
-                    [
-                        p["parameter"],
-                        _f(p["estimate"]),
-                        f"[{_f(p['interval'][0])}, {_f(p['interval'][1])}]",
-                        f"[{_f(p['laplace_interval'][0])}, {_f(p['laplace_interval'][1])}]",
-                        f"[{_f(p['interval_white'][0])}, {_f(p['interval_white'][1])}]",
-                        _f(p["adjustment"], 3),
-                        "yes" if p["identified"] else "NO",
-                    ]
-                )
-        parts.append(
-            "<p>Profile likelihood (everything else re-optimised at each point). The "
-            "adjusted profile scales the white-noise likelihood ratio by "
-            "stderr_white^2 / stderr_HAC^2; a parameter whose adjusted profile does not "
-            "reach the 90% threshold on both sides is poorly identified.</p>"
-        )
-        parts.append(
-            _table(
-                [
-                    "parameter",
-                    "estimate",
-                    "90% profile (adjusted)",
-                    "90% Laplace",
-                    "90% profile (white)",
-                    "adjustment",
-                    "identified",
-                ],
-                prow,
-            )
-        )
-        parts.append(_img(figures, "profile", "profile likelihoods"))
-    else:
-        parts.append("<p class='warn'>Profile likelihoods were left out of this run.</p>")
+    parts.extend(_profile_html(c["profile"], figures))
     ident = c["identifiability"]
     notes = [
         f"{k}: {html.escape(str(v))}"
@@ -302,39 +302,89 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         )
     if c["pp_comparison"]:
         parts.append(_pp_comparison_note(rep))
-        parts.append(
-            _table(
-                [
-                    "suspension",
-                    "rpm",
-                    "peak",
-                    "published thesis table (deg)",
-                    "error",
-                    "measured in this folder (deg)",
-                    "uncalibrated",
-                    "calibrated",
-                ],
-                [
-                    [
-                        r["suspension"],
-                        _f(r["rpm"]),
-                        r["peak"],
-                        _f(r["measured_deg"], 3),
-                        _f(r["measured_err_deg"], 3),
-                        _f(r.get("folder_measured_deg"), 3),
-                        _f(r["uncalibrated_deg"]),
-                        _f(r["calibrated_deg"]),
-                    ]
-                    for r in c["pp_comparison"]
-                ],
-                left=(0, 2),
-            )
-        )
+        parts.append(_pp_comparison_table(c["pp_comparison"]))
     parts.append(_img(figures, "fit_overview", "fit overview"))
     for k in sorted(figures):
         if k.startswith("fit_") and k != "fit_overview":
             parts.append(_img(figures, k, k))
-    # diagnosis
+    return parts
+
+
+def _profile_html(profile: dict, figures: dict[str, str]) -> list[str]:
+    """The profile-likelihood table and figure (or a note that they were left out)."""
+    if not profile:
+        return ["<p class='warn'>Profile likelihoods were left out of this run.</p>"]
+    parts: list[str] = []
+    prow = []
+    for dd in profile.values():
+        for n, p in dd.items():
+            prow.append(
+                [
+                    p["parameter"],
+                    _f(p["estimate"]),
+                    f"[{_f(p['interval'][0])}, {_f(p['interval'][1])}]",
+                    f"[{_f(p['laplace_interval'][0])}, {_f(p['laplace_interval'][1])}]",
+                    f"[{_f(p['interval_white'][0])}, {_f(p['interval_white'][1])}]",
+                    _f(p["adjustment"], 3),
+                    "yes" if p["identified"] else "NO",
+                ]
+            )
+    parts.append(
+        "<p>Profile likelihood (everything else re-optimised at each point). The "
+        "adjusted profile scales the white-noise likelihood ratio by "
+        "stderr_white^2 / stderr_HAC^2; a parameter whose adjusted profile does not "
+        "reach the 90% threshold on both sides is poorly identified.</p>"
+    )
+    parts.append(
+        _table(
+            [
+                "parameter",
+                "estimate",
+                "90% profile (adjusted)",
+                "90% Laplace",
+                "90% profile (white)",
+                "adjustment",
+                "identified",
+            ],
+            prow,
+        )
+    )
+    parts.append(_img(figures, "profile", "profile likelihoods"))
+    return parts
+
+
+def _pp_comparison_table(rows: list[dict]) -> str:
+    """The P-P comparison: published table, this folder, the model (deg)."""
+    return _table(
+        [
+            "suspension",
+            "rpm",
+            "peak",
+            "published thesis table (deg)",
+            "error",
+            "measured in this folder (deg)",
+            "uncalibrated",
+            "calibrated",
+        ],
+        [
+            [
+                r["suspension"],
+                _f(r["rpm"]),
+                r["peak"],
+                _f(r["measured_deg"], 3),
+                _f(r["measured_err_deg"], 3),
+                _f(r.get("folder_measured_deg"), 3),
+                _f(r["uncalibrated_deg"]),
+                _f(r["calibrated_deg"]),
+            ]
+            for r in rows
+        ],
+        left=(0, 2),
+    )
+
+
+def _diagnosis_html(rep: dict) -> list[str]:
+    parts: list[str] = []
     dg = rep["diagnosis"]
     parts.append("<h2>The sim-to-real diagnosis</h2>")
     if dg.get("available"):
@@ -368,7 +418,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             parts.append(f"<p class='note'>{html.escape(dg['note'])}</p>")
     else:
         parts.append(f"<p class='warn'>{html.escape(dg.get('note', 'not available'))}</p>")
-    # transfer rules
+    return parts
+
+
+def _transfer_html(rep: dict) -> list[str]:
+    parts: list[str] = []
     parts.append("<h2>Transfer rules</h2>")
     parts.append(
         _table(
@@ -407,7 +461,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         f"{_f(t0['target_pitch_mode']['inertia_kgm2'])} kg m^2.</p>"
     )
     parts.append(_float_air_html(rep))
-    # sweeps
+    return parts
+
+
+def _sweeps_html(rep: dict, figures: dict[str, str]) -> list[str]:
+    parts: list[str] = []
     parts.append("<h2>Sweeps</h2>")
     sw = rep.get("sweeps") or {}
     if sw:
@@ -461,7 +519,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
         )
     else:
         parts.append("<p class='warn'>Sweeps were left out of this run.</p>")
-    # modes
+    return parts
+
+
+def _modes_html(rep: dict) -> list[str]:
+    parts: list[str] = []
     parts.append("<h2>Modes</h2>")
     for r, table in rep["modes"]["spb2"].items():
         parts.append(f"<p>SPB2 with the {html.escape(r)} k:</p>")
@@ -469,7 +531,11 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
     for s, table in rep["modes"]["rig"].items():
         parts.append(f"<p>Rig, {html.escape(s)} rope, calibrated k:</p>")
         parts.append(_modes_table(table))
-    # assumptions
+    return parts
+
+
+def _assumptions_html(rep: dict) -> list[str]:
+    parts: list[str] = []
     parts.append("<h2>Assumptions and their effect on the answer</h2>")
     parts.append(
         _table(
@@ -478,15 +544,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
             left=(0, 1),
         )
     )
-    parts.extend(_design_html(rep.get("design", []), figures))
-    st = rep["stages_s"]
-    parts.append(
-        "<p class='note'>Stage times (s): "
-        + ", ".join(f"{k} {_f(v, 3)}" for k, v in st.items())
-        + "</p>"
-    )
-    parts.append("</body></html>")
-    return "\n".join(p for p in parts if p)
+    return parts
 
 
 def _modes_table(rows) -> str:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..constants import THRESHOLD_DEG  # noqa: F401 (the report's name for it)
+
 
 SCENARIOS = ("pm6", "p6m90")
 
@@ -12,7 +14,6 @@ SCENARIOS = ("pm6", "p6m90")
 SCENARIO_LABELS = {"pm6": "+/-6 deg (12 deg, 666.67 s)", "p6m90": "+6/-90 deg (96 deg, 5333.33 s)"}
 
 
-THRESHOLD_DEG = 0.1
 
 
 SUMMARY_KEYS = ("median", "lo90", "hi90")
@@ -96,3 +97,59 @@ def _data_json(dataset, result) -> dict:
         messages=list(dataset.messages),
     )
 
+
+
+def spb2_json(summary: dict, rules) -> dict:
+    """``spb2``: per scenario the summary of each rule (median/lo90/hi90) and
+    ``all_rules``, the envelope over the rules (lowest lo90, highest hi90, the largest
+    exceedance probability, and which rule sets the envelopes' hi90)."""
+    out = {sc: {r: _clean_summary(summary[sc][r]) for r in rules} for sc in SCENARIOS}
+    for sc in SCENARIOS:
+        by_rule = out[sc]
+        env = {}
+        for key in ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg"):
+            env[key] = dict(lo90=min(by_rule[r][key]["lo90"] for r in rules),
+                            hi90=max(by_rule[r][key]["hi90"] for r in rules))
+        env["p_exceed_0p1deg"] = max(by_rule[r]["p_exceed_0p1deg"] for r in rules)
+        by_rule["all_rules"] = env
+        for key in ("stop_pp_envelope_deg", "max_abs_pitch_envelope_deg"):
+            env[key] = dict(lo90=min(by_rule[r][key]["lo90"] for r in rules),
+                            hi90=max(by_rule[r][key]["hi90"] for r in rules),
+                            set_by=max(rules, key=lambda r: by_rule[r][key]["hi90"]))
+    return out
+
+
+def sweeps_json(s51, trends: dict, k_rows: dict, target, factor: float) -> dict:
+    """``sweeps``: the section 5.1 sweep (`sweep.section51`'s result and trends) and the
+    SPB2 k sweeps per scenario (their columns), at torque factor ``factor``."""
+    from .. import sweep
+
+    def min_r2(by, key):
+        return min(v["r2"] for v in trends[by][key].values())
+
+    return dict(
+        section51=dict(
+            masses_kg=list(sweep.SECTION51_MASSES),
+            speeds_deg_s=list(sweep.SECTION51_SPEEDS),
+            rows={k: v.tolist() for k, v in s51.columns().items()},
+            trends=trends,
+            min_r2_start_vs_mass=min_r2("vs_mass", "start_pp_deg"),
+            min_r2_stop_vs_mass=min_r2("vs_mass", "stop_pp_deg"),
+            min_r2_start_vs_speed=min_r2("vs_speed", "start_pp_deg"),
+            telescope=dict(
+                (k, np.asarray(v).tolist()) for k, v in sweep.telescope_check().items()
+            ),
+            n_devices=s51.n_devices,
+            rayleigh_k=float(target.rayleigh_k),
+            torque_factor=1.0,
+            csv="sweep_section51.csv",
+        ),
+        rayleigh_k={
+            sc: dict(
+                csv=f"sweep_rayleigh_k_{sc}.csv",
+                torque_factor=factor,
+                rows={k: v.tolist() for k, v in rows.items()},
+            )
+            for sc, rows in k_rows.items()
+        },
+    )

@@ -1,0 +1,577 @@
+"""The one orchestrator of the fit stage, the diagnosis and the report.
+
+::
+
+    folder --load--> Dataset --fit_stage--> FitOutcome (calibration.json)
+                        |                        |
+                        +--diagnosis_stage--> diagnosis.json      (a worker process beside
+                        |                        |                 the report's stages)
+                        |                 DiagnosisView (report/diagnosis_view.py)
+                        v                        v
+                  predict: sources, transfer, propagation -> SPB2Prediction
+                        v
+                  build_report -> Report (report.json, report.html, figures/)
+
+`fit_stage` is what ``flighttrain fit`` and ``flighttrain report`` both run;
+`diagnosis_stage` what ``flighttrain diagnose`` runs and what the report runs in a
+worker process (`DiagnosisJob`: in-process code, never the command line); the report's
+stages are the functions below `build_report`, each a named step. Results pass between
+stages as frozen objects (`FitOutcome`, `SPB2Prediction`, `Report`), never as JSON read back.
+The library never prints: progress goes to the ``progress`` and ``status`` callbacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import FlightTrainError
+from .report.content import report_content
+from .report.diagnosis_view import DiagnosisView
+from .report.figures import report_figures
+from .report.stages import Stages, _loadavg
+
+Progress = Callable[[str, int, int], None]
+Status = Callable[[str], None]
+
+#: the longest the report waits for the diagnosis after its own stages are done (s)
+DIAGNOSIS_TIMEOUT_S = 900.0
+#: the thesis values of the uncalibrated structural variants: k (N m s, Table 5.3), factor
+THESIS_K = 9.0
+THESIS_FACTOR = 1.0
+
+
+def configure_process(pin: bool = False) -> None:
+    """Before the first computation of a command (or of a worker process): the XLA
+    compile cache, equinox's runtime checks as NaN, optionally one core.
+
+    Equinox's runtime checks return NaN instead of raising through a host callback
+    (``EQX_ON_ERROR=nan``, unless the environment sets it): JAX never writes a program
+    with a host callback to its persistent compilation cache, so with them every solve
+    recompiled in every process. The only such checks in the programs the commands run
+    are diffrax's checks of the ``SaveAt`` times, which `flighttrain.simulate.solve`
+    builds sorted and within range itself; solver failures come back through
+    ``Trajectory.result``. Set for processes the command line owns (and the report's
+    worker), not at ``import flighttrain``, so that a library user's own ``eqx.error_if``
+    keeps raising.
+    """
+    import sys
+
+    if "equinox" not in sys.modules:
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
+    enable_compile_cache()
+    if pin:
+        from .runtime import pin_to_one_core
+
+        pin_to_one_core()
+
+
+def enable_compile_cache() -> None:
+    """Keep XLA compilations across invocations (``~/.cache/flighttrain/jax``): a repeated
+    command skips the compile. ``FLIGHTTRAIN_CACHE=0`` turns it off."""
+    import jax
+
+    if os.environ.get("FLIGHTTRAIN_CACHE", "1") == "0":
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flighttrain" / "jax"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(base))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# ----------------------------------------------------------------------------- options
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnosisOptions:
+    """What the diagnosis tries: `candidates` effect names (None: the whole library),
+    `max_effects` how many greedy selection may add, `cv` ``linear`` or ``exact``."""
+
+    candidates: tuple[str, ...] | None = None
+    max_effects: int = 2
+    cv: str = "linear"
+
+    def __post_init__(self):
+        if self.max_effects < 1:
+            raise FlightTrainError(f"--max-effects must be at least 1, got {self.max_effects}")
+        if self.cv not in ("linear", "exact"):
+            raise FlightTrainError(f"--cv must be linear or exact, got {self.cv!r}")
+        if self.candidates is not None:
+            object.__setattr__(self, "candidates", tuple(self.candidates))
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportOptions:
+    """The report's stages and their settings (`build_report` documents each)."""
+
+    recipe: Any = None
+    engine: str | None = None
+    n_draws: int = 1000
+    seed: int = 20251214
+    diagnose: bool = True
+    diagnosis: DiagnosisOptions = DiagnosisOptions()
+    profile: bool = True
+    check: bool = True
+    sweeps: bool = True
+    run_figures: bool = True
+    pp_table: Path | None = None
+    designs: tuple[Path, ...] = ()
+
+    def __post_init__(self):
+        if self.n_draws < 1:
+            raise FlightTrainError(f"--draws must be positive, got {self.n_draws}")
+        if self.engine not in (None, "diffrax", "linear"):
+            raise FlightTrainError(f"--engine must be 'diffrax' or 'linear', got {self.engine!r}")
+        object.__setattr__(self, "designs", tuple(Path(d) for d in self.designs))
+        if self.pp_table is not None:
+            object.__setattr__(self, "pp_table", Path(self.pp_table))
+
+    @property
+    def skipped(self) -> list[str]:
+        """The stages left out, in report.json's order."""
+        flags = (("diagnosis", self.diagnose), ("profile", self.profile),
+                 ("nonlinear check", self.check), ("sweeps", self.sweeps))
+        return [n for n, on in flags if not on]
+
+
+# ----------------------------------------------------------------------------- fit stage
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOutcome:
+    """The fit stage: the fit (`flighttrain.fit.FitResult`), the content of
+    ``calibration.json`` (with the P-P comparison) and the P-P comparison rows."""
+
+    result: Any
+    calibration: dict
+    pp_rows: list
+
+    @property
+    def suspensions(self) -> list[str]:
+        return list(self.result.layout.suspensions)
+
+    @property
+    def main_suspension(self) -> str:
+        """The suspension whose calibration transfers to SPB2 (quad when fitted)."""
+        from .transfer import DEFAULT_SUSPENSION
+
+        s = self.suspensions
+        return DEFAULT_SUSPENSION if DEFAULT_SUSPENSION in s else s[0]
+
+    @property
+    def stuck(self) -> list[str]:
+        """Global parameters the fit left at a bound."""
+        return [n for n, p in self.result.parameters.items() if p["at_bound"]]
+
+
+def fit_stage(dataset, recipe=None, *, suspension: str = "all", engine: str | None = None,
+              progress: Progress | None = None, stages: Stages | None = None) -> FitOutcome:
+    """Fit ``dataset`` with ``recipe`` (default per-suspension k and torque factor) and
+    build calibration.json's content; the wall time goes to ``stages["fit"]``."""
+    from . import fit as fitmod
+
+    stages = stages or Stages()
+    rec = recipe or fitmod.default_recipe()
+    result = stages.run("fit", fitmod.fit, dataset, rec, suspension=suspension, engine=engine,
+                        progress=progress)
+    cal = fitmod.calibration_dict(result, dataset)
+    pp_rows = stages.run("fit", fitmod.pp_comparison, result)
+    cal["pp_comparison"] = pp_rows
+    return FitOutcome(result=result, calibration=cal, pp_rows=pp_rows)
+
+
+# ----------------------------------------------------------------------------- diagnosis
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnosisOutcome:
+    """The diagnosis stage: `flighttrain.diagnose.diagnose`'s result and the content of
+    ``diagnosis.json`` (JSON-ready)."""
+
+    result: dict
+    payload: dict
+
+
+def diagnosis_stage(dataset, options: DiagnosisOptions, out: Path | None = None,
+                    progress: Progress | None = None) -> DiagnosisOutcome:
+    """Diagnose ``dataset``; with ``out``, write ``diagnosis.json``, ``diagnosis.md`` and
+    ``diagnosis.png`` there (the files ``flighttrain diagnose`` writes)."""
+    from . import diagnose as diag
+    from .outputs import jsonable, write_json, write_text
+
+    result = diag.diagnose(dataset, candidates=options.candidates,
+                           max_effects=options.max_effects, cv=options.cv, progress=progress)
+    payload = diag.to_json(result)
+    payload["load_messages"] = list(dataset.messages)
+    payload = jsonable(payload)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "diagnosis.json", payload)
+        write_text(out / "diagnosis.md", diag.markdown(result))
+        diag.figure(result, out / "diagnosis.png")
+    return DiagnosisOutcome(result=result, payload=payload)
+
+
+def _diagnosis_worker(dataset, options: DiagnosisOptions, out: str) -> tuple[dict, float]:
+    """The worker process's job: `diagnosis_stage`, its payload and wall time (s)."""
+    t0 = time.perf_counter()
+    configure_process()
+    outcome = diagnosis_stage(dataset, options, Path(out))
+    return outcome.payload, time.perf_counter() - t0
+
+
+class DiagnosisJob:
+    """The diagnosis in one worker process (``spawn``: JAX does not survive a fork),
+    running beside the report's other stages; `view` waits for it."""
+
+    def __init__(self, dataset, options: DiagnosisOptions, out: Path):
+        import multiprocessing as mp
+
+        self.out = Path(out)
+        self._t0 = time.perf_counter()
+        self._pool = mp.get_context("spawn").Pool(1)
+        self._pending = self._pool.apply_async(_diagnosis_worker,
+                                               (dataset, options, str(self.out)))
+
+    def view(self, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> DiagnosisView:
+        """Its result as the report sees it, or a note saying why there is none."""
+        import multiprocessing as mp
+
+        try:
+            payload, wall = self._pending.get(timeout_s)
+        except mp.TimeoutError:
+            return DiagnosisView.missing(f"flighttrain diagnose timed out after {timeout_s:g} s",
+                                         wall_s=time.perf_counter() - self._t0)
+        except Exception as exc:  # the worker's error, re-raised here  # noqa: BLE001
+            return DiagnosisView.missing(f"flighttrain diagnose failed ({exc})",
+                                         wall_s=time.perf_counter() - self._t0)
+        finally:
+            self.close()
+        return DiagnosisView.from_payload(payload, wall_s=wall,
+                                          path=str(self.out / "diagnosis.json"))
+
+    def close(self) -> None:
+        """Stop the worker (idempotent)."""
+        self._pool.terminate()
+        self._pool.join()
+
+
+# ----------------------------------------------------------------------------- prediction
+
+
+@dataclasses.dataclass(frozen=True)
+class SPB2Prediction:
+    """The transfer to SPB2 and the propagated predictions of every calibration source.
+
+    `cals` the folder's calibration per suspension, `pp_cal` the P-P table's,
+    `modes_by_susp` (rig pitch mode, SPB2 pitch mode) per suspension, `sources` the
+    calibration sources (`report.sources`), `transfers` per rule for the answer's source,
+    `by_source` the propagation per source id (`uncertainty.propagate`'s
+    `uncertainty.Prediction`), `structural` the structural variants per scenario,
+    `float_air` the air-drag inputs.
+    """
+
+    target: Any
+    scenarios: dict
+    rules: list
+    cals: dict
+    pp_cal: dict
+    modes_by_susp: dict
+    sources: list
+    transfers: dict
+    by_source: dict
+    structural: dict
+    float_air: dict
+
+    @property
+    def primary(self) -> dict:
+        """The calibration source the answer uses."""
+        return next(src for src in self.sources if src["used_for_answer"])
+
+    @property
+    def main(self):
+        """The propagation of the answer's source."""
+        return self.by_source[self.primary["id"]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Report:
+    """A built report: the content of ``report.json``, its figures (base64 PNG) and the
+    fit stage it rests on."""
+
+    content: dict
+    figures: dict
+    fit: FitOutcome | None = None
+
+    def to_json(self) -> dict:
+        """The content of ``report.json`` (JSON-ready)."""
+        from .outputs import jsonable
+
+        return jsonable(self.content)
+
+    def write(self, out: Path, stages: Stages | None = None) -> None:
+        """``figures/*.png``, ``report.html`` (rendered from the JSON content alone) and
+        ``report.json`` (written once, with the page's time as stage ``html`` and the
+        final ``total`` when ``stages`` is given)."""
+        import base64
+
+        from .outputs import write_json, write_text
+        from .report.html import render_html
+
+        t = time.perf_counter()
+        fig_dir = out / "figures"
+        fig_dir.mkdir(exist_ok=True)
+        for name, b64 in self.figures.items():  # the page embeds them; copies for other uses
+            (fig_dir / f"{name}.png").write_bytes(base64.b64decode(b64))
+        write_text(out / "report.html", render_html(self.to_json(), self.figures))
+        if stages is not None:
+            self.content["stages_s"]["html"] = time.perf_counter() - t
+            self.content["stages_s"]["total"] = stages.total
+        write_json(out / "report.json", self.content)
+
+
+# ----------------------------------------------------------------------------- the report
+
+
+def build_report(
+    data_dir: str | Path,
+    out: str | Path,
+    *,
+    recipe=None,
+    engine: str | None = None,
+    n_draws: int = 1000,
+    seed: int = 20251214,
+    diagnose: bool = True,
+    diagnosis: DiagnosisOptions | None = None,
+    profile: bool = True,
+    check: bool = True,
+    sweeps: bool = True,
+    run_figures: bool = True,
+    pp_table: str | Path | None = None,
+    progress: Progress | None = None,
+    status: Status | None = None,
+    dataset=None,
+    designs: Sequence[str | Path] = (),
+) -> dict:
+    """Run every stage and write ``report.json``, ``report.html`` and their companions.
+
+    **Arguments:** `data_dir` the IMU folder; `out` the output folder (never inside the
+    data folder); `recipe` a fit recipe (default per-suspension); `engine` the fit's
+    last stage (default the recipe's, ``diffrax``); `n_draws` parameter draws (at least
+    1000 for the report proper); `seed` of the draws; `diagnose`, `profile`, `check`
+    (the nonlinear check of the linear fast path), `sweeps`, `run_figures` (a fit figure
+    per run): stages that can be left out (the page says so); `diagnosis` what the
+    diagnosis tries (`DiagnosisOptions`); `pp_table` a published start/stop P-P table
+    (CSV, `flighttrain.fit.measured_table`): a second, real-data calibration source
+    (`flighttrain.pptable.pp_table_calibration`) carried to SPB2 beside the folder's,
+    and the answer's source when the folder is synthetic; `progress(stage, i, n)` and
+    `status(text)` callbacks; `dataset` the folder already loaded (with the CLI's
+    column, unit, suspension and outlier options); `designs` folders written by
+    ``flighttrain design`` (each with ``design.json`` and ``design.png``): their
+    move-design sections go on the page (`report.load_designs`).
+
+    **Returns:** the content of ``report.json``.
+    """
+    opts = ReportOptions(recipe=recipe, engine=engine, n_draws=n_draws, seed=seed,
+                         diagnose=diagnose, diagnosis=diagnosis or DiagnosisOptions(),
+                         profile=profile, check=check, sweeps=sweeps, run_figures=run_figures,
+                         pp_table=pp_table, designs=tuple(designs))
+    return run_report(Path(data_dir), Path(out), opts, dataset=dataset, progress=progress,
+                      status=status).content
+
+
+def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
+               progress: Progress | None = None, status: Status | None = None) -> Report:
+    """`build_report` with its options as one `ReportOptions`; returns the `Report`."""
+    from . import fit as fitmod
+    from .imu import load_folder
+    from .outputs import prepare_out_dir, write_json
+    from .provenance import data_provenance
+    from .report.designs import load_designs
+
+    say = status or (lambda s: None)
+    designs = load_designs(opts.designs)
+    pp_frame = fitmod.measured_table(opts.pp_table) if opts.pp_table is not None else None
+    out = prepare_out_dir(out, inputs=(data_dir,))
+    stages = Stages()
+    load_start = _loadavg()
+    if dataset is None:
+        say("loading the data")
+        dataset = stages.run("load", load_folder, data_dir)
+    job = None
+    if opts.diagnose:
+        job = DiagnosisJob(dataset, opts.diagnosis, out / "diagnosis")
+        say("diagnosis started in a worker process (flighttrain.diagnose)")
+    try:
+        prov = data_provenance(data_dir, dataset.runs, dataset.fingerprint())
+        say("fitting k and the torque factor (flighttrain.fit)")
+        fitted = fit_stage(dataset, opts.recipe, engine=opts.engine, progress=progress,
+                           stages=stages)
+        write_json(out / "calibration.json", fitted.calibration)
+        profiles = _profiles(dataset, fitted, opts, stages, say, progress)
+        pred = predict(data_dir, prov, fitted, pp_frame, opts, stages, say, progress)
+        figures: dict[str, str] = {}
+        sweep_json = _sweeps(pred, opts, out, stages, figures, say, progress)
+        if opts.run_figures:
+            say("figures")
+            report_figures(dataset, fitted, profiles, pred, stages, figures)
+        say("waiting for the diagnosis" if job else "diagnosis left out")
+        diag, pred = _diagnosis(job, fitted, pred, opts, stages)
+    finally:
+        if job is not None:
+            job.close()
+    content = report_content(data_dir, dataset, prov, fitted, profiles, pred, diag, sweep_json,
+                       designs[0], opts, stages, figures)
+    figures.update(designs[1])
+    stages.times["total"] = stages.total
+    content["stages_s"] = dict(stages.times)
+    content["machine"] = dict(cpu_count=os.cpu_count(), loadavg_start=load_start,
+                              loadavg_end=_loadavg())
+    report = Report(content=content, figures=figures, fit=fitted)
+    report.write(out, stages)
+    return report
+
+
+def _profiles(dataset, fitted: FitOutcome, opts, stages, say, progress) -> dict:
+    """Profile likelihoods of k and the torque factor of the main suspension."""
+    from . import uncertainty
+
+    if not opts.profile:
+        return {}
+    s = fitted.main_suspension
+    say(f"profile likelihoods of k and the torque factor ({s})")
+    return {s: stages.run("profile", uncertainty.profile_likelihood, dataset, fitted.result, s,
+                          progress=progress)}
+
+
+def predict(data_dir: Path, prov: dict, fitted: FitOutcome, pp_frame, opts: ReportOptions,
+            stages: Stages, say: Status, progress: Progress | None) -> SPB2Prediction:
+    """Transfer every calibration source to SPB2 and propagate its draws; the structural
+    variants of the answer's source."""
+    from . import pptable, torque, transfer, uncertainty
+    from .report.serialize import SCENARIOS
+    from .report.sources import _calibration_sources, _torque_variants
+    from .systems import load_system
+
+    say("transfer to SPB2")
+    target = load_system("spb2")
+    main = fitted.main_suspension
+    cals = {s: transfer.calibrated(fitted.calibration, s, source=f"fit of {data_dir} ({s} rope)")
+            for s in fitted.suspensions}
+    pp_cal = {}
+    if pp_frame is not None:
+        say(f"calibrating on the published P-P table {opts.pp_table}")
+        pp_cal = stages.run("pp_table", pptable.pp_table_calibration, pp_frame,
+                            source=str(opts.pp_table))
+    all_susp = list(dict.fromkeys([*fitted.suspensions, *pp_cal]))
+    modes_by_susp = stages.run("transfer", lambda: {
+        s: (transfer.pitch_mode(load_system(s)), transfer.pitch_mode(target)) for s in all_susp})
+    sources = _calibration_sources(data_dir, prov, cals[main], opts.pp_table, pp_cal, main)
+    primary = next(src for src in sources if src["used_for_answer"])
+    p_cal = primary["calibrated"]
+    transfers = {r: transfer.transfer(p_cal, target, r, modes=modes_by_susp[p_cal.suspension])
+                 for r in transfer.RULES}
+    rules = list(transfer.RULES)
+    scenarios = {n: torque.spb2_scenario(n) for n in SCENARIOS}
+    variants = _torque_variants(cals, pp_cal, opts.n_draws, opts.seed)
+    by_source = {}
+    for src in sources:
+        cal_s = src["calibrated"]
+        say(f"propagating {opts.n_draws} parameter draws of {src['id']} to SPB2 (vmapped)")
+        by_source[src["id"]] = stages.run(
+            "uncertainty", uncertainty.propagate, cal_s, target, scenarios,
+            modes_by_susp[cal_s.suspension], rules=rules, n_draws=opts.n_draws, seed=opts.seed,
+            check=opts.check and src is primary, progress=progress, torque_variants=variants)
+    air = transfer.float_air_inputs(target, modes_by_susp[p_cal.suspension][1],
+                                    p_cal.f * transfer.predicted_amplitude_rad(target))
+    say("structural variants")
+    struct = stages.run("uncertainty", uncertainty.structural,
+                        _structural_variants(cals, main, rules), target, scenarios,
+                        modes_by_susp, n_draws=opts.n_draws, seed=opts.seed)
+    return SPB2Prediction(target=target, scenarios=scenarios, rules=rules, cals=cals, pp_cal=pp_cal,
+                      modes_by_susp=modes_by_susp, sources=sources, transfers=transfers,
+                      by_source=by_source, structural=struct, float_air=air)
+
+
+def _structural_variants(cals: dict, main: str, rules: list) -> dict:
+    """The structural variants: label -> (calibration, rule, mode)."""
+    from .transfer import Calibrated
+
+    uncal = Calibrated(suspension=main, k=THESIS_K, f=THESIS_FACTOR, cov=np.zeros((2, 2)),
+                       source="thesis values: k = 9 (Table 5.3), torque factor 1")
+    nominal_f = Calibrated(suspension=main, k=cals[main].k, f=1.0,
+                           cov=np.diag([cals[main].cov[0, 0], 0.0]),
+                           source="calibrated k, nominal torque (factor 1)")
+    variants = {}
+    for s in cals:
+        if s != main:
+            for r in rules:
+                variants[f"calibrated ({s}), {r}"] = (cals[s], r, "exact")
+    variants[f"thesis model, calibrated ({main}), same_k"] = (cals[main], "same_k", "thesis")
+    variants["nominal torque (f = 1), calibrated k, same_k"] = (nominal_f, "same_k", "exact")
+    variants["uncalibrated exact model: k = 9, f = 1"] = (uncal, "same_k", "exact")
+    variants["uncalibrated thesis model: k = 9, f = 1 (Table 5.4)"] = (uncal, "same_k", "thesis")
+    return variants
+
+
+def _sweeps(pred: SPB2Prediction, opts: ReportOptions, out: Path, stages: Stages, figures: dict,
+            say: Status, progress: Progress | None) -> dict:
+    """Section 5.1 (telescope mass x speed) and the SPB2 k sweep: their CSVs written,
+    their figures added to ``figures``; report.json's ``sweeps``."""
+    from . import sweep
+    from .outputs import write_csv
+    from .report import figures as figs
+    from .report.serialize import sweeps_json
+
+    if not opts.sweeps:
+        return {}
+    say("sweeps: section 5.1 (telescope mass x speed) and SPB2 k")
+    cb = (lambda d, n: progress("sweep 5.1", d, n)) if progress else None
+    s51, trends = stages.run("sweeps", sweep.section51, pred.target, progress=cb)
+    write_csv(out / "sweep_section51.csv", s51.columns())
+    k_vals = np.logspace(0, np.log10(5000.0), 60)
+    f = pred.primary["calibrated"].f
+    k_rows = {}
+    for sc_name, sc in pred.scenarios.items():
+        r = stages.run("sweeps", sweep.run_sweep, pred.target, sc.scale_torque(f),
+                       [("rayleigh_k", k_vals)])
+        k_rows[sc_name] = r.columns()
+        write_csv(out / f"sweep_rayleigh_k_{sc_name}.csv", r.columns())
+    if opts.run_figures:
+        figures["section51"] = stages.run("figures", figs.section51_figure, s51, trends)
+        figures["k_sweep"] = stages.run("figures", figs.k_sweep_figure, k_rows,
+                                        {r: t.k_target for r, t in pred.transfers.items()})
+    return sweeps_json(s51, trends, k_rows, pred.target, f)
+
+
+def _diagnosis(job: DiagnosisJob | None, fitted: FitOutcome, pred: SPB2Prediction,
+               opts: ReportOptions, stages: Stages) -> tuple[DiagnosisView, SPB2Prediction]:
+    """Wait for the diagnosis; with an effect selected and refitted, its calibration is
+    propagated as one more structural variant (the `SPB2Prediction` returned)."""
+    from . import uncertainty
+    from .report.serialize import SCENARIOS
+
+    t_wait = time.perf_counter()
+    diag = job.view() if job is not None else DiagnosisView.left_out()
+    stages.times["diagnosis_wait"] = time.perf_counter() - t_wait
+    if diag.wall_s is not None:
+        stages.times["diagnosis"] = diag.wall_s
+    main = fitted.main_suspension
+    dcal, dname = diag.refit(main, pred.cals[main])
+    if dcal is None:
+        return diag.with_outcome_note(dname), pred
+    more = {f"diagnosed effect ({dname}) refit, same_k": (dcal, "same_k", "exact")}
+    extra = stages.run("uncertainty", uncertainty.structural, more, pred.target, pred.scenarios,
+                       pred.modes_by_susp, n_draws=opts.n_draws, seed=opts.seed)
+    struct = {sc: {**pred.structural[sc], **extra[sc]} for sc in SCENARIOS}
+    return diag, dataclasses.replace(pred, structural=struct)

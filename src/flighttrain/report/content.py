@@ -1,0 +1,90 @@
+"""report.json's content, assembled from the pipeline's typed stage results (its schema:
+the keys of earlier versions, extended, never removed)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+
+
+def report_content(data_dir, dataset, prov, fitted, profiles, pred,
+             diag, sweep_json, designs, opts, stages,
+             figures: dict) -> dict:
+    """The content of report.json (without the stage times and the machine), from the
+    pipeline's stages: `fitted` (`pipeline.FitOutcome`), `pred`
+    (`pipeline.SPB2Prediction`), `diag` (`DiagnosisView`), `opts`
+    (`pipeline.ReportOptions`); the prediction figure goes into ``figures``."""
+    from .. import answer as answer_mod
+    from .. import fit as fitmod
+    from .. import linear, sweep, uncertainty
+    from ..systems import load_system
+    from . import figures as figs
+    from . import findings
+    from . import serialize as ser
+
+    rules, main = pred.rules, fitted.main_suspension
+    spb2_json = ser.spb2_json(pred.main.summary, rules)
+    findings._worst_phase_settle(spb2_json, pred.modes_by_susp[pred.primary["calibrated"]
+                                                              .suspension][1], rules)
+    sources_json = [ser._source_json(src, pred.by_source[src["id"]], rules)
+                    for src in pred.sources]
+    for src in sources_json:  # the primary's predictions are the top-level ``spb2``
+        if src["used_for_answer"]:
+            src["spb2"] = {sc: {r: spb2_json[sc][r] for r in rules} for sc in ser.SCENARIOS}
+    answer_json = answer_mod.build_answer(
+        next(s for s in sources_json if s["used_for_answer"]), sources_json, rules)
+    struct_json = {sc: {lab: ser._clean_summary(s) for lab, s in pred.structural[sc].items()}
+                   for sc in ser.SCENARIOS}
+    if opts.run_figures:
+        figures["prediction"] = stages.run("figures", figs.prediction_figure, spb2_json,
+                                           struct_json, rules)
+    result = fitted.result
+    return dict(
+        meta=dict(
+            title="EUSO-SPB2 pitch from the telescope's rotation: prediction and uncertainty",
+            created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            data_dir=str(data_dir),
+            data_sha256=dataset.fingerprint(),
+            pp_table=str(opts.pp_table) if opts.pp_table is not None else None,
+            versions=fitmod.versions(),
+            n_draws=opts.n_draws,
+            seed=opts.seed,
+            threshold_deg=ser.THRESHOLD_DEG,
+            settle_threshold_deg=sweep.DEFAULT_SETTLE_DEG,
+            transferred_suspension=pred.primary["calibrated"].suspension,
+            rules=rules,
+            stages_skipped=opts.skipped,
+        ),
+        data_provenance=prov,
+        calibration_sources=sources_json,
+        pp_table_calibration=ser._pp_table_json(pred.pp_cal),
+        data=ser._data_json(dataset, result),
+        calibration=dict(
+            parameters=uncertainty.laplace_table(fitted.calibration["parameters"]),
+            converged=result.converged,
+            loss=result.loss,
+            engine=result.engine,
+            identifiability=result.identifiability,
+            pp_comparison=fitted.pp_rows,
+            profile=profiles,
+            correlation=result.correlation,
+            wall_s=result.wall_s,
+        ),
+        diagnosis=diag.to_json(),
+        transfer={r: t.as_dict() for r, t in pred.transfers.items()},
+        float_air=pred.float_air,
+        spb2=spb2_json,
+        checks=dict(nonlinear=pred.main.checks),
+        structural=struct_json,
+        finding3=findings._finding3(spb2_json, struct_json, main),
+        sweeps=sweep_json,
+        modes=dict(
+            rig={s: linear.mode_table(load_system(s).replace(rayleigh_k=pred.cals[s].k))
+                 for s in fitted.suspensions},
+            spb2={r: linear.mode_table(t.system) for r, t in pred.transfers.items()},
+        ),
+        assumptions=findings._assumptions(spb2_json, struct_json, pred.main.checks,
+                                          diag.to_json(), main, rules),
+        answer=dict(findings._answer(spb2_json, struct_json, rules), **answer_json),
+        answer_table=answer_mod.answer_rows(sources_json, rules),
+        design=designs,
+    )
