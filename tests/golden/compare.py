@@ -27,7 +27,7 @@ ATOL = 1e-300  # only exact zeros match zeros
 #: machine's load; dotted paths, ``*`` for any key or list index. Paths to the run's
 #: temporary folders are not dropped but replaced by placeholders (`normalise`).
 RUN_DEPENDENT = {
-    "calibration.json": ("wall_time_s",),
+    "calibration.json": ("versions", "wall_time_s"),
     "diagnosis.json": (
         "timing",
         "ranking.*.fit_wall_s",
