@@ -341,3 +341,26 @@ def test_measured_never_labels_the_thesis_table(built):
     legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
     labels = [t.get_text() for lg in legends for t in lg.get_texts()]
     assert "published thesis table" in labels and "measured" not in labels
+
+
+def test_every_exceedance_names_its_threshold(built):
+    """Keys named for the 0.1 deg threshold (``p_exceed_0p1deg``, ...) stay for
+    compatibility; every dict that holds one also holds ``threshold_deg``, the value."""
+    _, out = built
+    rep = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    assert rep["meta"]["threshold_deg"] == 0.1
+    seen = []
+
+    def walk(obj, where):
+        if isinstance(obj, dict):
+            if any(k.endswith("0p1deg") for k in obj):
+                seen.append(where)
+                assert obj.get("threshold_deg") == rep["meta"]["threshold_deg"], where
+            for k, v in obj.items():
+                walk(v, f"{where}.{k}")
+        elif isinstance(obj, list):
+            for i, v in enumerate(obj):
+                walk(v, f"{where}[{i}]")
+
+    walk(rep, "report")
+    assert {"report.answer", "report.spb2.pm6.all_rules", "report.answer_table[0]"} <= set(seen)

@@ -1,6 +1,6 @@
 """An independent check of numbers the report shows (issue 16): tests/test_report.py
 recomputes the report with the same library calls; here the modes of the report's
-"Modes" section (``linear.mode_table``, report.py ``modes_json``) are checked against
+"Modes" section (``linear.mode_table``, report.json's ``modes``) are checked against
 closed-form formulas that share no code with the library.
 
 The single-rope rig (systems/single.toml) is a double pendulum: a rope of length L1

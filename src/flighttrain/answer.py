@@ -62,6 +62,7 @@ def worst_case(spb2: Mapping, rules: Sequence[str], variant: str = CALIBRATED) -
                     scenario=sc,
                     rule=r,
                     p_exceed_0p1deg=tv["p_pp_envelope_exceed_0p1deg"],
+                    threshold_deg=THRESHOLD_DEG,
                     margin_factor=tv["margin_factor"],
                 )
     if best is None:
@@ -107,6 +108,7 @@ def answer_rows(sources: Sequence[Mapping], rules: Sequence[str]) -> list[dict]:
                             start_pp_deg=tv["start_pp_deg"],
                             stop_pp_envelope_deg=tv["stop_pp_envelope_deg"],
                             p_exceed_0p1deg=tv["p_pp_envelope_exceed_0p1deg"],
+                            threshold_deg=THRESHOLD_DEG,
                             margin_factor=tv["margin_factor"],
                         )
                     )

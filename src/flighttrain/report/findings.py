@@ -77,6 +77,7 @@ def _answer(spb2, struct, rules) -> dict:
         max_hi90_pp_deg=max(worst, worst_start),
         max_p_exceed_0p1deg=p,
         max_p_pp_exceed_0p1deg=p_pp,
+        threshold_deg=THRESHOLD_DEG,
         max_hi90_pp_structural_deg=max(worst_struct, worst_struct_start),
         margin_factor=THRESHOLD_DEG / max(worst, worst_start),
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..constants import THRESHOLD_DEG  # noqa: F401 (the report's name for it)
+from ..constants import THRESHOLD_DEG
 
 
 SCENARIOS = ("pm6", "p6m90")
@@ -25,7 +25,9 @@ def _q(d: dict) -> dict:
 
 
 def _clean_summary(s: dict) -> dict:
-    """Quantile summaries cut to median/lo90/hi90, nested dicts (torque variants) too."""
+    """Quantile summaries cut to median/lo90/hi90, nested dicts (torque variants) too; a
+    dict with an exceedance key (``p_exceed_0p1deg``, ...: named for the threshold, kept
+    for compatibility) also gets ``threshold_deg``, the threshold itself."""
     out = {}
     for k, v in s.items():
         if isinstance(v, dict) and "median" in v:
@@ -34,7 +36,15 @@ def _clean_summary(s: dict) -> dict:
             out[k] = _clean_summary(v)
         else:
             out[k] = v
-    return out
+    return with_threshold(out)
+
+
+def with_threshold(d: dict) -> dict:
+    """``d`` with ``threshold_deg`` (`constants.THRESHOLD_DEG`) when it holds a key named
+    for the 0.1 deg threshold (``*_0p1deg``)."""
+    if any(str(k).endswith("0p1deg") for k in d):
+        d["threshold_deg"] = THRESHOLD_DEG
+    return d
 
 
 def _source_json(src: dict, pred, rules) -> dict:
@@ -111,6 +121,7 @@ def spb2_json(summary: dict, rules) -> dict:
             env[key] = dict(lo90=min(by_rule[r][key]["lo90"] for r in rules),
                             hi90=max(by_rule[r][key]["hi90"] for r in rules))
         env["p_exceed_0p1deg"] = max(by_rule[r]["p_exceed_0p1deg"] for r in rules)
+        env["threshold_deg"] = THRESHOLD_DEG
         by_rule["all_rules"] = env
         for key in ("stop_pp_envelope_deg", "max_abs_pitch_envelope_deg"):
             env[key] = dict(lo90=min(by_rule[r][key]["lo90"] for r in rules),
