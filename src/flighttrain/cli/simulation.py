@@ -198,8 +198,6 @@ def sweep_command(
 
 def _write_sweep(out: Path, res, trends, threshold: float) -> dict:
     """sweep.csv, sweep.json (returned), sweep.png and, for section 5.1, section51.png."""
-    import base64
-
     import numpy as np
 
     from ..outputs import write_csv, write_json
@@ -213,10 +211,9 @@ def _write_sweep(out: Path, res, trends, threshold: float) -> dict:
                    settle_threshold_deg=threshold, engine="exact linear response")
     if trends is not None:
         summary["trends"] = trends
-        from ..report import section51_figure
+        from ..report.figures import section51_plot
 
-        png = base64.b64decode(section51_figure(res, trends))
-        (out / "section51.png").write_bytes(png)
+        save_figure(section51_plot(res, trends), out / "section51.png")
     write_json(out / "sweep.json", summary)
     save_figure(_sweep_figure(res), out / "sweep.png")
     return summary

@@ -14,8 +14,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
     (`pipeline.SPB2Prediction`), `diag` (`DiagnosisView`), `opts`
     (`pipeline.ReportOptions`); the prediction figure goes into ``figures``."""
     from .. import answer as answer_mod
-    from .. import fit as fitmod
-    from .. import linear, sweep, uncertainty
+    from .. import linear, uncertainty
     from ..systems import load_system
     from . import figures as figs
     from . import findings
@@ -39,21 +38,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
                                            struct_json, rules)
     result = fitted.result
     return dict(
-        meta=dict(
-            title="EUSO-SPB2 pitch from the telescope's rotation: prediction and uncertainty",
-            created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            data_dir=str(data_dir),
-            data_sha256=dataset.fingerprint(),
-            pp_table=str(opts.pp_table) if opts.pp_table is not None else None,
-            versions=fitmod.versions(),
-            n_draws=opts.n_draws,
-            seed=opts.seed,
-            threshold_deg=ser.THRESHOLD_DEG,
-            settle_threshold_deg=sweep.DEFAULT_SETTLE_DEG,
-            transferred_suspension=pred.primary["calibrated"].suspension,
-            rules=rules,
-            stages_skipped=opts.skipped,
-        ),
+        meta=_meta(data_dir, dataset, pred, opts),
         data_provenance=prov,
         calibration_sources=sources_json,
         pp_table_calibration=ser._pp_table_json(pred.pp_cal),
@@ -87,4 +72,27 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
         answer=dict(findings._answer(spb2_json, struct_json, rules), **answer_json),
         answer_table=answer_mod.answer_rows(sources_json, rules),
         design=designs,
+    )
+
+
+def _meta(data_dir, dataset, pred, opts) -> dict:
+    """report.json's ``meta``: title, time, data, versions, draws, thresholds, rules."""
+    from .. import fit as fitmod
+    from .. import sweep
+    from . import serialize as ser
+
+    return dict(
+        title="EUSO-SPB2 pitch from the telescope's rotation: prediction and uncertainty",
+        created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        data_dir=str(data_dir),
+        data_sha256=dataset.fingerprint(),
+        pp_table=str(opts.pp_table) if opts.pp_table is not None else None,
+        versions=fitmod.versions(),
+        n_draws=opts.n_draws,
+        seed=opts.seed,
+        threshold_deg=ser.THRESHOLD_DEG,
+        settle_threshold_deg=sweep.DEFAULT_SETTLE_DEG,
+        transferred_suspension=pred.primary["calibrated"].suspension,
+        rules=pred.rules,
+        stages_skipped=opts.skipped,
     )

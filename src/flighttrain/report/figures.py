@@ -152,7 +152,9 @@ def draws_figure(draws: dict, rules) -> str:
     return _png(fig)
 
 
-def section51_figure(res, trends) -> str:
+def section51_plot(res, trends):
+    """Section 5.1's sweep: start and stop P-P against the telescope's mass per speed,
+    and against speed at 202.74 kg, with their linear fits (a matplotlib Figure)."""
     plt = _plt()
     masses = np.unique(res.params["telescope_mass"])
     speeds = np.unique(res.params["telescope_speed_deg_s"])
@@ -196,7 +198,12 @@ def section51_figure(res, trends) -> str:
         title="202.74 kg telescope vs speed",
     )
     ax.legend(fontsize=7)
-    return _png(fig)
+    return fig
+
+
+def section51_figure(res, trends) -> str:
+    """`section51_plot` as a base64 PNG (the page's figure)."""
+    return _png(section51_plot(res, trends))
 
 
 def k_sweep_figure(rows: dict, rule_k: dict) -> str:
