@@ -28,7 +28,6 @@ from ..constants import (
     TIME_UNITS,
     TRANSFER_RULES,
 )
-from ..report.markdown import pp_markdown
 from . import common, simulation, fitting, diagnosis, reporting  # noqa: F401 (registers them)
 from .app import app, main
 from .common import console
@@ -45,6 +44,18 @@ __all__ = [
     "main",
     "pp_markdown",
 ]
+
+
+
+def __getattr__(name):
+    """`pp_markdown` (`flighttrain.report.markdown`), imported on first use: the report
+    package imports numpy, which ``--help`` does without."""
+    if name == "pp_markdown":
+        from ..report.markdown import pp_markdown
+
+        return pp_markdown
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

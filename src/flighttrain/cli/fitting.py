@@ -10,7 +10,6 @@ from rich.table import Table
 
 from ..constants import TRANSFER_RULES
 from ..errors import FlightTrainError, NotIdentified
-from ..report.markdown import pp_markdown
 from . import common
 from .app import app
 from .common import (_allow_bounds_opt, _check_choice, _check_out, _check_system_name, _default,
@@ -65,6 +64,8 @@ def fit_command(
         stuck = fitted.stuck
         _print_calibration(result, cal, stuck)
         if pp_rows:
+            from ..report.markdown import pp_markdown
+
             write_text(out / "pp_comparison.md", pp_markdown(pp_rows))
             console.print(_pp_table(pp_rows))
         if plots:
