@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Optional
 
@@ -50,8 +51,6 @@ def diagnose_command(
     common.compute_setup()
     from .. import diagnose as diag
     from ..outputs import staged_out_dir, write_json, write_text
-
-    import dataclasses
 
     options = dataclasses.replace(options, candidates=_effect_list(effects))
     names = options.candidates
