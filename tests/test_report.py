@@ -1,6 +1,6 @@
 """The report: report.json against the library, a self-contained page, a headless render.
 
-One reduced report (eight runs of the reference folder, the linear fit engine, 64 draws,
+One reduced report (six runs of the reference folder, the linear fit engine, 64 draws,
 no profile, no nonlinear check, no sweeps, a diagnosis of two candidates) is built once
 per process (tests/golden/case.py, shared with tests/test_golden.py); its numbers are
 recomputed here directly from the library with the same calibration and seed.

@@ -2,9 +2,9 @@
 
 Run from the repository root:
 
-    .venv/bin/python tests/golden/regenerate.py
+    .venv/bin/python tests/golden/regenerate.py [FOLDER]
 
-It builds the golden case (tests/golden/case.py: a reduced report of six runs of
+(FOLDER: write there instead, e.g. to compare two versions of the code.) It builds the golden case (tests/golden/case.py: a reduced report of six runs of
 tests/data/imu_folder_example, with the diagnosis; about a minute) and writes
 ``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
 test compares them (tests/golden/compare.py: temporary folders as placeholders, the
@@ -26,15 +26,17 @@ if __package__ in (None, ""):
 from tests.golden import case, compare  # noqa: E402
 
 
-def main() -> int:
+def main(argv: list[str]) -> int:
+    dest = Path(argv[0]) if argv else case.GOLDEN
+    dest.mkdir(parents=True, exist_ok=True)
     rep, out, data = case.build()
     if not rep["diagnosis"].get("available"):
         raise SystemExit(f"the golden case's diagnosis failed: {rep['diagnosis'].get('note')}")
     outputs = compare.load_outputs(out, substitutions(out, data))
     for name, obj in outputs.items():
-        path = case.GOLDEN / name
+        path = dest / name
         path.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-        print(f"wrote {path.relative_to(case.ROOT)}")
+        print(f"wrote {path}")
     return 0
 
 
@@ -46,4 +48,4 @@ def substitutions(out: Path, data: Path) -> dict[str, str]:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
