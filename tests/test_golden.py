@@ -2,7 +2,8 @@
 equal the committed goldens (tests/golden/) to 1e-12 relative.
 
 The case (tests/golden/case.py) is the reduced report tests/test_report.py checks, built
-once per process and shared: this test adds no computation of its own. A pure refactor
+once per process and shared, and a diagnosis of a CI blind set (about 15 s, the test's
+only computation of its own). A pure refactor
 leaves every number where it was; a change meant to move numbers regenerates the goldens
 (``.venv/bin/python tests/golden/regenerate.py``) and says in its commit which numbers
 moved, by how much and why. The fields that differ from run to run (wall times,
@@ -28,7 +29,7 @@ HOW_TO = (
 @pytest.fixture(scope="module")
 def outputs():
     _, out, data = case.build()
-    return compare.load_outputs(out, substitutions(out, data))
+    return compare.load_outputs(out, substitutions(out, data), case.diagnosis())
 
 
 @pytest.mark.parametrize("name", list(compare.OUTPUTS))

@@ -1,16 +1,15 @@
 """The report: report.json against the library, a self-contained page, a headless render.
 
 One reduced report (six runs of the reference folder, the linear fit engine, 64 draws,
-no profile, no nonlinear check, no sweeps, a diagnosis of two candidates) is built once
-per process (tests/golden/case.py, shared with tests/test_golden.py); its numbers are
-recomputed here directly from the library with the same calibration and seed.
+no profile, no nonlinear check, no sweeps, no diagnosis) is built once per process
+(tests/golden/case.py, shared with tests/test_golden.py); its numbers are recomputed
+here directly from the library with the same calibration and seed.
 """
 
 import json
 import re
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,11 +56,13 @@ def test_report_json_has_the_required_keys(built):
                 assert set(s[key]) == {"median", "lo90", "hi90"}
                 assert s[key]["lo90"] <= s[key]["median"] <= s[key]["hi90"]
             assert 0.0 <= s["p_exceed_0p1deg"] <= 1.0
-    assert on_disk["meta"]["stages_skipped"] == ["profile", "nonlinear check", "sweeps"]
-    dg = on_disk["diagnosis"]
-    assert dg["available"] is True and dg["verdict"] in ("none", *case.CANDIDATES)
-    assert {e["effect"] for e in dg["ranking"]} == set(case.CANDIDATES)
-    assert (out / "diagnosis" / "diagnosis.json").exists()
+    assert on_disk["meta"]["stages_skipped"] == [
+        "diagnosis",
+        "profile",
+        "nonlinear check",
+        "sweeps",
+    ]
+    assert on_disk["diagnosis"]["available"] is False
 
 
 def test_report_numbers_equal_the_library(built):
@@ -116,12 +117,8 @@ def test_html_is_self_contained_with_every_section(built):
     # the numbers on the page are those of report.json
     s = rep["spb2"]["pm6"]["same_k"]["start_pp_deg"]
     assert rp._iv(s) in page
-    # left-out stages are said so on the page; the diagnosis's verdict is there
-    assert "Sweeps were left out" in page and "diagnosis left out" not in page
-    assert f"<b>Verdict:</b> {rep['diagnosis']['verdict']}" in page
-    left_out = dict(json.loads((out / "report.json").read_text(encoding="utf-8")),
-                    diagnosis=dict(available=False, note="diagnosis left out (--no-diagnose)"))
-    assert "diagnosis left out" in rp.render_html(left_out, {})
+    # left-out stages are said so on the page
+    assert "Sweeps were left out" in page and "diagnosis left out" in page
 
 
 def html_escape(s: str) -> str:
@@ -364,3 +361,42 @@ def test_every_exceedance_names_its_threshold(built):
 
     walk(rep, "report")
     assert {"report.answer", "report.spb2.pm6.all_rules", "report.answer_table[0]"} <= set(seen)
+
+
+def test_diagnosis_view_of_a_payload():
+    """The report's typed view of diagnosis.json: the refit calibration of the selected
+    effect, the notes when none is selected or none refitted, report.json's keys."""
+    from flighttrain.report import DiagnosisView
+
+    ranking = [dict(effect="backlash", parameters=dict(
+        rayleigh_k_quad=dict(value=8.0, stderr=0.4), torque_factor_quad=dict(value=0.9,
+                                                                             stderr=0.09)))]
+    view = DiagnosisView.from_payload(dict(verdict="backlash", selected=["backlash"],
+                                           ranking=ranking), wall_s=3.0, path="d.json")
+    cal, name = view.refit("quad")
+    assert name == "backlash" and (cal.k, cal.f) == (8.0, 0.9)
+    np.testing.assert_allclose(np.sqrt(np.diag(cal.cov)), [0.4, 0.09])
+    assert list(view.to_json()) == ["available", "wall_s", "verdict", "selected", "ranking",
+                                    "path"]
+    assert view.refit("single") == (None, "backlash")  # no single-rope parameters
+    assert "reports no refitted k" in view.with_outcome_note("backlash").note
+    none = DiagnosisView.from_payload(dict(verdict="none", ranking=[]))
+    assert none.refit("quad") == (None, "none")
+    assert "selects no effect" in none.with_outcome_note("none").note
+    left = DiagnosisView.left_out()
+    assert left.to_json() == dict(available=False, note="diagnosis left out (--no-diagnose)")
+    assert left.with_outcome_note(None) is left
+
+
+def test_diagnosis_worker_error_is_a_note(tmp_path):
+    """The report runs the diagnosis in a spawned worker process (in-process code, never
+    the command line); an error there comes back as the page's note, not a crash."""
+    from flighttrain.imu import load_folder
+    from flighttrain.pipeline import DiagnosisJob, DiagnosisOptions
+
+    job = DiagnosisJob(load_folder(case.BLIND_SET), DiagnosisOptions(candidates=("warp_drive",)),
+                       tmp_path / "diagnosis")
+    view = job.view(timeout_s=300)
+    assert not view.available and view.wall_s > 0
+    assert "unknown effect 'warp_drive'" in view.note and "report goes on" in view.note
+    job.close()  # idempotent

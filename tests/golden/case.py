@@ -1,14 +1,15 @@
-"""The golden case: one reduced report of a small folder, with the diagnosis, built once
-per test process and shared by tests/test_report.py and tests/test_golden.py.
+"""The golden case: the outputs of a small folder, built once per test process and shared
+by tests/test_report.py and tests/test_golden.py.
 
-The folder is six runs of tests/data/imu_folder_example: per suspension the first trial
-at 10 and 20 rpm and the second at 20 rpm (the diagnosis's leave-one-rpm-out needs two
-speeds, its leave-one-trial-out two trials; the 4 rpm runs, the longest, are left out
-to keep the suite fast); the report uses the linear fit engine, 64 parameter draws (seed 7),
-the published thesis P-P table as second source, no profile, no nonlinear check, no
-sweeps, and a diagnosis restricted to two candidates (backlash, com_shift) and one round.
-It writes ``calibration.json``, ``diagnosis/diagnosis.json`` and ``report.json``: the
-three files the goldens in this folder hold.
+`build` is the reduced report tests/test_report.py checks: the first trial of each run
+of tests/data/imu_folder_example (three rpm per suspension, six runs), the linear fit
+engine, 64 parameter draws (seed 7), the published thesis P-P table as second source,
+no profile, no nonlinear check, no sweeps, no diagnosis. It writes ``calibration.json``
+and ``report.json``. `diagnosis` is the diagnosis of tests/data/blind_ci/set_01
+(SYNTHETIC, experiments/blind_benchmark.py, seed 20251214; four single-rope runs, two
+speeds, two trials) with two candidates (backlash, com_shift) and one round: the
+content of its ``diagnosis.json`` (about 15 s). The goldens in this folder hold these
+three files.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "tests" / "data" / "imu_folder_example"
+BLIND_SET = ROOT / "tests" / "data" / "blind_ci" / "set_01"
 PP_TABLE = ROOT / "data" / "thesis" / "measured_pp.csv"
 GOLDEN = Path(__file__).resolve().parent
 N_DRAWS = 64
@@ -32,12 +34,10 @@ MAX_EFFECTS = 1
 
 
 def small_folder(dst: Path) -> Path:
-    """Three runs per suspension of the reference folder: 10 and 20 rpm of the first
-    trial, 20 rpm of the second."""
+    """Three runs per suspension (4, 10, 20 rpm, first trial) of the reference folder."""
     dst.mkdir(parents=True)
     man = pd.read_csv(EXAMPLE / "manifest.csv")
-    first = (man.trial == 1) & (man.advertised_rpm != 4)
-    man = man[first | ((man.trial == 2) & (man.advertised_rpm == 20))]
+    man = man[man.trial == 1]
     for f in man.file:
         shutil.copy(EXAMPLE / f, dst / f)
     man.to_csv(dst / "manifest.csv", index=False)
@@ -60,8 +60,7 @@ def build() -> tuple[dict, Path, Path]:
         engine="linear",
         n_draws=N_DRAWS,
         seed=SEED,
-        diagnose=True,
-        **_diagnosis_options(),
+        diagnose=False,
         profile=False,
         check=False,
         sweeps=False,
@@ -70,13 +69,24 @@ def build() -> tuple[dict, Path, Path]:
     return rep, out, data
 
 
-def _diagnosis_options() -> dict:
-    """The diagnosis's options as `build_report` takes them: `DiagnosisOptions` since
-    the pipeline (issue 11), command-line arguments of the diagnosis subprocess before
-    (so that regenerate.py also runs on the code before it, for an A/B of the goldens)."""
+@functools.cache
+def diagnosis() -> dict:
+    """The content of diagnosis.json for `BLIND_SET` (JSON-ready). Built once per process:
+    `flighttrain.pipeline.diagnosis_stage` (what `flighttrain diagnose` runs), or on the
+    code before the pipeline (issue 11) the same calls by hand, so that regenerate.py
+    runs on both for an A/B of the goldens."""
+    from flighttrain.imu import load_folder
+
+    dataset = load_folder(BLIND_SET)
     try:
-        from flighttrain.pipeline import DiagnosisOptions
+        from flighttrain.pipeline import DiagnosisOptions, diagnosis_stage
     except ImportError:
-        args = ("--effects", ",".join(CANDIDATES), "--max-effects", str(MAX_EFFECTS))
-        return dict(diagnose_args=args)
-    return dict(diagnosis=DiagnosisOptions(candidates=CANDIDATES, max_effects=MAX_EFFECTS))
+        from flighttrain import diagnose as diag
+        from flighttrain.outputs import _jsonable
+
+        result = diag.diagnose(dataset, candidates=list(CANDIDATES), max_effects=MAX_EFFECTS)
+        payload = diag.to_json(result)
+        payload["load_messages"] = list(dataset.messages)
+        return _jsonable(payload)
+    options = DiagnosisOptions(candidates=CANDIDATES, max_effects=MAX_EFFECTS)
+    return diagnosis_stage(dataset, options).payload

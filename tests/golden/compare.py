@@ -14,10 +14,11 @@ import math
 from pathlib import Path
 from typing import Any
 
-#: output file -> where the golden case writes it, relative to its output folder
+#: output file -> where the golden report writes it, relative to its output folder (None:
+#: not a file of the report, `case.diagnosis`)
 OUTPUTS = {
     "calibration.json": "calibration.json",
-    "diagnosis.json": "diagnosis/diagnosis.json",
+    "diagnosis.json": None,
     "report.json": "report.json",
 }
 RTOL = 1e-12
@@ -39,8 +40,6 @@ RUN_DEPENDENT = {
         "stages_s",
         "machine",
         "calibration.wall_s",
-        "diagnosis.wall_s",
-        "diagnosis.ranking.*.fit_wall_s",
     ),
 }
 
@@ -68,12 +67,13 @@ def normalise(obj: Any, name: str, subs: dict[str, str], path: tuple[str, ...] =
     return obj
 
 
-def load_outputs(out: Path, subs: dict[str, str]) -> dict[str, Any]:
-    """The golden case's three outputs, read from its output folder and normalised."""
-    return {
-        name: normalise(json.loads((out / rel).read_text(encoding="utf-8")), name, subs)
-        for name, rel in OUTPUTS.items()
-    }
+def load_outputs(out: Path, subs: dict[str, str], diagnosis: dict) -> dict[str, Any]:
+    """The golden case's three outputs normalised: calibration.json and report.json read
+    from the report's output folder, ``diagnosis`` the content of diagnosis.json."""
+    outputs = {name: json.loads((out / rel).read_text(encoding="utf-8"))
+               for name, rel in OUTPUTS.items() if rel is not None}
+    outputs["diagnosis.json"] = json.loads(json.dumps(diagnosis))
+    return {name: normalise(obj, name, subs) for name, obj in outputs.items()}
 
 
 def differences(got: Any, want: Any, where: str = "", limit: int = 20) -> list[str]:

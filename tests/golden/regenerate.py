@@ -5,7 +5,7 @@ Run from the repository root:
     .venv/bin/python tests/golden/regenerate.py [FOLDER]
 
 (FOLDER: write there instead, e.g. to compare two versions of the code.) It builds the golden case (tests/golden/case.py: a reduced report of six runs of
-tests/data/imu_folder_example, with the diagnosis; about a minute) and writes
+tests/data/imu_folder_example and a diagnosis of a CI blind set; a few minutes) and writes
 ``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
 test compares them (tests/golden/compare.py: temporary folders as placeholders, the
 run-dependent fields dropped). Regenerate only when a change is meant to move the
@@ -29,10 +29,8 @@ from tests.golden import case, compare  # noqa: E402
 def main(argv: list[str]) -> int:
     dest = Path(argv[0]) if argv else case.GOLDEN
     dest.mkdir(parents=True, exist_ok=True)
-    rep, out, data = case.build()
-    if not rep["diagnosis"].get("available"):
-        raise SystemExit(f"the golden case's diagnosis failed: {rep['diagnosis'].get('note')}")
-    outputs = compare.load_outputs(out, substitutions(out, data))
+    _, out, data = case.build()
+    outputs = compare.load_outputs(out, substitutions(out, data), case.diagnosis())
     for name, obj in outputs.items():
         path = dest / name
         path.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n", encoding="utf-8")
@@ -43,7 +41,7 @@ def main(argv: list[str]) -> int:
 def substitutions(out: Path, data: Path) -> dict[str, str]:
     """The run's folders and the repository root, as placeholders (longest first)."""
     subs = {str(out.resolve()): "<OUT>", str(out): "<OUT>", str(data.resolve()): "<DATA>",
-            str(data): "<DATA>", str(case.ROOT): "<ROOT>"}
+            str(data): "<DATA>", str(case.BLIND_SET): "<BLIND_SET>", str(case.ROOT): "<ROOT>"}
     return dict(sorted(subs.items(), key=lambda kv: -len(kv[0])))
 
 
