@@ -156,35 +156,81 @@ def _motor_rad_s(ctx):
 # ----------------------------------------------------------------------------- drive
 
 
+#: bins of the torque-ramp edge's rate profile (piecewise-constant: the edge is piecewise
+#: linear, which the exact-linear engine integrates exactly)
+RAMP_BINS = 8
+#: a first-order lag's edge is truncated at this many time constants (0.7 % of its
+#: impulse moves into the last bin)
+RAMP_LAG_SPAN = 5.0
+
+
+def ramp_edge_cdf(shape):
+    r"""The torque ramp's edge (fraction of the step reached) at the ``RAMP_BINS + 1``
+    knots ``x = k / RAMP_BINS`` of the edge's width, for the shape parameter ``shape``
+    in [-1, 1]: -1 the quintic S-curve $x^3(10 - 15x + 6x^2)$ (jerk-limited, C2),
+    0 the linear ramp $x$ (a current slew-rate limit), +1 a first-order lag
+    $(1 - e^{-5x}) / (1 - e^{-5})$ (the winding's L/R, truncated at 5 time constants);
+    between them the quadratic (Lagrange) interpolation through the three, weights
+    $s(s-1)/2$, $1 - s^2$, $s(s+1)/2$: smooth in $s$ (no kink at the linear ramp for the
+    fit to stall on), every bin's rate positive (the least, 0.047 of the linear ramp's,
+    near $s = -0.7$). The rate profile's variance / mean^2 runs from 0.15 ($s=-1$) over
+    1/3 ($s = 0$) to 0.83 ($s = 1$)."""
+    x = jnp.linspace(0.0, 1.0, RAMP_BINS + 1)
+    bell = x**3 * (10.0 - 15.0 * x + 6.0 * x * x)
+    lag = -jnp.expm1(-RAMP_LAG_SPAN * x) / -math.expm1(-RAMP_LAG_SPAN)
+    s = jnp.clip(shape, -1.0, 1.0)
+    return x + 0.5 * s * (1.0 + s) * (lag - x) + 0.5 * s * (s - 1.0) * (bell - x)
+
+
 class TorqueRamp(Effect):
     r"""Finite rise and fall of the motor torque (start and stop).
 
-    Physics: a DC motor's current, and so its torque, cannot step; the winding's L/R and
-    the drive's compliance round every edge. The base model switches the torque on and
-    off by step logic (thesis 3.5, Listing A.3: 0.5 s rectangles), section 4.4 calls the
-    simulation's conditions "perfect". Form: each 0.5 s rectangle convolved with a box of
-    width $r$ = ``rise_s`` (s): a trapezoid with linear rise and fall over $r$ and the same
-    impulse. Parameter: ``rise_s`` in [1 ms, 2 s] (log); off at 1 ms.
+    Physics: a DC motor's current, and so its torque, cannot step; the winding's L/R,
+    the driver's current slew limit or soft-start, and the drive's compliance round every
+    edge. The base model switches the torque on and off by step logic (thesis 3.5,
+    Listing A.3: 0.5 s rectangles), section 4.4 calls the simulation's conditions
+    "perfect". Form: each 0.5 s rectangle convolved with a rate profile of width $r$ =
+    ``rise_s`` (s) and shape ``edge_shape`` $s$ (`ramp_edge_cdf`): $s = 0$ a linear ramp
+    over $r$ (a trapezoid), $s = +1$ a first-order lag of time constant $r/5$ (the
+    electrical L/R), $s = -1$ a jerk-limited quintic S-curve of width $r$; the impulse is
+    the nominal one. At the pendulum's periods (1.5 to 4 s) the forms differ through the
+    ratio of the edge's spread to its delay (variance / mean^2 of the rate profile: 0.15
+    S-curve, 1/3 linear, 0.83 the truncated lag), which the shape spans. The profile is piecewise
+    constant on `RAMP_BINS` bins (the edge piecewise linear: exact in the linear
+    engine). Parameters: ``rise_s`` in [1 ms, 2 s] (log), off at 1 ms; ``edge_shape`` in
+    [-1, 1] (linear), start and off at 0 (at 1 ms the shape does nothing).
     """
 
     name: ClassVar[str] = "torque_ramp"
-    summary: ClassVar[str] = "motor torque rises and falls linearly over rise_s (start and stop)"
+    summary: ClassVar[str] = (
+        "motor torque rises and falls over rise_s (start and stop): linear, lag or S-curve"
+    )
 
     def param_specs(self):
-        return (_spec("rise_s", 0.15, 1e-3, 2.0, "log", "s"),)
+        return (
+            _spec("rise_s", 0.15, 1e-3, 2.0, "log", "s"),
+            _spec("edge_shape", 0.0, -1.0, 1.0, "linear", ""),
+        )
 
     def off(self):
-        return {"rise_s": 1e-3}
+        return {"rise_s": 1e-3, "edge_shape": 0.0}
+
+    def extra_starts(self):
+        # a first-order lag (tau 0.1 s) is a local optimum apart from a short linear edge
+        return ({"rise_s": 0.5, "edge_shape": 0.9},)
 
     def modify_input(self, inp, p, ctx):
         r = p["rise_s"]
+        cdf = ramp_edge_cdf(p["edge_shape"])
+        knots = r * jnp.linspace(0.0, 1.0, RAMP_BINS + 1)
+        rate = jnp.diff(cdf) / (r / RAMP_BINS)  # (K,) 1/s
         for e0, length, v in _pulses(ctx):
-            lo, hi = jnp.minimum(r, length), jnp.maximum(r, length)
-            h = v * lo / r
-            edges = e0 + jnp.stack([0.0 * r, lo, hi, length + r])
-            value = jnp.stack([-v, jnp.where(r < length, 0.0, 1.0) * h, h])
-            slope = jnp.stack([v / r, 0.0 * v, -v / r])
-            inp = add_torque(inp, edges, value, slope)
+            # the rise's deficit -v (1 - F) on [e0, e0 + r] and the fall's tail
+            # +v (1 - F) on [e0 + L, e0 + L + r]: v (F(s) - F(s - L)) in all
+            value = -(1.0 - cdf[:-1])[:, None] * v[None, :]
+            slope = rate[:, None] * v[None, :]
+            inp = add_torque(inp, e0 + knots, value, slope)
+            inp = add_torque(inp, e0 + length + knots, -value, -slope)
         return inp
 
 
