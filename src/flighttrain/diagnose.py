@@ -75,6 +75,7 @@ import numpy as np
 import scipy.optimize
 
 from . import fit as fitmod
+from . import verdict as verdict_mod
 from .effects import LIBRARY, Effect
 from .errors import FlightTrainError
 from .filters import butterworth2_gain
@@ -1369,28 +1370,21 @@ def diagnose(
         margin_info = None
         if len(entries) > 1:
             a, b = entries[0], entries[1]
-            ta, tb = trials[a["effect"]], trials[b["effect"]]
-            margin = {}
-            for sch in fold_sets:
-                d = sum(
-                    tb.heldout[sch].chi2[r] - ta.heldout[sch].chi2[r] for r in ta.heldout[sch].chi2
-                )
-                var = sum(
-                    4
-                    * quad_form(
-                        ta.heldout[sch].residual[r] - tb.heldout[sch].residual[r],
-                        gam[ws_c.run_loc[r][0]],
-                    )
-                    + 4 * float(np.sum((ta.heldout[sch].prior[r] - tb.heldout[sch].prior[r]) ** 2))
-                    for r in ta.heldout[sch].chi2
-                )
-                margin[sch] = dict(delta_chi2=d, z=d / math.sqrt(max(var, 1e-12)))
+            m = _pair_margin(trials[a["effect"]], trials[b["effect"]], fold_sets, gam, z_crit)
             margin_info = dict(
                 winner=a["effect"],
                 runner_up=b["effect"],
                 score_difference=a["score"] - b["score"],
-                by_scheme=margin,
+                by_scheme={k: dict(v) for k, v in m.by_scheme.items()},
             )
+        cls = None
+        if winner is not None:
+            margins = {
+                e["effect"]: _pair_margin(trials[winner], trials[e["effect"]], fold_sets, gam, z_crit)
+                for e in entries
+                if e["effect"] != winner and e["score"] > 0
+            }
+            cls = verdict_mod.class_verdict(entries, margins, winner, z_crit).to_dict()
         rounds.append(
             dict(
                 round=rnd + 1,
@@ -1398,6 +1392,7 @@ def diagnose(
                 ranking=entries,
                 winner=winner,
                 margin=margin_info,
+                verdict_class=cls,
             )
         )
         if winner is None:
@@ -1405,7 +1400,10 @@ def diagnose(
         selected.append(winner)
         current = trials[winner]
     timing["refits_s"] = time.perf_counter() - t0
-    verdict = selected[0] if selected else "none"
+    # the verdict names the class of round 1's winner (one name when it is separated
+    # from every candidate with a held-out gain: `flighttrain.verdict`)
+    verdict_class = rounds[0]["verdict_class"] if selected else None
+    verdict = verdict_class["label"] if verdict_class else "none"
     # ---- how far: the gap of the selected model against the base, held out
     final = refined(current)
     base_ref = reference((), ws_c, base_trial)
@@ -1433,6 +1431,7 @@ def diagnose(
     timing["total_s"] = time.perf_counter() - t_all
     return dict(
         verdict=verdict,
+        verdict_class=verdict_class,
         selected=selected,
         ranking=rounds[0]["ranking"] if rounds else [],
         rounds=rounds,
@@ -1459,6 +1458,11 @@ def diagnose(
             "kappa^2; C the noise autocovariance before motor-on, d the change of the "
             "held-out prediction)",
             rule=f"z > {z_crit:g} in both schemes ({', '.join(fold_sets)}) and delta BIC < 0",
+            class_rule=(
+                "the verdict names the winner's class: every candidate with a positive "
+                "held-out gain that the winner does not beat by more than z_crit null sds "
+                "of the pair's held-out difference in every scheme (flighttrain.verdict)"
+            ),
             z_crit=z_crit,
             schemes={k: [f for f, _ in v] for k, v in fold_sets.items()},
             heldout_refits=(
@@ -1486,6 +1490,22 @@ def diagnose(
 
 def _shrink(before: float, after: float) -> float:
     return 1.0 - after / before if before > 0 else 0.0
+
+
+def _pair_margin(ta: Trial, tb: Trial, fold_sets, gam, z_crit) -> verdict_mod.Margin:
+    """Held-out chi^2 of ``tb`` minus ``ta`` per scheme, with its null variance
+    ``4 sum d'Cd + 4 sum dp^2`` (d: the two held-out residuals' difference, dp: the
+    shift-prior residuals' difference): `flighttrain.verdict.margin`."""
+    deltas, variances = {}, {}
+    for sch in fold_sets:
+        ha, hb = ta.heldout[sch], tb.heldout[sch]
+        deltas[sch] = sum(hb.chi2[r] - ha.chi2[r] for r in ha.chi2)
+        variances[sch] = sum(
+            4 * quad_form(ha.residual[r] - hb.residual[r], gam[ta.ws.run_loc[r][0]])
+            + 4 * float(np.sum((ha.prior[r] - hb.prior[r]) ** 2))
+            for r in ha.chi2
+        )
+    return verdict_mod.margin(tb.active[-1], deltas, variances, z_crit)
 
 
 def _entry(name, ws, ref: Trial, trial: Trial, cmp, gam, ph: Phases, z_crit) -> dict[str, Any]:
@@ -1601,6 +1621,29 @@ def _fmt(x, spec=".3g"):
     return format(x, spec)
 
 
+def _class_lines(cls: dict | None) -> list[str]:
+    """Markdown of a class verdict (`flighttrain.verdict`): members, each one's held-out
+    evidence and margin against the winner, and the separating measurement."""
+    if not cls or not cls.get("is_class"):
+        return []
+    out = [
+        "",
+        f"**Class verdict**: these data cannot tell {', '.join(f'`{m}`' for m in cls['members'])} "
+        f"apart ({cls['rule']}); the refit below uses `{cls['members'][0]}`.",
+        "",
+        "| member | held-out z per scheme | score | margin vs winner (z per scheme) |",
+        "|---|---|---|---|",
+    ]
+    for name in cls["members"]:
+        ev = cls["evidence"][name]
+        z = ", ".join(f"{s} {v:.2f}" for s, v in ev["z_by_scheme"].items())
+        mg = ev.get("margin_vs_winner")
+        mz = ", ".join(f"{s} {v['z']:.2f}" for s, v in mg.items()) if mg else "(winner)"
+        out.append(f"| `{name}` | {z} | {ev['score']:.1f} | {mz} |")
+    out += ["", f"What would separate them: {cls['separating_measurement']}."]
+    return out
+
+
 def markdown(result: dict) -> str:
     """The diagnosis as a readable markdown report."""
     w = result["where"]
@@ -1620,6 +1663,7 @@ def markdown(result: dict) -> str:
             "**Verdict: `none`**: no candidate beats the base model by more than the noise "
             "can explain."
         )
+    lines += _class_lines(result.get("verdict_class"))
     hf = result["how_far"]
     lines += [
         "",
