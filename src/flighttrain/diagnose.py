@@ -38,8 +38,10 @@ a delay common to all runs (learnt on the training runs) is rewarded where it pr
 (2) The recorder's noise: an effect that filters the recorded signal filters the
 sensor noise too (`Effect.recorder_gain`); the spectrum of the quiet seconds before
 motor-on, which no mechanics can fit, is scored by a one-sided Whittle test
-(`recorder_noise_evidence`) at the candidate's fitted filter, and its deviance adds to
-the held-out gain (null mean 1/2).
+(`recorder_noise_evidence`), held out: each fold's held-out runs' spectra at the filter
+fitted on its training runs; the deviance adds to the held-out gain with its null (mean
+1/2, variance 5/4 per test; `flighttrain.noise_evidence`). Candidates the held-out data
+cannot tell apart are named as a class (`flighttrain.verdict`).
 
 Held-out refits are linearised by default: one Gauss-Newton step from the full-data fit
 on the training runs' normal equations (the held-out runs' contributions removed), and
@@ -72,13 +74,20 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
 
 from . import fit as fitmod
+from . import noise_evidence as noise_mod
 from . import verdict as verdict_mod
+from .noise_evidence import (  # noqa: F401  (re-exported: the diagnosis's noise evidence)
+    NOISE_BAND_HI_FRACTION,
+    NOISE_BAND_LO_HZ,
+    NOISE_SEGMENT_S,
+    model_noise_evidence,
+    noise_spectra,
+    recorder_noise_evidence,
+)
 from .effects import LIBRARY, Effect
 from .errors import FlightTrainError
-from .filters import butterworth2_gain
 from .imu import Dataset, Run
 from .linear import dominant_pitch_period
 
@@ -383,121 +392,6 @@ def quad_form(x: np.ndarray, gam: np.ndarray) -> float:
             continue
         total += 2 * gam[k] * float(np.dot(x[:-k], x[k:]))
     return total
-
-
-# ----------------------------------------------------------------------------- recorder noise
-
-NOISE_SEGMENT_S = 2.56  # Welch segments of the quiet seconds before motor-on
-NOISE_BAND_LO_HZ = 2.0  # above the pitch modes' leakage
-NOISE_BAND_HI_FRACTION = 0.8  # of the Nyquist frequency
-
-
-def noise_spectra(dataset: Dataset, guard_s: float) -> list[dict[str, Any]]:
-    """Welch spectra (deg^2/Hz) of the raw samples before motor-on (minus ``guard_s``),
-    pooled over the runs of one suspension, sample rate and declared recorder low-pass:
-    per group its frequencies in the test band, mean periodogram, segment count and the
-    power gain of the declared filter (second-order Butterworth, as the fit models it)."""
-    groups: dict[tuple, dict] = {}
-    for run in dataset.runs:
-        dt = run.median_dt_s
-        if not (np.isfinite(dt) and dt > 0):
-            continue
-        n = int(round(NOISE_SEGMENT_S / dt))
-        x = run.pitch_deg[run.t < run.motor_on_s - guard_s]
-        if n < 32 or len(x) < n:
-            continue
-        key = (run.suspension, n, round(1.0 / dt), run.lowpass_hz)
-        g = groups.setdefault(key, dict(psd=0.0, n_seg=0, runs=[]))
-        w = np.hanning(n)
-        ramp = np.arange(n)
-        for k in range(0, len(x) - n + 1, n // 2):
-            y = x[k : k + n]
-            y = y - np.polyval(np.polyfit(ramp, y, 1), ramp)
-            g["psd"] = g["psd"] + np.abs(np.fft.rfft(y * w)) ** 2 * (2 * dt / np.sum(w**2))
-            g["n_seg"] += 1
-        g["runs"].append(run.run_id)
-    out = []
-    for (susp, n, fs, lp), g in groups.items():
-        f = np.fft.rfftfreq(n, 1.0 / fs)
-        band = (f >= NOISE_BAND_LO_HZ) & (f <= NOISE_BAND_HI_FRACTION * fs / 2)
-        if band.sum() < 8:
-            continue
-        declared = np.ones(band.sum()) if lp is None else butterworth2_gain(f[band], 1 / fs, lp)
-        out.append(
-            dict(
-                suspension=susp,
-                fs_hz=fs,
-                lowpass_hz=lp,
-                freqs_hz=f[band],
-                psd=g["psd"][band] / g["n_seg"],
-                n_seg=g["n_seg"],
-                declared_gain=declared,
-                runs=g["runs"],
-            )
-        )
-    return out
-
-
-def recorder_noise_evidence(spec: dict[str, Any], gain) -> dict[str, float]:
-    """Whittle deviance for an undeclared filter of power gain ``gain`` (on
-    ``spec["freqs_hz"]``) acting on part of the sensor noise before motor-on.
-
-    Reference: white noise through the declared filter plus a white floor (quantisation,
-    noise entering after the filter), S = a D + c; alternative: a fraction ``w`` in
-    [0, 1] of it through ``gain`` as well, S = a D ((1 - w) + w gain) + c; a, c >= 0 and
-    w by maximum likelihood (L-BFGS-B). ``deviance`` = 2 (max log L alt - max log L
-    ref) >= 0, with the half-overlapping segments counted as ``n_seg / 2`` independent
-    ones; 0 when the noise shows no roll-off: the test is one-sided (noise added after a
-    filter is no evidence against it)."""
-    p = np.asarray(spec["psd"], float)
-    d = np.asarray(spec["declared_gain"], float)
-    g = np.asarray(gain, float)
-    k = spec["n_seg"] / 2.0
-    scale = float(np.mean(p))
-    pn = p / scale
-
-    def nll(x, with_w):
-        a, c = math.exp(x[0]), math.exp(x[1])
-        w = x[2] if with_w else 0.0
-        shape = d * ((1.0 - w) + w * g)
-        sp = a * shape + c
-        return float(np.sum(np.log(sp) + pn / sp))
-
-    def fit(with_w, starts):
-        best = None
-        for x0 in starts:
-            bounds = [(-30, 10), (-30, 10)] + ([(0.0, 1.0)] if with_w else [])
-            r = scipy.optimize.minimize(nll, x0, args=(with_w,), method="L-BFGS-B", bounds=bounds)
-            if best is None or r.fun < best.fun:
-                best = r
-        return best
-
-    starts = [[0.0, c0] for c0 in (-12.0, -6.0, -2.0)]
-    ref = fit(False, starts)
-    alt = fit(True, [[*ref.x, w0] for w0 in (0.0, 0.5, 0.95)])
-    dev = 2.0 * k * (ref.fun - alt.fun)
-    return dict(deviance=max(dev, 0.0), fraction_filtered=float(alt.x[2]))
-
-
-def model_noise_evidence(ws: Workspace, theta, active: Sequence[str], spectra) -> dict:
-    """`recorder_noise_evidence` of the recorder gains of the ``active`` effects (their
-    product) at the fitted ``theta``, summed over the noise groups; zero deviance when no
-    active effect filters the noise."""
-    ext = ws.globals_external(theta)
-    total, groups = 0.0, []
-    for spec in spectra:
-        gain, any_gain = np.ones_like(spec["freqs_hz"]), False
-        for name in active:
-            eff = ws.effect(name)
-            gi = eff.recorder_gain(eff.params(ext, spec["suspension"]), spec["freqs_hz"])
-            if gi is not None:
-                gain, any_gain = gain * gi, True
-        if not any_gain:
-            continue
-        ev = recorder_noise_evidence(spec, gain)
-        total += ev["deviance"]
-        groups.append(dict(suspension=spec["suspension"], lowpass_hz=spec["lowpass_hz"], **ev))
-    return dict(deviance=total, groups=groups, tested=bool(groups))
 
 
 # ----------------------------------------------------------------------------- held-out scores
@@ -1236,7 +1130,6 @@ def diagnose(
     report("base fit", 1, 1)
     timing["base_fit_s"] = time.perf_counter() - t0
     gam = noise_autocovariance(ws_c, base.blocks)
-    spectra = noise_spectra(dataset, recipe.noise_guard_s)
     ph = phases(ws_c, base.theta)
     fold_sets = folds(ws_c)
 
@@ -1271,13 +1164,19 @@ def diagnose(
     noise_cache: dict[tuple, dict] = {}
 
     def noise_of(ws: Workspace, trial: Trial) -> dict:
-        """`model_noise_evidence` of a fitted model, once per model (the reference's is
-        shared by every candidate of a round, and `evaluate` may run more than once)."""
-        key = (id(ws), trial.active, trial.solution.theta.tobytes())
+        """Held-out noise evidence of a fitted model per scheme
+        (`noise_evidence.heldout_noise_evidence`), once per model and refit state (the
+        reference's is shared by every candidate of a round)."""
+        n_ref = sum(h.n_refit_folds for h in trial.heldout.values())
+        key = (id(ws), trial.active, trial.solution.theta.tobytes(), n_ref)
         if key not in noise_cache:
-            noise_cache[key] = model_noise_evidence(
-                ws, trial.solution.theta, trial.active, spectra
-            )
+            by = {
+                sch: noise_mod.heldout_noise_evidence(
+                    ws, trial.active, trial.heldout[sch], fl, dataset, recipe.noise_guard_s
+                )
+                for sch, fl in fold_sets.items()
+            }
+            noise_cache[key] = dict(by_scheme=by, tested=any(v["tested"] for v in by.values()))
         return noise_cache[key]
 
     base_trial = Trial((), ws_c, base, heldout(ws_c, base))
@@ -1337,12 +1236,14 @@ def diagnose(
                 ref = reference(tuple(selected), tr.ws, current)
                 infl = run_param_inflation(tr.ws, ref.solution, name, gam)
                 nev = (noise_of(tr.ws, ref), noise_of(tr.ws, tr))
-                cmp = compare(tr.ws, ref.heldout, tr.heldout, gam, infl, noise=nev)
+                cmp = compare(tr.ws, ref.heldout, tr.heldout, gam, infl)
+                if nev[0]["tested"] or nev[1]["tested"]:
+                    cmp = noise_mod.add_noise_term(cmp, nev[0]["by_scheme"], nev[1]["by_scheme"])
                 entry = _entry(name, tr.ws, ref, tr, cmp, gam, ph, z_crit)
                 if nev[1]["tested"]:
                     entry["recorder_noise"] = dict(
-                        deviance_gain=nev[1]["deviance"] - nev[0]["deviance"],
-                        groups=nev[1]["groups"],
+                        deviance_gain={s: c["noise_deviance"] for s, c in cmp.items()},
+                        groups={s: v["groups"] for s, v in nev[1]["by_scheme"].items()},
                     )
                 out.append(entry)
             out.sort(key=lambda e: -e["score"])
@@ -1370,7 +1271,8 @@ def diagnose(
         margin_info = None
         if len(entries) > 1:
             a, b = entries[0], entries[1]
-            m = _pair_margin(trials[a["effect"]], trials[b["effect"]], fold_sets, gam, z_crit)
+            ta, tb = trials[a["effect"]], trials[b["effect"]]
+            m = _pair_margin(ta, tb, fold_sets, gam, z_crit, (noise_of(ta.ws, ta), noise_of(tb.ws, tb)))
             margin_info = dict(
                 winner=a["effect"],
                 runner_up=b["effect"],
@@ -1379,8 +1281,16 @@ def diagnose(
             )
         cls = None
         if winner is not None:
+            tw = trials[winner]
             margins = {
-                e["effect"]: _pair_margin(trials[winner], trials[e["effect"]], fold_sets, gam, z_crit)
+                e["effect"]: _pair_margin(
+                    tw,
+                    trials[e["effect"]],
+                    fold_sets,
+                    gam,
+                    z_crit,
+                    (noise_of(tw.ws, tw), noise_of(trials[e["effect"]].ws, trials[e["effect"]])),
+                )
                 for e in entries
                 if e["effect"] != winner and e["score"] > 0
             }
@@ -1452,8 +1362,10 @@ def diagnose(
             statistic="held-out chi2 gain over the reference (sum over held-out runs, their "
             "nuisance refitted; each run's chi2 includes its motor-time shift prior, sd "
             f"{fitmod.shift_sd(recipe):g} s, so a delay the model explains is evidence), "
-            "plus the Whittle deviance of the pre-motor noise spectrum for an effect that "
-            "filters the noise (sensor_lowpass; one-sided, null mean 1/2), minus its null "
+            "plus the Whittle deviance of the held-out runs' pre-motor noise spectra at the "
+            "filter fitted on each fold's training runs, for an effect that filters the "
+            "noise (sensor_lowpass; one-sided, null mean 1/2 and variance 5/4 per fold and "
+            "noise group: flighttrain.noise_evidence), minus its null "
             "mean (per-run parameters fitted to noise), over its null sd (4 d'Cd + 2 "
             "kappa^2; C the noise autocovariance before motor-on, d the change of the "
             "held-out prediction)",
@@ -1492,15 +1404,24 @@ def _shrink(before: float, after: float) -> float:
     return 1.0 - after / before if before > 0 else 0.0
 
 
-def _pair_margin(ta: Trial, tb: Trial, fold_sets, gam, z_crit) -> verdict_mod.Margin:
+def _pair_margin(ta: Trial, tb: Trial, fold_sets, gam, z_crit, noise=None) -> verdict_mod.Margin:
     """Held-out chi^2 of ``tb`` minus ``ta`` per scheme, with its null variance
     ``4 sum d'Cd + 4 sum dp^2`` (d: the two held-out residuals' difference, dp: the
-    shift-prior residuals' difference): `flighttrain.verdict.margin`."""
+    shift-prior residuals' difference): `flighttrain.verdict.margin`. ``noise``: the two
+    trials' held-out noise evidence (``noise_of``): ``ta``'s deviance minus ``tb``'s, each
+    less its null mean, is added, with variance `noise_evidence.NULL_VAR` per test."""
     deltas, variances = {}, {}
     for sch in fold_sets:
+        if noise is not None:
+            na, nb = noise[0]["by_scheme"][sch], noise[1]["by_scheme"][sch]
+            # each deviance less its null mean (1/2 per test): what the noise alone gives
+            deltas[sch] = (na["deviance"] - noise_mod.NULL_MEAN * na["n_tests"]) - (
+                nb["deviance"] - noise_mod.NULL_MEAN * nb["n_tests"]
+            )
+            variances[sch] = noise_mod.NULL_VAR * (na["n_tests"] + nb["n_tests"])
         ha, hb = ta.heldout[sch], tb.heldout[sch]
-        deltas[sch] = sum(hb.chi2[r] - ha.chi2[r] for r in ha.chi2)
-        variances[sch] = sum(
+        deltas[sch] = deltas.get(sch, 0.0) + sum(hb.chi2[r] - ha.chi2[r] for r in ha.chi2)
+        variances[sch] = variances.get(sch, 0.0) + sum(
             4 * quad_form(ha.residual[r] - hb.residual[r], gam[ta.ws.run_loc[r][0]])
             + 4 * float(np.sum((ha.prior[r] - hb.prior[r]) ** 2))
             for r in ha.chi2
@@ -1831,12 +1752,15 @@ def markdown(result: dict) -> str:
                     "",
                     f"Recorder noise (spectrum of the samples before motor-on, "
                     f"{NOISE_BAND_LO_HZ:g} Hz to {NOISE_BAND_HI_FRACTION:g} x Nyquist): "
-                    f"`{e['effect']}` at its fitted filter, Whittle deviance gain "
-                    f"{rn['deviance_gain']:.1f} ("
+                    f"`{e['effect']}`, held out (each fold's held-out runs at the filter "
+                    f"fitted on its training runs), Whittle deviance gain "
+                    + ", ".join(f"{s} {d:.1f}" for s, d in rn["deviance_gain"].items())
+                    + " ("
                     + ", ".join(
-                        f"{g['suspension']}: {g['deviance']:.1f}, fraction of the noise "
+                        f"{s} {g['fold']} {g['suspension']}: {g['deviance']:.1f}, fraction "
                         f"filtered {g['fraction_filtered']:.2f}"
-                        for g in rn["groups"]
+                        for s, gs in rn["groups"].items()
+                        for g in gs
                     )
                     + "); a roll-off of the noise floor is what a filter in the recording "
                     "chain does to the sensor noise.",
