@@ -242,7 +242,8 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     top = res["ranking"][0]
     return dict(
         row,
-        verdict=res["verdict"],
+        verdict=res["verdict"],  # one name, or a class 'a|b' (flighttrain.verdict)
+        class_members=(res.get("verdict_class") or {}).get("members", []),
         top=top["effect"],
         z_top=top["z_min"],
         ranking=[
