@@ -39,7 +39,6 @@ import numpy as np
 import optax
 
 from .errors import FlightTrainError
-from .filters import butterworth2
 from .forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced, pitch_subspace
 from .imu import Dataset, Run
 from .linear import linearise, undamped_modes
@@ -492,8 +491,37 @@ class Model(eqx.Module):
             out = eff.modify_output(out, p, ctx)
         if self.recorder_filter:  # the manifest's lowpass_hz: model the recorder's filter
             cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
-            out = jnp.where(run.lowpass_hz > 0, butterworth2(out, run.dt, cutoff), out)
+            out = jnp.where(run.lowpass_hz > 0, recorder_lowpass(out, run.dt, cutoff), out)
         return out + (val["offset_deg"] if "offset_deg" in val else 0.0)
+
+
+def recorder_lowpass(y, dt, cutoff_hz):
+    """The recorder's low-pass on model pitch (deg), ``y`` (N,), ``dt`` s, ``cutoff_hz``:
+    the recurrence of `flighttrain.filters.butterworth2` (its coefficients, transposed
+    direct form II, steady state at ``y[0]``) as a sequential `jax.lax.scan`.
+
+    Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
+    ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
+    fit compiles it into every program it runs; the sequential scan compiles in a
+    fraction of a second and runs in milliseconds. (A candidate for `flighttrain.filters`.)
+    """
+    k = jnp.tan(jnp.pi * cutoff_hz * dt)
+    q = jnp.sqrt(2.0)
+    norm = 1.0 / (1.0 + q * k + k * k)
+    b0 = k * k * norm
+    a1 = 2 * (k * k - 1) * norm
+    a2 = (1 - q * k + k * k) * norm
+    b1, b2 = 2 * b0, b0
+    x0 = y[0]
+    state = jnp.stack([x0 - b0 * x0, b2 * x0 - a2 * x0])
+    mat = jnp.stack([jnp.stack([-a1, jnp.ones_like(a1)]), jnp.stack([-a2, jnp.zeros_like(a2)])])
+    vec_x = jnp.stack([b1 - a1 * b0, b2 - a2 * b0])
+
+    def step(s, x):
+        return mat @ s + vec_x * x, b0 * x + s[0]
+
+    _, out = jax.lax.scan(step, state, y, unroll=8)
+    return out
 
 
 class EffectContext(eqx.Module):
@@ -738,6 +766,7 @@ class FitResult:
     effects: tuple = ()
     free: np.ndarray | None = None
     excluded: tuple = ()
+    nonlinear_check: NonlinearCheck | None = None
     # (engine, problem, theta, residuals per suspension) of the last Levenberg-Marquardt pass: the
     # predictions at the fitted theta without compiling the engine's residuals again
     _final_residuals: tuple | None = dataclasses.field(default=None, repr=False)
@@ -1067,6 +1096,197 @@ def problem_loss_jit(problem, theta, engine) -> float:
     )
 
 
+# ----------------------------------------------------------------------------- nonlinear check
+
+
+def length_groups(batch: Batch) -> tuple[tuple[int, ...], ...]:
+    """Run indices of ``batch`` grouped by record length (samples), each group padded to
+    the largest group's size by repeating its first run: a rectangular (groups, G)
+    layout, static under jit. A vmapped adaptive solve steps at the pace of its longest
+    member, so equal-length runs are solved together and groups one after another."""
+    lengths = batch.mask.sum(axis=1)
+    groups = [tuple(int(i) for i in np.where(lengths == n)[0]) for n in np.unique(lengths)]
+    size = max(len(g) for g in groups)
+    return tuple(g + (g[0],) * (size - len(g)) for g in groups)
+
+
+def nonlinear_residuals(problem: Problem, theta, groups: dict[str, tuple]):
+    """Weighted residuals (R, N) per suspension from the nonlinear (diffrax) solve, the
+    runs of each length group (`length_groups`) vmapped together, groups in sequence
+    (`jax.lax.map`): one compiled program, forward only (no tangents)."""
+    g, nus = problem.layout.split(theta)
+    out = {}
+    for s in problem.layout.suspensions:
+        model, idx = problem.models[s], np.asarray(groups[s])
+        first = np.array([int(np.argmax(idx.reshape(-1) == r)) for r in range(idx.max() + 1)])
+
+        def group(ix, model=model, s=s):
+            run = jax.tree.map(lambda a: a[ix], problem.inputs[s])
+            return jax.vmap(lambda nu, r: model.predict(g, nu, r, "diffrax"))(nus[s][ix], run)
+
+        pred = jax.lax.map(group, jnp.asarray(idx))
+        pred = pred.reshape(-1, pred.shape[-1])[jnp.asarray(first)]
+        out[s] = (pred - problem.y[s]) * problem.w[s]
+    return out
+
+
+@eqx.filter_jit
+def _nonlinear_residuals_jit(problem, theta, groups):
+    return nonlinear_residuals(problem, theta, groups)
+
+
+@dataclasses.dataclass(frozen=True)
+class NonlinearCheck:
+    """The nonlinear solve at the exact-linear optimum, per suspension.
+
+    ``max_abs_diff_deg`` / ``rms_diff_deg``: nonlinear minus linear model pitch over the
+    fitted samples; ``rms_diff_over_noise``: that rms over the runs' median noise rms;
+    ``first_step_over_stderr``: the largest shift of a free global parameter, in its
+    (white) standard errors, that the nonlinear residuals ask of the linear optimum
+    (one Gauss-Newton step); ``corrections``: Gauss-Newton steps applied (only while the
+    predicted loss decrease is at least ``GN_TOL``, the fit's convergence criterion).
+    """
+
+    max_abs_diff_deg: dict[str, float]
+    rms_diff_deg: dict[str, float]
+    rms_diff_over_noise: dict[str, float]
+    first_step_over_stderr: float
+    corrections: int
+    jacobian: str = (
+        "exact-linear engine (differs from the nonlinear one at the size of the pitch "
+        "difference above)"
+    )
+
+    def __check_init__(self):
+        if self.corrections < 0:
+            raise ValueError("corrections must be >= 0")
+
+
+def _model_difference(problem: Problem, r_lin: dict, r_nl: dict) -> dict[str, np.ndarray]:
+    """Nonlinear minus linear model pitch (deg) per suspension, (R, N), zero where the
+    weight is zero (padding, excluded runs)."""
+    out = {}
+    for s in r_lin:
+        w = np.asarray(problem.w[s])
+        out[s] = np.where(w > 0, (r_nl[s] - r_lin[s]) / np.where(w > 0, w, 1.0), 0.0)
+    return out
+
+
+def _gn_step(jtj, jtr, f_idx):
+    """Undamped Gauss-Newton step on the free parameters and its predicted decrease."""
+    a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
+    step = np.linalg.lstsq(a, -b, rcond=1e-14)[0]
+    return step, -float(step @ b + 0.5 * step @ a @ step)
+
+
+def diffrax_final_check(
+    problem: Problem,
+    theta,
+    groups: dict[str, tuple],
+    sigma: dict[str, np.ndarray],
+    free: np.ndarray,
+    progress=None,
+    max_iter: int = 4,
+    linear: tuple | None = None,
+):
+    """The nonlinear solve as the final check of an exact-linear optimum ``theta``.
+
+    Residuals from the diffrax solve, Jacobian from the exact-linear engine (at these
+    amplitudes the two models differ by ~1e-5 deg, three orders below the IMU noise; the
+    difference is measured and reported): Gauss-Newton corrections are applied only
+    while the predicted decrease of the nonlinear loss is at least ``GN_TOL``, the
+    convergence criterion of `levenberg_marquardt`; none at all when the nonlinear
+    residuals leave the linear optimum where it is. ``linear``: `normal_equations` on
+    the exact-linear engine at ``theta`` when the caller has them (the last pass of
+    `levenberg_marquardt`), so that they are not evaluated twice.
+
+    **Returns:** ``(theta, loss, jtj, jtr, blocks, info, check)`` like
+    `levenberg_marquardt`, ``blocks`` holding the nonlinear residuals and the linear
+    Jacobians, ``check`` a `NonlinearCheck`.
+    """
+    f_idx = np.where(np.asarray(free, bool))[0]
+    ng = problem.layout.n_global
+    theta = np.asarray(theta, dtype=float)
+    history, first_shift, it, converged = [], None, 0, False
+    state = None
+    for it in range(max_iter + 1):
+        if progress:
+            progress("diffrax_check", it, max_iter)
+        if it == 0 and linear is not None:
+            loss_lin, jtj, jtr_lin, blocks_lin = linear
+        else:
+            loss_lin, jtj, jtr_lin, blocks_lin = normal_equations(problem, theta, "linear")
+        r_lin = {s: r for s, (r, _) in blocks_lin.items()}
+        r_nl = {s: np.asarray(r) for s, r in
+                _nonlinear_residuals_jit(problem, jnp.asarray(theta), groups).items()}
+        if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
+            raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
+                                   "(non-finite pitch); try tighter tolerances or --engine linear")
+        jtr = jtr_lin + _jt_vector(problem.layout, blocks_lin,
+                                   {s: r_nl[s] - r_lin[s] for s in r_nl})
+        loss = loss_lin + 0.5 * sum(float(np.sum(r_nl[s] ** 2 - r_lin[s] ** 2)) for s in r_nl)
+        if state is not None and loss > state[1]:  # a correction that does not help: undo
+            theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
+            it -= 1
+            break
+        history.append(loss)
+        step, predicted = _gn_step(jtj, jtr, f_idx)
+        blocks = {s: (r_nl[s], blocks_lin[s][1]) for s in r_nl}
+        state = (theta, loss, jtj, jtr, blocks, r_lin, r_nl)
+        if first_shift is None:
+            inv = np.linalg.pinv(jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True)
+            se = np.sqrt(np.maximum(np.diag(inv), 1e-300))
+            glob = f_idx < ng
+            first_shift = float(np.max(np.abs(step[glob]) / se[glob])) if glob.any() else 0.0
+        if predicted < GN_TOL:
+            converged = True
+            break
+        if it == max_iter:
+            break
+        full = np.zeros_like(theta)
+        full[f_idx] = step
+        theta = theta + full
+    theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
+    diff = _model_difference(problem, r_lin, r_nl)
+    check = NonlinearCheck(
+        max_abs_diff_deg={s: float(np.max(np.abs(d))) for s, d in diff.items()},
+        rms_diff_deg={s: _rms_valid(d, problem.w[s]) for s, d in diff.items()},
+        rms_diff_over_noise={
+            s: _rms_valid(d, problem.w[s]) / float(np.median(sigma[s])) for s, d in diff.items()
+        },
+        first_step_over_stderr=first_shift,
+        corrections=it,
+    )
+    info = dict(
+        lm_iterations=it,
+        lm_history=history,
+        lm_converged=converged,
+        gn_predicted_decrease=predicted,
+        final_stage="diffrax check at the exact-linear optimum (Jacobian: exact-linear engine)",
+    )
+    return theta, loss, jtj, jtr, blocks, info, check
+
+
+def _rms_valid(d: np.ndarray, w) -> float:
+    sel = np.asarray(w) > 0
+    return float(np.sqrt(np.mean(d[sel] ** 2))) if sel.any() else 0.0
+
+
+def _jt_vector(layout: Layout, blocks: dict, vectors: dict) -> np.ndarray:
+    """``J^T v`` from the per-run Jacobian blocks of `normal_equations` (globals, then each
+    run's own nuisance block), ``v`` per suspension (R, N)."""
+    ng = layout.n_global
+    out = np.zeros(layout.size)
+    for s, sl in layout.slices().items():
+        j, v = blocks[s][1], vectors[s]
+        p = layout.n_nuisance(s)
+        for i in range(layout.n_runs[s]):
+            jv = j[i].T @ v[i]
+            out[:ng] += jv[:ng]
+            out[sl.start + i * p : sl.start + (i + 1) * p] += jv[ng:]
+    return out
+
+
 def fit(
     dataset: Dataset,
     recipe: Recipe | None = None,
@@ -1122,19 +1342,21 @@ def fit(
         theta, info = optax_start(problem, theta, recipe, progress, free=free)
     if engine == "diffrax" and not needs_ode:
         # converge on the exact-linear engine first (fast), then on the nonlinear solve
-        theta, *_, lin_info = levenberg_marquardt(
+        theta, *lin_ne, lin_info = levenberg_marquardt(
             problem, theta, "linear", recipe, progress, free=free
         )
         info.update({f"linear_{k}": v for k, v in lin_info.items()})
-    theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
-        problem,
-        theta,
-        engine,
-        recipe,
-        progress,
-        max_iter=4 if engine == "diffrax" and not needs_ode else None,
-        free=free,
-    )
+    check = None
+    if engine == "diffrax" and not needs_ode:  # the nonlinear solve as the final check
+        groups = {s: length_groups(b) for s, b in batches.items()}
+        sigma = {s: b.sigma for s, b in batches.items()}
+        theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
+            problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
+        )
+    else:
+        theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
+            problem, theta, engine, recipe, progress, free=free
+        )
     info.update(lm_info)
     result = summarise(
         problem,
@@ -1153,6 +1375,7 @@ def fit(
         free=free,
         excluded=tuple(exclude_runs),
     )
+    result.nonlinear_check = check
     result._final_residuals = (
         engine, problem, np.array(theta), {s: r for s, (r, _) in blocks.items()}
     )
@@ -1388,6 +1611,10 @@ def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
             gradient_norm_internal=result.grad_norm,
             engine=result.engine,
             **{k: v for k, v in result.iterations.items()},
+        ),
+        nonlinear_check=(
+            None if result.nonlinear_check is None
+            else dataclasses.asdict(result.nonlinear_check)
         ),
         recipe=dict(
             name=result.recipe.name,
