@@ -53,12 +53,18 @@ class LinearModel(eqx.Module):
         return a, g
 
 
-@eqx.filter_jit
 def linearise(system: FlightTrain, mode: str = "exact") -> LinearModel:
     """The linear model of ``system`` about rest, all matrices by autodiff.
 
     Jitted (one compiled program per system structure and ``mode``; inlined when called
-    inside another trace): run eagerly it was ~250 separate XLA compilations."""
+    inside another trace): run eagerly it was ~250 separate XLA compilations. The
+    arguments reach the jitted function positionally, so ``linearise(s)`` and
+    ``linearise(s, "exact")`` share one program (jit keys on how arguments are passed)."""
+    return _linearise_jit(system, mode)
+
+
+@eqx.filter_jit
+def _linearise_jit(system: FlightTrain, mode: str) -> LinearModel:
     q0 = jnp.zeros(system.n_dof)
     mass = mass_matrix(system, q0, mode)
     stiffness = jax.hessian(lambda q: potential_energy(system, q))(q0)
@@ -71,8 +77,10 @@ def linearise(system: FlightTrain, mode: str = "exact") -> LinearModel:
     )
 
 
+@eqx.filter_jit
 def undamped_modes(lin: LinearModel):
-    """Undamped modes: ``K phi = omega^2 M0 phi``.
+    """Undamped modes: ``K phi = omega^2 M0 phi`` (jitted: one program per size; run
+    eagerly its dozen ops compiled one by one, ~0.7 s per call).
 
     **Returns:** ``(omega, shapes)``: angular frequencies (rad/s, ascending; zero for a
     direction without restoring force, such as the shared yaw) and mass-normalised
