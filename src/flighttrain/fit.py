@@ -1099,13 +1099,20 @@ def problem_loss_jit(problem, theta, engine) -> float:
 # ----------------------------------------------------------------------------- nonlinear check
 
 
-def length_groups(batch: Batch) -> tuple[tuple[int, ...], ...]:
-    """Run indices of ``batch`` grouped by record length (samples), each group padded to
-    the largest group's size by repeating its first run: a rectangular (groups, G)
-    layout, static under jit. A vmapped adaptive solve steps at the pace of its longest
-    member, so equal-length runs are solved together and groups one after another."""
+def length_groups(batch: Batch, rel_tol: float = 0.1) -> tuple[tuple[int, ...], ...]:
+    """Run indices of ``batch`` grouped by record length (runs within ``rel_tol`` of the
+    shortest of their group), each group padded to the largest group's size by repeating
+    its first run: a rectangular (groups, G) layout, static under jit. A vmapped
+    adaptive solve steps at the pace of its longest member, so runs of about equal
+    length are solved together and the groups one after another."""
     lengths = batch.mask.sum(axis=1)
-    groups = [tuple(int(i) for i in np.where(lengths == n)[0]) for n in np.unique(lengths)]
+    groups: list[tuple[int, ...]] = []
+    start = None
+    for i in np.argsort(lengths, kind="stable"):
+        if start is None or lengths[i] > (1 + rel_tol) * start:
+            groups.append(())
+            start = lengths[i]
+        groups[-1] += (int(i),)
     size = max(len(g) for g in groups)
     return tuple(g + (g[0],) * (size - len(g)) for g in groups)
 
