@@ -1695,7 +1695,7 @@ def model_pp(
     from .linear import dominant_pitch_period
 
     theta = result.theta if theta is None else theta
-    res = _jit_residuals(result.problem, jnp.asarray(theta), engine)
+    res = None if recorded else _jit_residuals(result.problem, jnp.asarray(theta), engine)
     rows = []
     g, _ = result.layout.split(np.asarray(theta))
     ext = {
