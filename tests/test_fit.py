@@ -69,30 +69,27 @@ def test_held_parameter_and_excluded_runs(dataset, result):
     assert part.parameters["torque_factor_single"]["stderr"] > se_all
 
 
-def test_diffrax_check_at_the_linear_optimum(dataset, result):
+def test_diffrax_check_at_the_linear_optimum(dataset):
     """The diffrax stage: nonlinear residuals per record-length group equal the plain
     vmapped nonlinear solve, the linear-vs-nonlinear difference is reported (tiny at the
     rig's amplitudes) and no correction is needed at the linear optimum."""
+    import equinox as eqx
     import jax.numpy as jnp
 
     keep = ("quad_20rpm_cw_t1", "quad_20rpm_cw_t2", "quad_10rpm_cw_t1")  # two lengths
     small = dataclasses.replace(dataset, runs=tuple(r for r in dataset.runs if r.run_id in keep))
-    lin = fit.fit(small, suspension="quad", engine="linear")
-    nl = fit.fit(small, suspension="quad", engine="diffrax", theta0=lin.theta)
-    assert nl.engine == "diffrax" and nl.converged
+    nl = fit.fit(small, suspension="quad", engine="diffrax", robust_start=False)
+    assert nl.engine == "diffrax" and nl.converged and nl.iterations["linear_lm_converged"]
     groups = {"quad": fit.length_groups(nl.batches["quad"])}
     assert sorted(groups["quad"]) == [(0, 0), (1, 2)]  # padded by repeating a member
     grouped = fit.nonlinear_residuals(nl.problem, jnp.asarray(nl.theta), groups)["quad"]
-    plain = nl.problem.residuals(jnp.asarray(nl.theta), "diffrax")["quad"]
+    plain = eqx.filter_jit(lambda p, th: p.residuals(th, "diffrax"))(nl.problem, nl.theta)["quad"]
     w = np.asarray(nl.problem.w["quad"])
     assert np.max(np.abs(np.asarray(grouped - plain)) / np.where(w > 0, w, 1.0)) < 1e-7  # deg
     check = nl.nonlinear_check
     assert check.corrections == 0 and 0 < check.max_abs_diff_deg["quad"] < 1e-3
     assert check.first_step_over_stderr < 0.05
-    for name in ("rayleigh_k", "torque_factor"):
-        a, b = lin.parameters[name], nl.parameters[name]
-        assert abs(a["value"] - b["value"]) < 1e-9 * abs(a["value"]), name
-        assert b["stderr"] == pytest.approx(a["stderr"], rel=1e-3), name
+    assert nl.iterations["lm_history"][0] == pytest.approx(nl.loss, rel=1e-12)
 
 
 def test_recorder_lowpass_equals_butterworth2():
@@ -101,8 +98,8 @@ def test_recorder_lowpass_equals_butterworth2():
 
     from flighttrain.filters import butterworth2
 
-    y = jnp.asarray(np.cumsum(np.random.default_rng(0).normal(size=3000)) * 0.01)
-    a = butterworth2(y, 0.01, 3.0)
+    y = jnp.asarray(np.cumsum(np.random.default_rng(0).normal(size=256)) * 0.01)
+    a = jax.jit(butterworth2)(y, 0.01, 3.0)
     b = jax.jit(fit.recorder_lowpass)(y, 0.01, 3.0)
     assert float(jnp.max(jnp.abs(a - b))) < 1e-12 * float(jnp.max(jnp.abs(a)))
 

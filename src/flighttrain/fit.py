@@ -1117,10 +1117,11 @@ def length_groups(batch: Batch, rel_tol: float = 0.1) -> tuple[tuple[int, ...], 
     return tuple(g + (g[0],) * (size - len(g)) for g in groups)
 
 
+@eqx.filter_jit
 def nonlinear_residuals(problem: Problem, theta, groups: dict[str, tuple]):
     """Weighted residuals (R, N) per suspension from the nonlinear (diffrax) solve, the
-    runs of each length group (`length_groups`) vmapped together, groups in sequence
-    (`jax.lax.map`): one compiled program, forward only (no tangents)."""
+    runs of each length group (`length_groups`, static) vmapped together, groups in
+    sequence (`jax.lax.map`): one compiled program, forward only (no tangents)."""
     g, nus = problem.layout.split(theta)
     out = {}
     for s in problem.layout.suspensions:
@@ -1135,11 +1136,6 @@ def nonlinear_residuals(problem: Problem, theta, groups: dict[str, tuple]):
         pred = pred.reshape(-1, pred.shape[-1])[jnp.asarray(first)]
         out[s] = (pred - problem.y[s]) * problem.w[s]
     return out
-
-
-@eqx.filter_jit
-def _nonlinear_residuals_jit(problem, theta, groups):
-    return nonlinear_residuals(problem, theta, groups)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1225,7 +1221,7 @@ def diffrax_final_check(
             loss_lin, jtj, jtr_lin, blocks_lin = normal_equations(problem, theta, "linear")
         r_lin = {s: r for s, (r, _) in blocks_lin.items()}
         r_nl = {s: np.asarray(r) for s, r in
-                _nonlinear_residuals_jit(problem, jnp.asarray(theta), groups).items()}
+                nonlinear_residuals(problem, jnp.asarray(theta), groups).items()}
         if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
             raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
                                    "(non-finite pitch); try tighter tolerances or --engine linear")
