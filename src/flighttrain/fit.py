@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import scipy.fft
 
 from .errors import FlightTrainError
 from .forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced, pitch_subspace
@@ -818,7 +819,10 @@ def _acf(x: np.ndarray, max_lag: int) -> np.ndarray:
 
 def _bartlett_long_run(scores: np.ndarray, big_l: int) -> np.ndarray:
     """``sum_{|l| <= L} (1 - |l|/(L+1)) sum_t s_{t+l} s_t^T`` of a score series (N, P):
-    the lagged cross-products from one FFT (exact, zero-padded to 2N)."""
+    the lagged cross-products by FFT (exact: zero-padded to at least N + L, so no lag up
+    to L wraps around), the weighted sum over lags taken in the frequency domain,
+    ``sum_k F_k F_k^H u_k`` with ``u`` the inverse FFT of the weights, instead of
+    transforming back the (n, P, P) cross-spectrum."""
     n_t = scores.shape[0]
     big_l = int(min(big_l, n_t - 1))
     m = scores.T @ scores
@@ -829,12 +833,12 @@ def _bartlett_long_run(scores: np.ndarray, big_l: int) -> np.ndarray:
             c = scores[lag:].T @ scores[:-lag]
             m += (1.0 - lag / (big_l + 1.0)) * (c + c.T)
         return m
-    spec = np.fft.rfft(scores, n=2 * n_t, axis=0)  # (N+1, P)
-    # c[l]_ab = sum_t s_a[t+l] s_b[t]
-    cross = np.fft.irfft(spec[:, :, None] * np.conj(spec[:, None, :]), n=2 * n_t, axis=0)
-    lags = np.arange(1, big_l + 1)
-    w = 1.0 - lags / (big_l + 1.0)
-    c = np.tensordot(w, cross[1 : big_l + 1], axes=(0, 0))
+    n_fft = scipy.fft.next_fast_len(n_t + big_l)
+    spec = np.fft.fft(scores, n=n_fft, axis=0)  # (n, P)
+    weights = np.zeros(n_fft)
+    weights[1 : big_l + 1] = 1.0 - np.arange(1, big_l + 1) / (big_l + 1.0)
+    # sum_l w_l c[l]_ab, c[l]_ab = sum_t s_a[t+l] s_b[t] = ifft(F_a conj(F_b))[l]
+    c = np.real((spec * np.fft.ifft(weights)[:, None]).T @ np.conj(spec))
     return m + c + c.T
 
 
