@@ -3,6 +3,8 @@ exit code."""
 
 from __future__ import annotations
 
+import os
+
 import typer
 from typer.exceptions import TyperException
 
@@ -37,6 +39,10 @@ def _main_options(
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app; one line on stderr and exit code 2 on bad input, 3 when a
     fit leaves parameters at a bound, 130 on Ctrl-C."""
+    # one BLAS thread (before numpy loads OpenBLAS): the commands' LAPACK calls are small
+    # (<= ~100 x 100), and OpenBLAS threads spinning on a shared 2-core machine made a
+    # 112 x 112 lstsq take 1.1 s instead of 2 ms (measured at load ~17)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         rc = app(args=argv, standalone_mode=False)
     except FlightTrainError as exc:
