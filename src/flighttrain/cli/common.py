@@ -173,6 +173,7 @@ def _progress_callback(progress, tasks):
     labels = {"adam": "robust start (optax Adam)",
               "lm_linear": "Levenberg-Marquardt, exact-linear engine",
               "lm_diffrax": "Levenberg-Marquardt, diffrax nonlinear solve (compiles first)",
+              "diffrax_check": "diffrax check at the exact-linear optimum (compiles first)",
               "lm": "Levenberg-Marquardt"}
     tasks.setdefault("_prepare", progress.add_task("preparing the fit (compiling)", total=None))
     done: dict = {}
