@@ -16,7 +16,11 @@ $\tfrac12\sum_r\sum_i (m_r(t_i) - y_{ri})^2/\sigma_r^2$ plus the shift prior.
 
 Optimisation: a robust start with optax (Adam on a Cauchy loss) on the fast
 exact-linear engine, then Levenberg-Marquardt to convergence with Jacobians from
-`jax.jacfwd` through the chosen engine (``diffrax``: the nonlinear solve, forward mode).
+`jax.jacfwd` through the exact-linear engine. With the ``diffrax`` engine (the default)
+the nonlinear solve is the final check (`diffrax_final_check`): its residuals at the
+linear optimum, the difference reported, Gauss-Newton corrections only where they
+would lower the nonlinear loss by ``GN_TOL`` or more; effects whose forces need the ODE
+run Levenberg-Marquardt with `jax.jacfwd` through the solve (forward mode).
 Runs of one suspension are padded and vmapped: one compilation per suspension.
 Uncertainty: Gauss-Newton covariance, and a Newey-West (HAC) sandwich that stays honest
 when the residuals are autocorrelated (a wrong or incomplete model).
@@ -1310,7 +1314,8 @@ def fit(
 
     **Arguments:** `recipe` (default: per-suspension k and factor from k = 9, f = 1),
     `suspension` ``quad``/``single``/``all``, `effects` model extensions,
-    `engine` for the final Levenberg-Marquardt stage (``diffrax`` by default, ``linear``),
+    `engine` of the final stage (``diffrax`` by default: `diffrax_final_check` after the
+    exact-linear fit; ``linear``),
     `progress(stage, i, n)` callback, `theta0` a warm start (internal vector, e.g. a
     previous result's ``theta``), `fixed` global parameters held at given values
     (external units; profile likelihoods, held-out scoring), `exclude_runs` runs left
