@@ -49,11 +49,7 @@ def small_data():
 
 
 def _predictions(ws, theta):
-    blocks = ws.blocks_at(theta)
-    return {
-        s: ws.batches[s].y + blocks[s][0] * ws.batches[s].sigma[:, None]
-        for s in ws.layout.suspensions
-    }
+    return ws.predictions_at(theta)
 
 
 EXACT_OFF = ("backlash", "com_shift", "gyro_drift")
@@ -326,3 +322,39 @@ def test_heldout_scores_include_shift_prior(small_data):
         assert ex.chi2[rid] - e2 == pytest.approx(float(p_alone @ p_alone), abs=0.01), rid
         assert lin.chi2[rid] == pytest.approx(ex.chi2[rid], rel=2e-3)
         np.testing.assert_allclose(lin.prior[rid], ex.prior[rid], atol=0.05)
+
+
+def test_workspace_jacobian_columns_match_finite_differences(base_and_exact):
+    """The workspace's directional Jacobian (free globals of the active effects, every
+    nuisance parameter) against central differences of its residuals, and the padded
+    problem's residuals equal to the unpadded batch's on the real samples."""
+    _, ws = base_and_exact
+    active = ("backlash",)
+    theta = ws.with_active(ws.theta0, active, start=active)
+    free = ws.free_mask(active)
+    _, jtj, jtr, blocks = ws.normal_equations(ws.problem, theta, free)
+    full = ws.full_blocks(blocks)
+    s = ws.layout.suspensions[0]
+    r0, jac = full[s]
+    cols = [i for i in np.where(free)[0] if i < ws.layout.n_global] + [
+        ws.layout.n_global + j for j in range(ws.layout.n_nuisance(s))
+    ]
+    for c in cols:
+        h = 1e-5
+        step = np.zeros_like(theta)
+        if c < ws.layout.n_global:
+            step[c] = h
+        else:  # the same nuisance parameter in every run
+            step[ws.nus[s][:, c - ws.layout.n_global]] = h
+        up = ws.predictions_at(theta + step)[s]
+        down = ws.predictions_at(theta - step)[s]
+        fd = (up - down) / (2 * h) / ws.batches[s].sigma[:, None] * ws.batches[s].mask
+        scale = max(float(np.max(np.abs(jac[:, :, c]))), 1e-6)
+        assert np.max(np.abs(fd - jac[:, :, c])) < 1e-4 * scale, ws.layout.global_names[c] if (
+            c < ws.layout.n_global) else ws.layout.nuisance_names[s][c - ws.layout.n_global]
+    # J^T r and J^T J assembled from the blocks (the prior's rows added)
+    f = np.where(free)[0]
+    assert np.all(np.isfinite(jtj[np.ix_(f, f)])) and np.all(np.diag(jtj)[f] > 0)
+    np.testing.assert_allclose(ws.loss(ws.problem, theta), 0.5 * float(np.sum(r0**2)) + 0.5 * float(
+        np.sum(np.asarray(ws.problem.prior_residuals(theta)) ** 2)), rtol=1e-12)
+    assert ws.problem.inputs[s].t.shape[1] % 256 == 0 and r0.shape[1] == ws.batches[s].t.shape[1]

@@ -67,6 +67,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -86,10 +87,12 @@ from .noise_evidence import (  # noqa: F401  (re-exported: the diagnosis's noise
     noise_spectra,
     recorder_noise_evidence,
 )
-from .effects import LIBRARY, Effect
+from .effects import LIBRARY
 from .errors import FlightTrainError
 from .imu import Dataset, Run
 from .linear import dominant_pitch_period
+from .workspace import Solution, Workspace
+
 
 _period_jit = eqx.filter_jit(dominant_pitch_period)
 PHASES = ("before_on", "acceleration", "constant", "deceleration", "free_decay")
@@ -134,227 +137,6 @@ def bin_dataset(dataset: Dataset, factor: int) -> Dataset:
         )
 
     return dataclasses.replace(dataset, runs=tuple(one(r) for r in dataset.runs))
-
-
-# ----------------------------------------------------------------------------- workspace
-
-
-@dataclasses.dataclass
-class Solution:
-    """A converged (or stopped) fit in a workspace: internal vector, chi^2, per-run blocks."""
-
-    active: tuple[str, ...]
-    theta: np.ndarray
-    chi2: float
-    blocks: dict  # suspension -> (r (R, N), J (R, N, G + P)) at theta, weighted residuals
-    free: np.ndarray
-    iterations: int
-    wall_s: float
-
-
-class Workspace:
-    """One compiled model holding several effects; any subset is fitted by holding the
-    others at their *off* values. Wraps `flighttrain.fit`'s problem and normal equations.
-    """
-
-    def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: fitmod.Recipe):
-        self.dataset = dataset
-        self.effects = tuple(effects)
-        self.recipe = recipe
-        self.batches, self.layout, self.problem, self.theta0 = fitmod.prepare(
-            dataset, recipe, "all", self.effects
-        )
-        self.w = dict(self.problem.w)
-        lay = self.layout
-        self.gidx = {n: i for i, n in enumerate(lay.global_names)}
-        _, self.nus = lay.split(np.arange(lay.size))
-        self.run_ids = [r.run_id for s in lay.suspensions for r in self.batches[s].runs]
-        self.run_loc = {
-            r.run_id: (s, i) for s in lay.suspensions for i, r in enumerate(self.batches[s].runs)
-        }
-        self.effect_globals = {
-            e.name: [
-                n
-                for n in lay.global_names
-                if any(
-                    n == sp.name
-                    or n.startswith(sp.name + "_")
-                    and n[len(sp.name) + 1 :] in lay.suspensions
-                    for sp in e.param_specs()
-                )
-            ]
-            for e in self.effects
-        }
-        self.effect_runparams = {e.name: list(e.run_param_names()) for e in self.effects}
-        self.base_globals = [
-            n
-            for n in lay.global_names
-            if n.startswith("rayleigh_k") or n.startswith("torque_factor")
-        ]
-        self.n_samples = int(sum(np.sum(b.mask) for b in self.batches.values()))
-
-    # -- parameter bookkeeping
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(e.name for e in self.effects)
-
-    def effect(self, name: str) -> Effect:
-        return next(e for e in self.effects if e.name == name)
-
-    def with_active(self, theta, active: Sequence[str], start: Sequence[str] = ()) -> np.ndarray:
-        """``theta`` with the effects not in ``active`` switched off, and those in
-        ``start`` moved to their start values (per-run parameters to 0)."""
-        th = np.array(theta, dtype=float)
-        for e in self.effects:
-            on = e.name in active
-            offs = e.off()
-            if on and e.name not in start:
-                continue
-            for spec in e.param_specs():
-                for n in self.effect_globals[e.name]:
-                    if n == spec.name or n.startswith(spec.name + "_"):
-                        i = self.gidx[n]
-                        value = spec.start if on else offs[spec.name]
-                        th[i] = self.layout.global_specs[i].to_internal(value)
-            for s in self.layout.suspensions:
-                for j, nm in enumerate(self.layout.nuisance_names[s]):
-                    if nm in self.effect_runparams[e.name]:
-                        th[self.nus[s][:, j]] = 0.0
-        return th
-
-    def free_mask(
-        self, active: Sequence[str], runs: Sequence[str] | None = None, globals_free: bool = True
-    ) -> np.ndarray:
-        """Free parameters: base and active-effect globals, and the nuisance (base and
-        active per-run effect parameters) of ``runs`` (all runs by default)."""
-        lay = self.layout
-        free = np.zeros(lay.size, bool)
-        if globals_free:
-            for n in self.base_globals:
-                free[self.gidx[n]] = True
-            for name in active:
-                for n in self.effect_globals[name]:
-                    free[self.gidx[n]] = True
-        run_set = set(self.run_ids if runs is None else runs)
-        off_params = {
-            p for e in self.effects if e.name not in active for p in self.effect_runparams[e.name]
-        }
-        for s in lay.suspensions:
-            for i, run in enumerate(self.batches[s].runs):
-                if run.run_id not in run_set:
-                    continue
-                for j, nm in enumerate(lay.nuisance_names[s]):
-                    if nm not in off_params:
-                        free[self.nus[s][i, j]] = True
-        return free
-
-    def problem_for(self, runs: Sequence[str] | None):
-        """The problem with only ``runs`` weighted (same structure: same compilation)."""
-        if runs is None:
-            return self.problem
-        keep = set(runs)
-        w = {
-            s: self.w[s]
-            * jnp.asarray(np.array([r.run_id in keep for r in self.batches[s].runs], float))[
-                :, None
-            ]
-            for s in self.layout.suspensions
-        }
-        return eqx.tree_at(lambda p: p.w, self.problem, w)
-
-    def globals_external(self, theta) -> dict[str, float]:
-        return {
-            spec.name: float(spec.to_external(theta[i]))
-            for i, spec in enumerate(self.layout.global_specs)
-        }
-
-    def transfer(self, other: Workspace, theta) -> np.ndarray:
-        """``theta`` of workspace ``other`` mapped onto this one (by parameter name;
-        globals this one has and ``other`` lacks stay at this one's off values)."""
-        th = self.with_active(self.theta0, ())
-        for n, i in other.gidx.items():
-            if n in self.gidx:
-                th[self.gidx[n]] = theta[i]
-        for s in self.layout.suspensions:
-            names = self.layout.nuisance_names[s]
-            for j, nm in enumerate(other.layout.nuisance_names[s]):
-                if nm in names:
-                    th[self.nus[s][:, names.index(nm)]] = theta[other.nus[s][:, j]]
-        return th
-
-    # -- fitting
-
-    def solve(
-        self,
-        active: Sequence[str],
-        theta,
-        runs: Sequence[str] | None = None,
-        globals_free: bool = True,
-        max_iter: int = 25,
-        tol: float = 0.05,
-    ) -> Solution:
-        """Levenberg-Marquardt on the selected runs from ``theta``.
-
-        Stops when an accepted step lowers chi^2 by less than ``tol`` (chi^2 units: far
-        below any decision threshold) or after ``max_iter`` iterations.
-        """
-        t0 = time.perf_counter()
-        problem = self.problem_for(runs)
-        free = self.free_mask(active, runs, globals_free)
-        theta = self.with_active(theta, active)
-        f_idx = np.where(free)[0]
-        loss, jtj, jtr, blocks = fitmod.normal_equations(problem, theta, "linear")
-        lam = 1e-3
-        it = 0
-        for it in range(1, max_iter + 1):
-            a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
-            diag = np.diag(a).copy()
-            diag[diag <= 0] = 1.0
-            accepted = False
-            for _ in range(10):
-                step = np.zeros_like(theta)
-                try:
-                    step[f_idx] = np.linalg.solve(a + lam * np.diag(diag), -b)
-                except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
-                trial = theta + step
-                new = float(fitmod.problem_loss_jit(problem, jnp.asarray(trial), "linear"))
-                if np.isfinite(new) and new <= loss:
-                    lam = max(lam / 5, 1e-9)
-                    accepted = True
-                    break
-                lam *= 6
-            if not accepted:
-                break
-            theta = trial
-            gain = loss - new
-            loss, jtj, jtr, blocks = fitmod.normal_equations(problem, theta, "linear")
-            if 2 * gain < tol:
-                break
-        return Solution(
-            active=tuple(active),
-            theta=theta,
-            chi2=2 * float(loss),
-            blocks=blocks,
-            free=free,
-            iterations=it,
-            wall_s=time.perf_counter() - t0,
-        )
-
-    def blocks_at(self, theta) -> dict:
-        """Per-run weighted residuals and Jacobians at ``theta`` on all runs."""
-        _, _, _, blocks = fitmod.normal_equations(self.problem, theta, "linear")
-        return blocks
-
-    def predictions(self, sol: Solution) -> dict[str, np.ndarray]:
-        """Model pitch (deg) per suspension (R, N) from a solution's residuals (exact on
-        the samples of the runs it weighted; the data elsewhere)."""
-        return {
-            s: self.batches[s].y + sol.blocks[s][0] * self.batches[s].sigma[:, None]
-            for s in self.layout.suspensions
-        }
 
 
 # ----------------------------------------------------------------------------- noise
@@ -1042,9 +824,8 @@ def _n_free(sol: Solution) -> int:
 
 def _gn_stderr(ws: Workspace, sol: Solution) -> dict[str, float]:
     """Gauss-Newton (white-noise) standard errors of the free globals, external units."""
-    _, jtj, _, _ = fitmod.normal_equations(ws.problem, sol.theta, "linear")
     f_idx = np.where(sol.free)[0]
-    cov = np.linalg.pinv(jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True)
+    cov = np.linalg.pinv(ws.gn_covariance(sol), rcond=1e-13, hermitian=True)
     out = {}
     for k, i in enumerate(f_idx):
         if i < ws.layout.n_global:
@@ -1069,6 +850,24 @@ def _params(ws: Workspace, sol: Solution, names: Sequence[str]) -> dict[str, Any
             at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
         )
     return out
+
+
+def _workspaces(data: Dataset, closed, forced, recipe, report) -> dict[str, Workspace]:
+    """The closed-form workspace and, when friction or drag is a candidate, the
+    force-integrating one (every effect), their programs compiled on two background
+    threads while the base fit starts (XLA compiles without the GIL)."""
+    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="flighttrain-compile")
+    report("prepare model", 0, 1)
+    spaces = {"closed": Workspace(data, [LIBRARY[n]() for n in closed], recipe)}
+    spaces["closed"].warm_up(pool)
+    report("prepare model", 1, 1)
+    if forced:
+        report("prepare friction/drag model", 0, 1)
+        spaces["forced"] = Workspace(data, [LIBRARY[n]() for n in closed + forced], recipe)
+        spaces["forced"].warm_up(pool)
+        report("prepare friction/drag model", 1, 1)
+    pool.shutdown(wait=False)  # the submitted compilations still run
+    return spaces
 
 
 def diagnose(
@@ -1108,18 +907,12 @@ def diagnose(
     closed = [n for n in names if not LIBRARY[n].has_force]
     forced = [n for n in names if LIBRARY[n].has_force]
     t0 = time.perf_counter()
-    report("prepare model", 0, 1)
-    ws_c = Workspace(data, [LIBRARY[n]() for n in closed], recipe)
-    report("prepare model", 1, 1)
-    spaces: dict[str, Workspace] = {"closed": ws_c}
+    spaces = _workspaces(data, closed, forced, recipe, report)
+    ws_c = spaces["closed"]
 
     def space_for(effect_names) -> Workspace:
         if not any(LIBRARY[n].has_force for n in effect_names):
             return ws_c
-        if "forced" not in spaces:
-            report("prepare friction/drag model", 0, 1)
-            spaces["forced"] = Workspace(data, [LIBRARY[n]() for n in closed + forced], recipe)
-            report("prepare friction/drag model", 1, 1)
         return spaces["forced"]
 
     timing["prepare_s"] = time.perf_counter() - t0
@@ -1940,7 +1733,8 @@ class _PPModel:
         self.ws = Workspace(_pp_grid(suspension, rpms), effects, recipe)
         ws = self.ws
         self.b = ws.batches[suspension]
-        self.w = np.asarray(ws.problem.w[suspension])
+        self.n = ws.n_real[suspension]  # the problem's runs are padded beyond the batch
+        self.w = np.asarray(ws.problem.w[suspension])[:, : self.n]
         self.k_name = ws.layout.physical_name("rayleigh_k", suspension)
         self.f_name = ws.layout.physical_name("torque_factor", suspension)
         self.system = ws.problem.models[suspension].system
@@ -1956,7 +1750,7 @@ class _PPModel:
     def pp(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         res = np.asarray(
             fitmod._jit_residuals(self.ws.problem, jnp.asarray(theta), "linear")[self.suspension]
-        )
+        )[:, : self.n]
         b = self.b
         pred = res / np.where(self.w > 0, self.w, np.inf) + b.y
         k = float(
