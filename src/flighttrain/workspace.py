@@ -86,6 +86,12 @@ def _directional_jacobians(problem: fitmod.Problem, theta, tangents, susp: str):
 
 @eqx.filter_jit
 def _prior_jit(problem: fitmod.Problem, theta):
+    """The motor-time shift prior's residuals (shift / sd per shift parameter)."""
+    return problem.prior_residuals(theta)
+
+
+@eqx.filter_jit
+def _prior_jac_jit(problem: fitmod.Problem, theta):
     """The motor-time shift prior's residuals and their Jacobian (all of theta)."""
     return problem.prior_residuals(theta), jax.jacfwd(problem.prior_residuals)(theta)
 
@@ -189,6 +195,7 @@ class Workspace:
             for s in self.layout.suspensions
         ]
         futs.append(executor.submit(self.loss, self.problem, theta))
+        futs.append(executor.submit(_prior_jac_jit, self.problem, jnp.asarray(theta)))
         self._pending += futs
         return futs
 
@@ -291,7 +298,7 @@ class Workspace:
     def loss(self, problem, theta) -> float:
         """Half the chi^2 of ``problem``'s weighted runs, shift prior included."""
         res = _residuals_jit(problem, jnp.asarray(theta))
-        prior = np.asarray(_prior_jit(problem, jnp.asarray(theta))[0])
+        prior = np.asarray(_prior_jit(problem, jnp.asarray(theta)))
         return 0.5 * sum(float(np.sum(np.asarray(r) ** 2)) for r in res.values()) + 0.5 * float(
             np.sum(prior**2)
         )
@@ -359,7 +366,7 @@ class Workspace:
                 jtj[np.ix_(idx, gk)] += cross.T
                 jtj[np.ix_(idx, idx)] += a[i][np.ix_(nk, nk)]
                 jtr[idx] += b[i, nk]
-        prior, j_prior = (np.asarray(x) for x in _prior_jit(problem, jnp.asarray(theta)))
+        prior, j_prior = (np.asarray(x) for x in _prior_jac_jit(problem, jnp.asarray(theta)))
         if prior.size:
             loss += 0.5 * float(np.sum(prior**2))
             jtj += j_prior.T @ j_prior
