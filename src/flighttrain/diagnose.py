@@ -67,7 +67,6 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -91,7 +90,7 @@ from .effects import LIBRARY
 from .errors import FlightTrainError
 from .imu import Dataset, Run
 from .linear import dominant_pitch_period
-from .workspace import Solution, Workspace
+from .workspace import CompilePool, Solution, Workspace
 
 
 _period_jit = eqx.filter_jit(dominant_pitch_period)
@@ -856,7 +855,7 @@ def _workspaces(data: Dataset, closed, forced, recipe, report) -> dict[str, Work
     """The closed-form workspace and, when friction or drag is a candidate, the
     force-integrating one (every effect), their programs compiled on two background
     threads while the base fit starts (XLA compiles without the GIL)."""
-    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="flighttrain-compile")
+    pool = CompilePool(2)
     report("prepare model", 0, 1)
     spaces = {"closed": Workspace(data, [LIBRARY[n]() for n in closed], recipe)}
     spaces["closed"].warm_up(pool)
@@ -866,7 +865,7 @@ def _workspaces(data: Dataset, closed, forced, recipe, report) -> dict[str, Work
         spaces["forced"] = Workspace(data, [LIBRARY[n]() for n in closed + forced], recipe)
         spaces["forced"].warm_up(pool)
         report("prepare friction/drag model", 1, 1)
-    pool.shutdown(wait=False)  # the submitted compilations still run
+    pool.close()  # the submitted compilations still run
     return spaces
 
 

@@ -31,9 +31,11 @@ Jacobians are handed back trimmed to the unpadded batches (`Workspace.batches`).
 from __future__ import annotations
 
 import dataclasses
+import queue
+import threading
 import time
-from collections.abc import Sequence
-from concurrent.futures import Executor, Future
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 
 import equinox as eqx
 import jax
@@ -47,6 +49,38 @@ from .imu import Dataset
 #: runs of a suspension are padded to a multiple of this many samples (see the module doc)
 PAD_SAMPLES = 256
 BASE_PARAMS = ("rayleigh_k", "torque_factor")
+
+
+class CompilePool:
+    """Background threads for compilations (XLA compiles without the GIL): ``submit``
+    returns a `concurrent.futures.Future`; ``close`` lets the threads end once the queue
+    is done. Daemon threads, so that compilations still running never hold up the
+    process's exit (an error, Ctrl-C)."""
+
+    def __init__(self, n_threads: int = 2):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._n = n_threads
+        for i in range(n_threads):
+            name = f"flighttrain-compile-{i}"
+            threading.Thread(target=self._work, name=name, daemon=True).start()
+
+    def submit(self, fn: Callable, *args) -> Future:
+        fut: Future = Future()
+        self._queue.put((fut, fn, args))
+        return fut
+
+    def close(self) -> None:
+        for _ in range(self._n):
+            self._queue.put(None)
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fut, fn, args = item
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn(*args))
+                except BaseException as exc:  # handed to the waiting fit
+                    fut.set_exception(exc)
 
 
 @dataclasses.dataclass
@@ -185,9 +219,9 @@ class Workspace:
 
     # -- compilation
 
-    def warm_up(self, executor: Executor) -> list[Future]:
-        """Compile this workspace's programs (Jacobians per suspension, the loss) on
-        ``executor``'s threads (XLA compiles without the GIL); the first fit waits."""
+    def warm_up(self, executor: CompilePool) -> list[Future]:
+        """Compile this workspace's programs (Jacobians per suspension, the loss, the
+        prior) on ``executor``'s threads; the first fit waits for them."""
         theta = self.with_active(self.theta0, ())
         free = self.free_mask(())
         futs = [
