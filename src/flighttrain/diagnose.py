@@ -1748,7 +1748,7 @@ class _PPModel:
 
     def pp(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         res = np.asarray(
-            fitmod._jit_residuals(self.ws.problem, jnp.asarray(theta), "linear")[self.suspension]
+            fitmod.residuals_jit(self.ws.problem, jnp.asarray(theta), "linear")[self.suspension]
         )[:, : self.n]
         b = self.b
         pred = res / np.where(self.w > 0, self.w, np.inf) + b.y
@@ -1760,13 +1760,13 @@ class _PPModel:
         period = float(_period_jit(self.system.replace(rayleigh_k=k)))
         start = np.array(
             [
-                fitmod._window_pp(b.t[i], pred[i], b.mask[i], r.motor_on_s, period)
+                fitmod.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_on_s, period)
                 for i, r in enumerate(b.runs)
             ]
         )
         stop = np.array(
             [
-                fitmod._window_pp(b.t[i], pred[i], b.mask[i], r.motor_off_s, period)
+                fitmod.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_off_s, period)
                 for i, r in enumerate(b.runs)
             ]
         )

@@ -799,7 +799,7 @@ class FitResult:
                 and np.array_equal(final[2], self.theta)):
             res = final[3]  # the residuals of the fit's last Jacobian pass, at this theta
         else:
-            res = _jit_residuals(self.problem, jnp.asarray(self.theta), eng)
+            res = residuals_jit(self.problem, jnp.asarray(self.theta), eng)
         return {
             s: np.asarray(res[s])
             / np.where(np.asarray(self.problem.w[s]) > 0, np.asarray(self.problem.w[s]), np.inf)
@@ -809,7 +809,7 @@ class FitResult:
 
 
 @eqx.filter_jit
-def _jit_residuals(problem, theta, engine):
+def residuals_jit(problem, theta, engine):
     return problem.residuals(theta, engine)
 
 
@@ -1095,9 +1095,9 @@ GN_TOL = 1e-3
 
 
 def problem_loss_jit(problem, theta, engine) -> float:
-    """`Problem.loss` from the compiled residuals (`_jit_residuals`) and the prior, so the
+    """`Problem.loss` from the compiled residuals (`residuals_jit`) and the prior, so the
     loss, the predictions and the model P-P share one compilation per engine."""
-    res = _jit_residuals(problem, jnp.asarray(theta), engine)
+    res = residuals_jit(problem, jnp.asarray(theta), engine)
     prior = np.asarray(_prior_jit(problem, jnp.asarray(theta)))
     return 0.5 * sum(float(np.sum(np.asarray(r) ** 2)) for r in res.values()) + 0.5 * float(
         np.sum(prior**2)
@@ -1683,7 +1683,7 @@ def measured_table(path: str | Path | None = None):
     return table
 
 
-def _window_pp(t, y, mask, t0, length):
+def masked_window_pp(t, y, mask, t0, length):
     sel = mask & (t >= t0) & (t <= t0 + length)
     if not np.any(sel):
         return np.nan
@@ -1700,7 +1700,7 @@ def model_pp(
     from .linear import dominant_pitch_period
 
     theta = result.theta if theta is None else theta
-    res = None if recorded else _jit_residuals(result.problem, jnp.asarray(theta), engine)
+    res = None if recorded else residuals_jit(result.problem, jnp.asarray(theta), engine)
     rows = []
     g, _ = result.layout.split(np.asarray(theta))
     ext = {
@@ -1719,8 +1719,8 @@ def model_pp(
                     run_id=run.run_id,
                     suspension=s,
                     rpm=float(run.advertised_rpm),
-                    start=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_on_s, period),
-                    stop=_window_pp(b.t[i], pred[i], b.mask[i], run.motor_off_s, period),
+                    start=masked_window_pp(b.t[i], pred[i], b.mask[i], run.motor_on_s, period),
+                    stop=masked_window_pp(b.t[i], pred[i], b.mask[i], run.motor_off_s, period),
                 )
             )
     return rows

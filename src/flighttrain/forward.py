@@ -84,7 +84,7 @@ def _exp_phi(lam, dt):
     return e, phi1, phi2
 
 
-def _segment_starts(lam, g_modal, inp: Input, z0):
+def segment_starts(lam, g_modal, inp: Input, z0):
     """Modal states at every segment start of ``inp`` from ``z0`` at its first edge.
 
     **Returns:** ``(z_starts, f_val, f_slope)``, each (S, 2m): the states and the modal
@@ -153,7 +153,7 @@ def linear_pitch(
         pitch = coords.index(system.pitch_index)
     lam, vecs, vecs_inv, g_modal = modal_decomposition(lin)
     z0 = vecs_inv @ x0.astype(vecs.dtype)
-    z_starts, f_val, f_slope = _segment_starts(lam, g_modal, inp, z0)  # (S, 2m) each
+    z_starts, f_val, f_slope = segment_starts(lam, g_modal, inp, z0)  # (S, 2m) each
     c = vecs[pitch]  # pitch = Re(sum_i c_i z_i)
     zero = jnp.abs(lam) < 1e-12
     inv = jnp.where(zero, 0.0, 1.0 / jnp.where(zero, 1.0, lam))
@@ -302,7 +302,7 @@ def linear_pitch_forced(
     mass_inv = jnp.linalg.inv(lin.mass[idx][:, idx])
     b_force = vecs_inv @ jnp.concatenate([jnp.zeros((m, m)), mass_inv], axis=0).astype(vecs.dtype)
     z0 = vecs_inv @ x0.astype(vecs.dtype)
-    z_starts, f_val, f_slope = _segment_starts(lam, g_modal, inp, z0)
+    z_starts, f_val, f_slope = segment_starts(lam, g_modal, inp, z0)
     n_grid = ts.shape[0] // 2 + 2 if n_grid is None else n_grid
     grid = jnp.linspace(0.0, ts[-1], n_grid)
     seg = jnp.clip(

@@ -30,7 +30,7 @@ import numpy as np
 from ..forward import (
     Input,
     LinearModelView,
-    _segment_starts,
+    segment_starts,
     diffrax_pitch,
     linear_pitch,
     pitch_subspace,
@@ -106,7 +106,7 @@ def residual_energy(system: FlightTrain, inp: Input, ends: tuple[int, ...], coor
     idx = jnp.asarray(coords)
     lam, vecs, vecs_inv, g_modal = modal_decomposition(LinearModelView(lin, idx))
     m = len(coords)
-    z_starts, f_val, _ = _segment_starts(lam, g_modal, inp, jnp.zeros(2 * m, vecs.dtype))
+    z_starts, f_val, _ = segment_starts(lam, g_modal, inp, jnp.zeros(2 * m, vecs.dtype))
     osc = jnp.abs(jnp.imag(lam)) > 1e-9
     zero = jnp.zeros((m, m))
     h = jnp.block([[lin.stiffness[idx][:, idx], zero], [zero, lin.mass[idx][:, idx]]])
