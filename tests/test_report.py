@@ -388,6 +388,37 @@ def test_diagnosis_view_of_a_payload():
     assert left.with_outcome_note(None) is left
 
 
+def test_class_verdict_on_the_page():
+    """A class verdict (members the data do not separate): no single refit is propagated,
+    the note and the page name the class, its members' evidence and the measurement
+    that would separate them; report.json carries `verdict_class`."""
+    from flighttrain.report import DiagnosisView
+    from flighttrain.report.html import _class_verdict_html
+
+    vc = dict(label="sensor_lowpass|torque_ramp", members=["sensor_lowpass", "torque_ramp"],
+              is_class=True, separating_measurement="the quiet-period noise spectrum",
+              evidence=dict(sensor_lowpass=dict(z_by_scheme=dict(leave_rpm_out=4.4), score=9.0,
+                                                delta_bic=-3.0),
+                            torque_ramp=dict(z_by_scheme=dict(leave_rpm_out=4.3), score=8.0,
+                                             delta_bic=-2.0)),
+              rule="a candidate joins the class unless ...")
+    ranking = [dict(effect="sensor_lowpass", parameters=dict(
+        rayleigh_k_quad=dict(value=8.0, stderr=0.4), torque_factor_quad=dict(value=0.9,
+                                                                             stderr=0.09)))]
+    view = DiagnosisView.from_payload(dict(verdict=vc["label"], selected=["sensor_lowpass"],
+                                           ranking=ranking, verdict_class=vc))
+    assert view.is_class
+    assert view.refit("quad") == (None, vc["label"])
+    note = view.with_outcome_note(vc["label"]).note
+    assert "names a class" in note and "quiet-period noise spectrum" in note
+    assert view.to_json()["verdict_class"] == vc
+    page = "\n".join(_class_verdict_html(vc))
+    assert "Class verdict" in page and "torque_ramp" in page and "4.3" in page
+    single = dict(vc, label="sensor_lowpass", members=["sensor_lowpass"], is_class=False)
+    assert _class_verdict_html(single) == []
+    assert not DiagnosisView.from_payload(dict(verdict="x", verdict_class=single)).is_class
+
+
 def test_diagnosis_worker_error_is_a_note(tmp_path):
     """The report runs the diagnosis in a spawned worker process (in-process code, never
     the command line); an error there comes back as the page's note, not a crash."""

@@ -33,6 +33,7 @@ class DiagnosisView:
     selected: tuple = ()
     ranking: tuple = ()
     path: str | None = None
+    verdict_class: dict | None = None  # diagnosis.json's `verdict_class` (members, evidence)
 
     def __post_init__(self):
         object.__setattr__(self, "selected", tuple(self.selected or ()))
@@ -45,7 +46,14 @@ class DiagnosisView:
         ranking = payload.get("ranking", [])
         return cls(available=True, wall_s=wall_s, verdict=payload.get("verdict"),
                    selected=payload.get("selected", []),
-                   ranking=ranking if isinstance(ranking, list) else [], path=path)
+                   ranking=ranking if isinstance(ranking, list) else [], path=path,
+                   verdict_class=payload.get("verdict_class"))
+
+    @property
+    def is_class(self) -> bool:
+        """Whether the verdict names a class (members the data do not separate)."""
+        vc = self.verdict_class
+        return bool(isinstance(vc, dict) and vc.get("is_class"))
 
     @classmethod
     def missing(cls, why: str, wall_s: float | None = None) -> DiagnosisView:
@@ -65,7 +73,13 @@ class DiagnosisView:
         """The view with a note on what a verdict without a propagated refit means."""
         if not self.available:
             return self
-        if effect not in (None, "none"):
+        if self.is_class:
+            vc = self.verdict_class
+            note = (f"the diagnosis names a class, {vc.get('label')}: the data do not separate "
+                    "its members, so no single effect's refit is propagated to SPB2 (the "
+                    f"calibration stands as fitted); what would separate them: "
+                    f"{vc.get('separating_measurement')}")
+        elif effect not in (None, "none"):
             note = (f"the diagnosis selects {effect!r} but reports no refitted k and "
                     "torque factor; its effect on SPB2 is not propagated")
         else:
@@ -80,6 +94,8 @@ class DiagnosisView:
             return dict(available=False, **out, note=self.note)
         out = dict(available=True, wall_s=self.wall_s, verdict=self.verdict,
                    selected=list(self.selected), ranking=list(self.ranking), path=self.path)
+        if self.verdict_class is not None:
+            out["verdict_class"] = self.verdict_class
         if self.note is not None:
             out["note"] = self.note
         return out

@@ -394,6 +394,7 @@ def _diagnosis_html(rep: dict) -> list[str]:
             f"{_f(dg.get('wall_s'), 3)} s in its own process; details in "
             "<code>diagnosis/diagnosis.md</code>)</p>"
         )
+        parts.extend(_class_verdict_html(dg.get("verdict_class")))
         rk = dg.get("ranking") or []
         if rk and isinstance(rk, list) and isinstance(rk[0], dict):
             keys = [k for k in RANKING_KEYS if k in rk[0]] or [
@@ -419,6 +420,25 @@ def _diagnosis_html(rep: dict) -> list[str]:
     else:
         parts.append(f"<p class='warn'>{html.escape(dg.get('note', 'not available'))}</p>")
     return parts
+
+
+def _class_verdict_html(vc) -> list[str]:
+    """A class verdict: its members' held-out evidence and the separating measurement."""
+    if not (isinstance(vc, dict) and vc.get("is_class")):
+        return []
+    rows = []
+    for name in vc.get("members", []):
+        ev = (vc.get("evidence") or {}).get(name, {})
+        z = ev.get("z_by_scheme") or {}
+        rows.append([html.escape(name), html.escape(", ".join(f"{s} {_f(v, 3)}" for s, v in z.items())),
+                     _f(ev.get("score")), _f(ev.get("delta_bic"))])
+    return [
+        f"<p class='warn'><b>Class verdict:</b> {html.escape(str(vc.get('label')))}: the data "
+        "do not separate these candidates (none beats another by the held-out test). "
+        f"What would separate them: {html.escape(str(vc.get('separating_measurement')))}.</p>",
+        _table(["member", "held-out z per scheme", "score", "delta BIC"], rows, left=(0, 1)),
+        f"<p class='note'>Rule: {html.escape(str(vc.get('rule', '')))}</p>",
+    ]
 
 
 def _transfer_html(rep: dict) -> list[str]:
