@@ -85,9 +85,7 @@ def enable_compile_cache() -> None:
     except OSError:
         return
     jax.config.update("jax_compilation_cache_dir", str(base))
-    # every program, however small: a cold fit makes ~90 sub-second compilations (optax's
-    # update ops, priors, helpers) that a 1 s floor left to recompile on each warm run
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 # ----------------------------------------------------------------------------- options
