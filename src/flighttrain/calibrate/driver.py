@@ -1,0 +1,114 @@
+"""The entry point of a calibration, `fit`: the robust start, Levenberg-Marquardt on
+the exact-linear engine, the nonlinear solve as the final check, the summary."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from ..errors import FlightTrainError
+from ..imu import Dataset
+from .nonlinear import diffrax_final_check, length_groups
+from .optimise import levenberg_marquardt, optax_start
+from .problem import prepare
+from .recipe import Recipe, default_recipe
+from .result import FitResult, summarise
+
+
+def fit(
+    dataset: Dataset,
+    recipe: Recipe | None = None,
+    suspension: str = "all",
+    effects: Sequence = (),
+    engine: str | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    theta0: np.ndarray | None = None,
+    fixed: dict[str, float] | None = None,
+    exclude_runs: Sequence[str] = (),
+    robust_start: bool | None = None,
+) -> FitResult:
+    """Calibrate ``k`` and the torque factor (and any effects' parameters) on ``dataset``.
+
+    **Arguments:** `recipe` (default: per-suspension k and factor from k = 9, f = 1),
+    `suspension` ``quad``/``single``/``all``, `effects` model extensions,
+    `engine` of the final stage (``diffrax`` by default: `diffrax_final_check` after the
+    exact-linear fit; ``linear``),
+    `progress(stage, i, n)` callback, `theta0` a warm start (internal vector, e.g. a
+    previous result's ``theta``), `fixed` global parameters held at given values
+    (external units; profile likelihoods, held-out scoring), `exclude_runs` runs left
+    out of the loss (their nuisance parameters are held too), `robust_start` run the
+    optax stage (default: when no warm start is given).
+    """
+    t_start = time.perf_counter()
+    recipe = recipe or default_recipe()
+    engine = engine or recipe.engine
+    if engine not in ("diffrax", "linear"):
+        raise FlightTrainError(f"engine must be 'diffrax' or 'linear', got {engine!r}")
+    needs_ode = any(e.has_force for e in effects)
+    if needs_ode and engine == "linear" and not all(e.linear_force for e in effects if e.has_force):
+        engine = "diffrax"
+    batches, layout, problem, start = prepare(dataset, recipe, suspension, effects, exclude_runs)
+    messages = []
+    theta = start if theta0 is None else np.array(theta0, dtype=float)
+    if len(theta) != layout.size:
+        raise FlightTrainError(f"theta0 has {len(theta)} entries, the layout needs {layout.size}")
+    free = np.ones(layout.size, bool)
+    for name, value in (fixed or {}).items():
+        if name not in layout.global_names:
+            raise FlightTrainError(
+                f"fixed: unknown parameter {name!r}; known {layout.global_names}"
+            )
+        i = layout.global_names.index(name)
+        theta[i] = layout.global_specs[i].to_internal(value)
+        free[i] = False
+    _, nus = layout.split(np.arange(layout.size))
+    for s_, b in batches.items():
+        for r, run in enumerate(b.runs):
+            if run.run_id in set(exclude_runs):
+                free[nus[s_][r]] = False
+    info = dict(adam_steps=0)
+    if (theta0 is None if robust_start is None else robust_start) and not needs_ode:
+        theta, info = optax_start(problem, theta, recipe, progress, free=free)
+    if engine == "diffrax" and not needs_ode:
+        # converge on the exact-linear engine first (fast), then on the nonlinear solve
+        theta, *lin_ne, lin_info = levenberg_marquardt(
+            problem, theta, "linear", recipe, progress, free=free
+        )
+        info.update({f"linear_{k}": v for k, v in lin_info.items()})
+    check = None
+    if engine == "diffrax" and not needs_ode:  # the nonlinear solve as the final check
+        groups = {s: length_groups(b) for s, b in batches.items()}
+        sigma = {s: b.sigma for s, b in batches.items()}
+        theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
+            problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
+        )
+    else:
+        theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
+            problem, theta, engine, recipe, progress, free=free
+        )
+    info.update(lm_info)
+    result = summarise(
+        problem,
+        batches,
+        layout,
+        recipe,
+        theta,
+        loss,
+        jtj,
+        jtr,
+        blocks,
+        engine,
+        info,
+        messages,
+        effects,
+        free=free,
+        excluded=tuple(exclude_runs),
+    )
+    result.nonlinear_check = check
+    result._final_residuals = (
+        engine, problem, np.array(theta), {s: r for s, (r, _) in blocks.items()}
+    )
+    result.wall_s = time.perf_counter() - t_start
+    return result

@@ -1,0 +1,186 @@
+"""The nonlinear (diffrax) solve as the final check of an exact-linear optimum:
+runs grouped by length (`length_groups`), their residuals (`nonlinear_residuals`),
+Gauss-Newton corrections and the `NonlinearCheck` record (`diffrax_final_check`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import FlightTrainError
+from .batch import Batch
+from .optimise import GN_TOL, _gn_step
+from .problem import Problem, _jt_vector, normal_equations
+
+
+def length_groups(batch: Batch, rel_tol: float = 0.1) -> tuple[tuple[int, ...], ...]:
+    """Run indices of ``batch`` grouped by record length (runs within ``rel_tol`` of the
+    shortest of their group), each group padded to the largest group's size by repeating
+    its first run: a rectangular (groups, G) layout, static under jit. A vmapped
+    adaptive solve steps at the pace of its longest member, so runs of about equal
+    length are solved together and the groups one after another."""
+    lengths = batch.mask.sum(axis=1)
+    groups: list[tuple[int, ...]] = []
+    start = None
+    for i in np.argsort(lengths, kind="stable"):
+        if start is None or lengths[i] > (1 + rel_tol) * start:
+            groups.append(())
+            start = lengths[i]
+        groups[-1] += (int(i),)
+    size = max(len(g) for g in groups)
+    return tuple(g + (g[0],) * (size - len(g)) for g in groups)
+
+
+@eqx.filter_jit
+def nonlinear_residuals(problem: Problem, theta, groups: dict[str, tuple]):
+    """Weighted residuals (R, N) per suspension from the nonlinear (diffrax) solve, the
+    runs of each length group (`length_groups`, static) vmapped together, groups in
+    sequence (`jax.lax.map`): one compiled program, forward only (no tangents)."""
+    g, nus = problem.layout.split(theta)
+    out = {}
+    for s in problem.layout.suspensions:
+        model, idx = problem.models[s], np.asarray(groups[s])
+        first = np.array([int(np.argmax(idx.reshape(-1) == r)) for r in range(idx.max() + 1)])
+
+        def group(ix, model=model, s=s):
+            run = jax.tree.map(lambda a: a[ix], problem.inputs[s])
+            return jax.vmap(lambda nu, r: model.predict(g, nu, r, "diffrax"))(nus[s][ix], run)
+
+        pred = jax.lax.map(group, jnp.asarray(idx))
+        pred = pred.reshape(-1, pred.shape[-1])[jnp.asarray(first)]
+        out[s] = (pred - problem.y[s]) * problem.w[s]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class NonlinearCheck:
+    """The nonlinear solve at the exact-linear optimum, per suspension.
+
+    ``max_abs_diff_deg`` / ``rms_diff_deg``: nonlinear minus linear model pitch over the
+    fitted samples; ``rms_diff_over_noise``: that rms over the runs' median noise rms;
+    ``first_step_over_stderr``: the largest shift of a free global parameter, in its
+    (white) standard errors, that the nonlinear residuals ask of the linear optimum
+    (one Gauss-Newton step); ``corrections``: Gauss-Newton steps applied (only while the
+    predicted loss decrease is at least ``GN_TOL``, the fit's convergence criterion).
+    """
+
+    max_abs_diff_deg: dict[str, float]
+    rms_diff_deg: dict[str, float]
+    rms_diff_over_noise: dict[str, float]
+    first_step_over_stderr: float
+    corrections: int
+    jacobian: str = (
+        "exact-linear engine (differs from the nonlinear one at the size of the pitch "
+        "difference above)"
+    )
+
+    def __check_init__(self):
+        if self.corrections < 0:
+            raise ValueError("corrections must be >= 0")
+
+
+def _model_difference(problem: Problem, r_lin: dict, r_nl: dict) -> dict[str, np.ndarray]:
+    """Nonlinear minus linear model pitch (deg) per suspension, (R, N), zero where the
+    weight is zero (padding, excluded runs)."""
+    out = {}
+    for s in r_lin:
+        w = np.asarray(problem.w[s])
+        out[s] = np.where(w > 0, (r_nl[s] - r_lin[s]) / np.where(w > 0, w, 1.0), 0.0)
+    return out
+
+
+def diffrax_final_check(
+    problem: Problem,
+    theta,
+    groups: dict[str, tuple],
+    sigma: dict[str, np.ndarray],
+    free: np.ndarray,
+    progress=None,
+    max_iter: int = 4,
+    linear: tuple | None = None,
+):
+    """The nonlinear solve as the final check of an exact-linear optimum ``theta``.
+
+    Residuals from the diffrax solve, Jacobian from the exact-linear engine (at these
+    amplitudes the two models differ by ~1e-5 deg, three orders below the IMU noise; the
+    difference is measured and reported): Gauss-Newton corrections are applied only
+    while the predicted decrease of the nonlinear loss is at least ``GN_TOL``, the
+    convergence criterion of `levenberg_marquardt`; none at all when the nonlinear
+    residuals leave the linear optimum where it is. ``linear``: `normal_equations` on
+    the exact-linear engine at ``theta`` when the caller has them (the last pass of
+    `levenberg_marquardt`), so that they are not evaluated twice.
+
+    **Returns:** ``(theta, loss, jtj, jtr, blocks, info, check)`` like
+    `levenberg_marquardt`, ``blocks`` holding the nonlinear residuals and the linear
+    Jacobians, ``check`` a `NonlinearCheck`.
+    """
+    f_idx = np.where(np.asarray(free, bool))[0]
+    ng = problem.layout.n_global
+    theta = np.asarray(theta, dtype=float)
+    history, first_shift, it, converged = [], None, 0, False
+    state = None
+    for it in range(max_iter + 1):
+        if progress:
+            progress("diffrax_check", it, max_iter)
+        if it == 0 and linear is not None:
+            loss_lin, jtj, jtr_lin, blocks_lin = linear
+        else:
+            loss_lin, jtj, jtr_lin, blocks_lin = normal_equations(problem, theta, "linear")
+        r_lin = {s: r for s, (r, _) in blocks_lin.items()}
+        r_nl = {s: np.asarray(r) for s, r in
+                nonlinear_residuals(problem, jnp.asarray(theta), groups).items()}
+        if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
+            raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
+                                   "(non-finite pitch); try tighter tolerances or --engine linear")
+        jtr = jtr_lin + _jt_vector(problem.layout, blocks_lin,
+                                   {s: r_nl[s] - r_lin[s] for s in r_nl})
+        loss = loss_lin + 0.5 * sum(float(np.sum(r_nl[s] ** 2 - r_lin[s] ** 2)) for s in r_nl)
+        if state is not None and loss > state[1]:  # a correction that does not help: undo
+            theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
+            it -= 1
+            break
+        history.append(loss)
+        step, predicted = _gn_step(jtj, jtr, f_idx)
+        blocks = {s: (r_nl[s], blocks_lin[s][1]) for s in r_nl}
+        state = (theta, loss, jtj, jtr, blocks, r_lin, r_nl)
+        if first_shift is None:
+            inv = np.linalg.pinv(jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True)
+            se = np.sqrt(np.maximum(np.diag(inv), 1e-300))
+            glob = f_idx < ng
+            first_shift = float(np.max(np.abs(step[glob]) / se[glob])) if glob.any() else 0.0
+        if predicted < GN_TOL:
+            converged = True
+            break
+        if it == max_iter:
+            break
+        full = np.zeros_like(theta)
+        full[f_idx] = step
+        theta = theta + full
+    theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
+    diff = _model_difference(problem, r_lin, r_nl)
+    check = NonlinearCheck(
+        max_abs_diff_deg={s: float(np.max(np.abs(d))) for s, d in diff.items()},
+        rms_diff_deg={s: _rms_valid(d, problem.w[s]) for s, d in diff.items()},
+        rms_diff_over_noise={
+            s: _rms_valid(d, problem.w[s]) / float(np.median(sigma[s])) for s, d in diff.items()
+        },
+        first_step_over_stderr=first_shift,
+        corrections=it,
+    )
+    info = dict(
+        lm_iterations=it,
+        lm_history=history,
+        lm_converged=converged,
+        gn_predicted_decrease=predicted,
+        final_stage="diffrax check at the exact-linear optimum (Jacobian: exact-linear engine)",
+    )
+    return theta, loss, jtj, jtr, blocks, info, check
+
+
+def _rms_valid(d: np.ndarray, w) -> float:
+    sel = np.asarray(w) > 0
+    return float(np.sqrt(np.mean(d[sel] ** 2))) if sel.any() else 0.0

@@ -1,0 +1,156 @@
+"""The fitted parameters: `ParamSpec` (start, bounds, transform of one global
+parameter) and `Layout`, the map of the flat internal parameter vector onto names
+(global parameters, then each run's nuisance block)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..constants import SUSPENSIONS
+
+if TYPE_CHECKING:  # annotations only: recipe and batch import this module
+    from .batch import Batch
+    from .recipe import Recipe
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    """A fitted global parameter: start value, bounds, transform (``log`` or ``linear``)."""
+
+    name: str
+    start: float
+    lower: float
+    upper: float
+    transform: str = "log"
+    unit: str = ""
+
+    def to_internal(self, x):
+        if self.transform == "log":
+            lo, hi, v = np.log(self.lower), np.log(self.upper), np.log(x)
+        else:
+            lo, hi, v = self.lower, self.upper, x
+        frac = np.clip((v - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+        return float(np.log(frac) - np.log1p(-frac))
+
+    def to_external(self, u):
+        frac = jax.nn.sigmoid(u)
+        if self.transform == "log":
+            lo, hi = np.log(self.lower), np.log(self.upper)
+            return jnp.exp(lo + (hi - lo) * frac)
+        return self.lower + (self.upper - self.lower) * frac
+
+    def d_external(self, u):
+        """d(external)/d(internal), for the delta method."""
+        return jax.grad(lambda v: self.to_external(v))(jnp.asarray(u, dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """How the flat internal parameter vector maps onto names.
+
+    Global parameters first (physical, then effect parameters), then per-run nuisance
+    blocks, one per run of each batch in order.
+    """
+
+    global_specs: tuple[ParamSpec, ...]
+    global_names: tuple[str, ...]
+    nuisance_names: dict[str, tuple[str, ...]]  # per suspension
+    n_runs: dict[str, int]
+    suspensions: tuple[str, ...]
+
+    def __hash__(self):  # static under jit: hash by value
+        return hash(
+            (
+                self.global_specs,
+                tuple(sorted(self.nuisance_names.items())),
+                tuple(sorted(self.n_runs.items())),
+                self.suspensions,
+            )
+        )
+
+    @property
+    def n_global(self) -> int:
+        return len(self.global_specs)
+
+    def n_nuisance(self, susp: str) -> int:
+        return len(self.nuisance_names[susp])
+
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, self.n_global
+        for s in self.suspensions:
+            size = self.n_runs[s] * self.n_nuisance(s)
+            out[s] = slice(i, i + size)
+            i += size
+        return out
+
+    @property
+    def size(self) -> int:
+        return self.n_global + sum(self.n_runs[s] * self.n_nuisance(s) for s in self.suspensions)
+
+    @property
+    def shift_indices(self) -> tuple[int, ...]:
+        """Positions of every run's motor-time shift parameters in theta."""
+        out, i = [], self.n_global
+        for s in self.suspensions:
+            names = self.nuisance_names[s]
+            for _ in range(self.n_runs[s]):
+                out += [i + j for j, n in enumerate(names) if n.startswith("shift_")]
+                i += len(names)
+        return tuple(out)
+
+    def split(self, theta):
+        g = theta[: self.n_global]
+        sl = self.slices()
+        return g, {
+            s: theta[sl[s]].reshape(self.n_runs[s], self.n_nuisance(s)) for s in self.suspensions
+        }
+
+    def physical_name(self, name: str, susp: str) -> str:
+        """The global parameter that plays ``name`` for suspension ``susp``."""
+        per = f"{name}_{susp}"
+        return per if per in self.global_names else name
+
+
+def make_layout(
+    recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: dict[str, int] | None = None
+):
+    susps = tuple(s for s in SUSPENSIONS if s in batches)
+    gspecs = []
+    for name in ("rayleigh_k", "torque_factor"):
+        spec = recipe.specs[name]
+        if recipe.share[name] == "shared" or len(susps) == 1:
+            gspecs.append(spec)
+        else:
+            gspecs += [dataclasses.replace(spec, name=f"{name}_{s}") for s in susps]
+    for eff in effects:
+        for spec in eff.param_specs():
+            if eff.shared or len(susps) == 1:
+                gspecs.append(spec)
+            else:
+                gspecs += [dataclasses.replace(spec, name=f"{spec.name}_{s}") for s in susps]
+    nuis = {}
+    for s in susps:
+        names = []
+        if recipe.offset:
+            names.append("offset_deg")
+        if "on" in recipe.motor_shift:
+            names.append("shift_on_s")
+        if "off" in recipe.motor_shift:
+            names.append("shift_off_s")
+        for j in range((n_init or {}).get(s, 0)):
+            names += [f"init_cos{j}_deg", f"init_sin{j}_deg"]
+        for eff in effects:
+            names += [n for n in eff.run_param_names() if n not in names]
+        nuis[s] = tuple(names)
+    return Layout(
+        global_specs=tuple(gspecs),
+        global_names=tuple(p.name for p in gspecs),
+        nuisance_names=nuis,
+        n_runs={s: batches[s].n_runs for s in susps},
+        suspensions=susps,
+    )
