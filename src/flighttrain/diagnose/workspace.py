@@ -42,9 +42,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fit as fitmod
-from .effects import Effect
-from .imu import Dataset
+from .. import fit as fitmod
+from ..effects import Effect
+from ..imu import Dataset
 
 #: runs of a suspension are padded to a multiple of this many samples (see the module doc)
 PAD_SAMPLES = 256
