@@ -51,6 +51,7 @@ import numpy as np
 import flighttrain  # noqa: F401  (float64)
 from flighttrain.lagrangian import jacobians, mass_matrix
 from flighttrain.linear import dominant_pitch_mode, dominant_pitch_period, linearise, undamped_modes
+from flighttrain.metrics import window_pp  # the P-P window (gen.window_pp for callers)
 from flighttrain.simulate import check_result, solve
 from flighttrain.torque import smallscale_scenario
 
@@ -504,12 +505,6 @@ def sample_times(t_end_nominal: float, rng: np.random.Generator) -> np.ndarray:
     jitter[0] = abs(jitter[0])
     t = np.arange(n) / SAMPLE_RATE_HZ + jitter
     return np.round(t, TIME_DECIMALS)
-
-
-def window_pp(t: np.ndarray, y: np.ndarray, t0: float, length: float) -> float:
-    """max - min of samples ``y`` with ``t0 <= t <= t0 + length``."""
-    m = (t >= t0) & (t <= t0 + length)
-    return float(np.max(y[m]) - np.min(y[m])) if np.any(m) else float("nan")
 
 
 def quantise(x: np.ndarray, step: float = RESOLUTION_DEG) -> np.ndarray:

@@ -49,6 +49,8 @@ from .linear import (
     linearise,
     modal_decomposition,
 )
+from .metrics import N_WINDOW, envelope_settle_time_s, parabola_peak, relative_threshold
+from .metrics import refined_pp as window_pp
 from .systems import FlightTrain
 from .torque import (
     SPB2_ACCEL_S,
@@ -58,7 +60,7 @@ from .torque import (
     Scenario,
     triple_to_body,
 )
-from .trajectory import N_WINDOW, start_stop_pp_deg, window_pp
+from .trajectory import start_stop_pp_deg
 
 DEFAULT_SETTLE_DEG = 0.01  # a tenth of the 0.1 deg pointing requirement
 SETTLE_FRACTION = 0.1  # settle_time_s: until |pitch| stays below 10% of its maximum
@@ -146,7 +148,7 @@ def response_metrics(
     after_off = jnp.max(jnp.abs(pitch[n_burst:]))
 
     def settle(thr):
-        return _settle_time(amp, rate, thr, decel_s, after_off > thr)
+        return envelope_settle_time_s(amp, rate, thr, decel_s, after_off > thr)
 
     if phase_envelope:
         env = stop_phase_envelope(
@@ -161,7 +163,7 @@ def response_metrics(
         start_pp_deg=start[0],
         stop_pp_deg=stop[-1],
         max_abs_pitch_deg=max_pitch,
-        settle_time_s=settle(SETTLE_FRACTION * max_pitch),
+        settle_time_s=settle(relative_threshold(max_pitch, SETTLE_FRACTION)),
         settle_time_abs_s=settle(jnp.asarray(settle_threshold_deg, dtype=float)),
         **out,
     )
@@ -243,35 +245,13 @@ def stop_phase_envelope(
     pp = jnp.rad2deg(window_pp(pitch))
     j = jnp.argmax(pp)
     y0, y1, y2 = pp[(j - 1) % n_phase], pp[j], pp[(j + 1) % n_phase]
-    den = y0 - 2 * y1 + y2
-    step = jnp.where(den < 0, 0.5 * (y0 - y2) / jnp.where(den < 0, den, -1.0), 0.0)
-    shift = jnp.clip(step, -1.0, 1.0)
-    env = jnp.maximum(y1, y1 - 0.25 * (y0 - y2) * shift)
+    env = jnp.maximum(y1, parabola_peak(y0, y1, y2))
     return dict(
         stop_pp_envelope_deg=env,
         stop_pp_phase_deg=pp,
         max_abs_pitch_envelope_deg=jnp.rad2deg(jnp.max(jnp.abs(pitch))),
         phase_period_s=period,
     )
-
-
-def _settle_time(amp, rate, thr, decel_s, exceeded):
-    """Time after motor-off until the modal envelope ``sum(amp e^{rate tau})`` (deg) of
-    the free decay that starts ``decel_s`` after motor-off stays below ``thr`` (deg)."""
-
-    def envelope(tau):
-        return jnp.sum(amp * jnp.exp(rate * tau))
-
-    horizon = 1e7  # s: beyond any run; a settle time this long means "never"
-
-    def bisect(_, lohi):
-        lo, hi = lohi
-        mid = jnp.sqrt(jnp.maximum(lo, 1e-3) * hi)  # geometric: times span decades
-        above = envelope(mid) > thr
-        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
-
-    _, hi = jax.lax.fori_loop(0, 80, bisect, (jnp.zeros(()), jnp.asarray(horizon)))
-    return jnp.where(envelope(0.0) > thr, decel_s + hi, jnp.where(exceeded, decel_s, 0.0))
 
 
 # ----------------------------------------------------------------------------- telescope

@@ -1,4 +1,5 @@
-"""A solved run and its metrics: peak-to-peak, max |pitch|, settle time.
+"""A solved run and its metrics: peak-to-peak, max |pitch|, settle time (definitions in
+`flighttrain.metrics`).
 
 Shared by the nonlinear solve (`flighttrain.simulate`) and the exact linear response
 (`flighttrain.linear`), so every metric is computed the same way for both.
@@ -7,21 +8,19 @@ Shared by the nonlinear solve (`flighttrain.simulate`) and the exact linear resp
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from . import metrics
+from .metrics import N_WINDOW  # noqa: F401  (re-exported: design, sweep and tests read it here)
 from .torque import Scenario
-
-N_WINDOW = 401  # samples per P-P window (plus parabolic refinement of the extremes)
 
 
 def window_times(scenario: Scenario, window_s) -> Float[Array, "W K"]:
     """Sample times (s) of the P-P windows: ``window_s`` after each motor-on and each
     motor-off, rows alternating (on, off) per move, clipped to the run's end."""
-    frac = jnp.linspace(0.0, 1.0, N_WINDOW)
     starts = jnp.stack([scenario.t_on, scenario.motor_off], axis=-1).reshape(-1)
-    return jnp.minimum(starts[:, None] + window_s * frac[None, :], scenario.t_end)
+    return metrics.window_times(starts, window_s, scenario.t_end)
 
 
 class Trajectory(eqx.Module):
@@ -62,23 +61,8 @@ class Trajectory(eqx.Module):
         return jnp.rad2deg(self.q[..., self.yaw_index])
 
 
-def _refined_max(y: Float[Array, " K"]) -> Float[Array, ""]:
-    """Max of uniformly sampled ``y`` refined by a parabola through the top 3 samples."""
-    k = y.shape[-1]
-    j = jnp.clip(jnp.argmax(y), 1, k - 2)
-    a, b, c = y[j - 1], y[j], y[j + 1]
-    denom = a - 2 * b + c
-    delta = jnp.where(denom < 0, 0.5 * (a - c) / jnp.where(denom < 0, denom, -1.0), 0.0)
-    delta = jnp.clip(delta, -1.0, 1.0)
-    refined = b - 0.25 * (a - c) * delta
-    return jnp.maximum(jnp.max(y), refined)
-
-
-def window_pp(window_pitch: Float[Array, "... K"]) -> Float[Array, ...]:
-    """Peak-to-peak (same unit as the input) of each window."""
-    f = lambda w: _refined_max(w) + _refined_max(-w)  # noqa: E731
-    flat = window_pitch.reshape(-1, window_pitch.shape[-1])
-    return jax.vmap(f)(flat).reshape(window_pitch.shape[:-1])
+#: P-P of uniformly sampled windows (`flighttrain.metrics.refined_pp`)
+window_pp = metrics.refined_pp
 
 
 def start_stop_pp_deg(
@@ -93,15 +77,8 @@ def start_stop_pp_deg(
     return pp[..., 0::2], pp[..., 1::2]
 
 
-def settle_time(t, pitch_deg, t_off, threshold_deg) -> Float[Array, ""]:
-    """Time (s) after ``t_off`` until ``|pitch|`` stays below ``threshold_deg``.
-
-    Zero if it never exceeds the threshold after ``t_off``; resolved to the sampling of
-    ``t``. If it still exceeds it at the last sample, returns ``t[-1] - t_off``.
-    """
-    above = (jnp.abs(pitch_deg) > threshold_deg) & (t >= t_off)
-    last = jnp.max(jnp.where(above, t, -jnp.inf))
-    return jnp.where(jnp.isfinite(last), last - t_off, 0.0)
+#: the sampled settle time (`flighttrain.metrics.settle_time_s`)
+settle_time = metrics.settle_time_s
 
 
 @eqx.filter_jit
@@ -113,7 +90,7 @@ def _summary_values(traj: Trajectory, scenario: Scenario, threshold_deg):
     max_abs = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.rad2deg(jnp.max(jnp.abs(traj.window_pitch))))
     t_off = scenario.motor_off[-1]
     settle = settle_time(traj.t, pitch, t_off, threshold_deg)
-    settle_10 = settle_time(traj.t, pitch, t_off, 0.1 * max_abs)
+    settle_10 = settle_time(traj.t, pitch, t_off, metrics.relative_threshold(max_abs, 0.1))
     return start, stop, max_abs, settle, settle_10
 
 
