@@ -1,118 +1,20 @@
-"""Unmodelled effects: small, composable extensions of the base flight-train model.
-
-Each effect is an `Effect` with bounded, physically meaningful parameters
-(`flighttrain.fit.ParamSpec`) that the fit estimates with the base model's. An effect
-can reshape the torque input (`modify_input`, on the piecewise-linear `forward.Input`),
-add a generalised force (`force`, nonlinear: the fit then uses the diffrax engine), or
-act on the recorded signal (`modify_output`). Effects compose: base + any subset, applied
-in order.
-
-Hooks (all pure JAX, traced):
-
-- ``param_specs()``: global parameters (shared by both suspensions when ``shared``,
-  else one per suspension, suffixed ``_quad`` / ``_single``);
-- ``run_param_names()``: per-run nuisance parameters (unbounded, start 0);
-- ``modify_input(inp, p, ctx)`` -> `Input`; ``modify_output(pitch_deg, p, ctx)`` -> array;
-- ``force(system, q, qdot, p)`` -> qddot contribution (rad/s^2), when ``has_force``;
-- ``generalised_force(system, q, qdot, p)`` -> generalised force (N m per coordinate),
-  when ``linear_force`` as well: the exact-linear engine can then integrate the force
-  (`flighttrain.forward.linear_pitch_forced`) instead of switching to diffrax.
-
-``p`` is a dict of the effect's parameter values by their base names; ``ctx`` an
-`flighttrain.fit.EffectContext` (the run's times, its scenario, the torque factor).
-
-The library (`LIBRARY`, by name) holds the candidates that `flighttrain.diagnose` tries.
-Every candidate has an *off* value of its parameters (`Effect.off`) at which it leaves
-the base model unchanged (exactly, or to far below the IMU resolution), so one model
-holding several effects can stand for any subset of them with the others held off.
-Drive effects are written as a *change* of the nominal input (an added piecewise-linear
-torque, `add_torque`), so that they compose additively.
-
-Where the candidates come from: thesis section 4.4 (Discussion) names the effects the
-rigid model lacks; section 3.5 (MATLAB set-up) the idealised drive it assumes (torque
-switched on and off by step logic for 0.5 s, Listing A.3; Rayleigh resistance only).
-"""
+"""Drive effects: changes of the nominal motor torque, written as added piecewise-linear
+torques (`add_torque`) so that they compose additively."""
 
 from __future__ import annotations
 
 import math
 from typing import ClassVar
 
-import equinox as eqx
 import jax.numpy as jnp
 
-from .filters import second_order_gain, second_order_lowpass
-from .forward import Input
+from ..forward import Input
+from .base import Effect, _spec
 
 #: Table 4.1: telescope mass (kg); section 4.2: the telescope starts at 84 deg elevation.
 TELESCOPE_MASS_KG = 16.33
 TELESCOPE_START_DEG = 84.0
 G = 9.81
-
-
-def _spec(*args, **kw):
-    from .fit import ParamSpec  # fit imports this module's users lazily: no cycle at import
-
-    return ParamSpec(*args, **kw)
-
-
-class Effect(eqx.Module):
-    """Base class: the identity extension."""
-
-    name: ClassVar[str] = "none"
-    shared: ClassVar[bool] = True
-    has_force: ClassVar[bool] = False
-    linear_force: ClassVar[bool] = False
-    #: what the effect does to the signal, in one line (reports)
-    summary: ClassVar[str] = ""
-
-    def param_specs(self) -> tuple:
-        return ()
-
-    def run_param_names(self) -> tuple[str, ...]:
-        return ()
-
-    def off(self) -> dict[str, float]:
-        """Parameter values (external units) at which the effect is absent."""
-        return {}
-
-    def extra_starts(self) -> tuple[dict[str, float], ...]:
-        """Further start values (external units) for a fit whose parameters interact
-        (several local optima); the first start is each spec's ``start``."""
-        return ()
-
-    def params(self, ext: dict, susp: str, run_values: dict | None = None) -> dict:
-        out = {}
-        for spec in self.param_specs():
-            per = f"{spec.name}_{susp}"
-            out[spec.name] = ext[per] if per in ext else ext[spec.name]
-        for name in self.run_param_names():
-            out[name] = (run_values or {}).get(name, 0.0)
-        return out
-
-    def modify_input(self, inp, p, ctx):
-        return inp
-
-    def modify_output(self, out, p, ctx):
-        return out
-
-    def recorder_gain(self, p, freqs_hz):
-        """Power gain |H(f)|^2 (shape of ``freqs_hz``) that the effect applies to the sensor
-        noise as well as to the signal: ``None`` when it leaves the noise alone."""
-        return None
-
-    def force(self, system, q, qdot, p):
-        if self.linear_force:
-            from .lagrangian import mass_matrix
-
-            return jnp.linalg.solve(
-                mass_matrix(system, q), self.generalised_force(system, q, qdot, p)
-            )
-        raise NotImplementedError(f"{self.name} has no force")
-
-    def generalised_force(self, system, q, qdot, p):
-        raise NotImplementedError(f"{self.name} has no generalised force")
-
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -282,9 +184,7 @@ class Backlash(Effect):
         delay = p["dead_deg"] / ctx.run.telescope_deg_s
         inp = add_torque(inp, jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3)))
         hit = on + delay
-        return add_torque(
-            inp, jnp.stack([hit, hit + w]), (v * length / w)[None], jnp.zeros((1, 3))
-        )
+        return add_torque(inp, jnp.stack([hit, hit + w]), (v * length / w)[None], jnp.zeros((1, 3)))
 
 
 class GradualStop(Effect):
@@ -359,164 +259,3 @@ class ComShift(Effect):
         value = jnp.stack([0.0 * unit, rate * (off - on) * unit])
         slope = jnp.stack([rate * unit, 0.0 * unit])
         return add_torque(inp, edges, value, slope)
-
-
-# ----------------------------------------------------------------------------- dissipation
-
-
-class CoulombFriction(Effect):
-    r"""Dry (Coulomb) friction at the joints.
-
-    Physics (thesis 4.4: "Rayleigh resistance was simply made a low value to estimate
-    the observed dissipation"; the quad rig's "greater resistance to motion"; section
-    3.5: the Euler-Lagrange package can add "joint friction"): the ropes rub over the
-    pulley and at their knots. Each joint coordinate in the pitch plane feels
-    $Q_i = -F\,\tfrac{2}{\pi}\arctan(\dot q_i / v_s)$, $F$ = ``friction_nm`` (N m), the
-    sign smoothed over $v_s$ = 2e-4 rad/s (slower than any swing the IMU resolves). The
-    free decay's envelope then falls linearly, not exponentially, and stops in a dead
-    band. Per suspension. Parameter: ``friction_nm`` in [1e-5, 0.05] N m (log); off at
-    1e-5. Integrated by the exact-linear engine with the force
-    (`flighttrain.forward.linear_pitch_forced`).
-    """
-
-    name: ClassVar[str] = "coulomb_friction"
-    shared: ClassVar[bool] = False
-    has_force: ClassVar[bool] = True
-    linear_force: ClassVar[bool] = True
-    summary: ClassVar[str] = "dry friction at the joints: linear decay envelope"
-    rate_scale: ClassVar[float] = 2e-4
-
-    def param_specs(self):
-        return (_spec("friction_nm", 1e-3, 1e-5, 0.05, "log", "N m"),)
-
-    def off(self):
-        return {"friction_nm": 1e-5}
-
-    def generalised_force(self, system, q, qdot, p):
-        return -p["friction_nm"] * (2 / math.pi) * jnp.arctan(qdot / self.rate_scale)
-
-
-class QuadraticDrag(Effect):
-    r"""Aerodynamic (quadratic) drag on the swinging and rotating payload.
-
-    Physics (thesis 4.4: "Resistance increases as angular velocity increases. This is
-    obvious in the single rope figures where extreme motion subsides to slow-dissipating
-    small-oscillations"): drag grows with the square of the speed, so large swings die
-    faster than small ones, unlike the Rayleigh (linear) resistance. Form: each joint
-    coordinate in the pitch plane feels $Q_i = -c\,\dot q_i|\dot q_i|$, $c$ =
-    ``drag_nm_s2`` (N m s^2), a lumped coefficient of the payload's face moving through
-    air. Per suspension (the lever arms differ). Parameter: ``drag_nm_s2`` in
-    [1e-2, 1e4] (log); off at 1e-2.
-    """
-
-    name: ClassVar[str] = "quadratic_drag"
-    shared: ClassVar[bool] = False
-    has_force: ClassVar[bool] = True
-    linear_force: ClassVar[bool] = True
-    summary: ClassVar[str] = "drag ~ rate^2: large swings decay faster than small ones"
-
-    def param_specs(self):
-        return (_spec("drag_nm_s2", 10.0, 1e-2, 1e4, "log", "N m s^2"),)
-
-    def off(self):
-        return {"drag_nm_s2": 1e-2}
-
-    def generalised_force(self, system, q, qdot, p):
-        return -p["drag_nm_s2"] * qdot * jnp.abs(qdot)
-
-
-# ----------------------------------------------------------------------------- recorder
-
-
-class SensorLowpass(Effect):
-    r"""A low-pass filter in the recording chain that the manifest does not name.
-
-    Physics/processing (thesis 4.3: "A low pass filter at 3 Hz was used for the quad
-    rope data collection"; a phone app may filter or fuse its orientation output without
-    saying so): the recorded pitch lags and the faster pitch mode is attenuated, and the
-    sensor noise is filtered with it (`recorder_gain`: the diagnosis scores the
-    spectrum of the quiet seconds before motor-on). Form: a continuous second-order
-    low-pass on the model output, $\tau^2\ddot y_f + 2\zeta\tau\dot y_f + y_f = y$
-    (`flighttrain.filters.second_order_lowpass`, exact for a signal linear between
-    samples), applied on top of any recorder filter the manifest names: $\zeta$ of
-    $1/\sqrt2$ is a Butterworth response, a large $\zeta$ a first-order RC of time
-    constant $2\zeta\tau$, so one family covers the recorders' usual filters; the knee's
-    shape is what tells a filter from a ramped torque, whose lag and attenuation are
-    alike at the pendulum's periods. Parameters: ``tau_s`` ($1/(2\pi f_n)$) in
-    [0.1 ms, 1 s] (log), off at 0.1 ms; ``zeta`` in [0.5, 3] (log; a recorder's filter has no
-    resonance to speak of: 0.5 is a 1 dB Chebyshev's), off at $1/\sqrt2$.
-    """
-
-    name: ClassVar[str] = "sensor_lowpass"
-    summary: ClassVar[str] = "second-order low-pass in the recording chain: lag and attenuation"
-
-    def param_specs(self):
-        return (
-            _spec("tau_s", 0.05, 1e-4, 1.0, "log", "s"),
-            _spec("zeta", 0.8, 0.5, 3.0, "log", ""),
-        )
-
-    def off(self):
-        return {"tau_s": 1e-4, "zeta": 1 / math.sqrt(2)}
-
-    def extra_starts(self):
-        # a damped knee is a local optimum apart from a first-order-like one
-        return ({"tau_s": 0.2, "zeta": 1.0}, {"tau_s": 0.1, "zeta": 0.55})
-
-    def modify_output(self, out, p, ctx):
-        return second_order_lowpass(out, ctx.run.dt, p["tau_s"], p["zeta"])
-
-    def recorder_gain(self, p, freqs_hz):
-        return second_order_gain(freqs_hz, float(p["tau_s"]), float(p["zeta"]))
-
-
-class GyroDrift(Effect):
-    r"""Slow drift of the phone's orientation estimate (gyroscope bias).
-
-    Physics (thesis 4.4: "Figure 4.12 exhibits gyroscope drift error as shown in Figure
-    4.7"): the fused pitch integrates a gyro bias, so the recorded pitch walks away from
-    the true one at a rate of its own in each recording. Form: a per-run linear drift,
-    $y \mathrel{+}= b_r\,t$ with the rate $b_r = B\tanh(u_r/B)$ bounded by
-    $B$ = 2e-3 deg/s; $u_r$ = ``drift_deg_s`` is a per-run nuisance parameter. Off: all
-    rates zero (hold the per-run parameters at 0).
-    """
-
-    name: ClassVar[str] = "gyro_drift"
-    summary: ClassVar[str] = "a drift rate of its own in every run"
-    max_rate_deg_s: ClassVar[float] = 2e-3
-
-    def run_param_names(self):
-        return ("drift_deg_s",)
-
-    def rate(self, u):
-        """The drift rate (deg/s) of the internal per-run parameter ``u``."""
-        b = self.max_rate_deg_s
-        return b * jnp.tanh(u / b)
-
-    def modify_output(self, out, p, ctx):
-        return out + self.rate(p["drift_deg_s"]) * ctx.run.t
-
-
-#: the candidate effects, by name (the order is the diagnosis's)
-LIBRARY: dict[str, type[Effect]] = {
-    cls.name: cls
-    for cls in (
-        TorqueRamp,
-        Backlash,
-        GradualStop,
-        ComShift,
-        SensorLowpass,
-        GyroDrift,
-        CoulombFriction,
-        QuadraticDrag,
-    )
-}
-
-
-def make_effect(name: str) -> Effect:
-    """The library's effect called ``name``."""
-    from .errors import FlightTrainError
-
-    if name not in LIBRARY:
-        raise FlightTrainError(f"unknown effect {name!r}; known: {', '.join(LIBRARY)}")
-    return LIBRARY[name]()
