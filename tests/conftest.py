@@ -1,7 +1,12 @@
-"""Test configuration: float64 on (importing flighttrain does it), shared fixtures."""
+"""Test configuration: float64 on (importing flighttrain does it), XLA on one thread
+(tests/determinism.py: reproducible bits), shared fixtures."""
 
-import jax
-import pytest
+from tests import determinism
+
+determinism.apply()  # before jax creates its backend
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 import flighttrain  # noqa: F401  (turns on jax_enable_x64)
 

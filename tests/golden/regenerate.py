@@ -23,6 +23,10 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from tests import determinism  # noqa: E402
+
+determinism.apply()  # the tests' XLA setting (tests/conftest.py), before jax is imported
+
 from tests.golden import case, compare  # noqa: E402
 
 

@@ -1,0 +1,22 @@
+"""XLA on one thread in the tests, so that a computation gives the same bits every run.
+
+With XLA's multi-threaded CPU runtime the golden case's numbers (tests/test_golden.py)
+differed from run to run on the 2-core machine under load, by 1e-12 to 2e-11 relative
+(covariance entries, near-zero correlations), for the same code: reductions split over
+threads sum in another order. On one thread the outputs are byte-identical run to run.
+`apply` must run before JAX creates its CPU backend (tests/conftest.py, and
+tests/golden/regenerate.py, call it before importing jax); subprocesses the tests start
+(the CLI) inherit the setting through the environment.
+"""
+
+from __future__ import annotations
+
+import os
+
+FLAGS = ("--xla_cpu_multi_thread_eigen=false", "intra_op_parallelism_threads=1")
+
+
+def apply() -> None:
+    """Add `FLAGS` to ``XLA_FLAGS`` (keeping any flags already set)."""
+    current = os.environ.get("XLA_FLAGS", "").split()
+    os.environ["XLA_FLAGS"] = " ".join(current + [f for f in FLAGS if f not in current])
