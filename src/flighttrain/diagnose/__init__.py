@@ -60,18 +60,55 @@ the force-integrating linear engine: a second compilation, made only when they a
 tried. The library reports progress through a callback ``progress(stage, i, n)``; it
 never prints.
 
-**Modules.** `settings` (phases, threshold, schemes, base recipe), `workspace` (one model
-holding every candidate and its fits), `noise` (binning, the noise autocovariance),
-`noise_evidence` (the recorder-noise Whittle test), `heldout` (folds, held-out residuals,
-the held-out test), `where` (phases, gaps, features, spectrum), `verdict` (class
-verdicts), `select` (the driver `diagnose`), `render` (JSON, markdown, figure) and
-`pp_table` (the diagnosis of a published P-P table).
+**Modules.** `settings` (phases, threshold, schemes, base recipe); `books`, `programs`
+and `workspace` (one model holding every candidate: its parameter books, compiled
+programs and fits); `noise` (binning, the noise autocovariance); `noise_evidence` (the
+recorder-noise Whittle test); `heldout` (folds, held-out residuals, the held-out test);
+`gaps` (phases, gap tables, P-P errors, motor shifts), `features` (feature errors, the
+residual spectrum) and `where` (where the gap lies); `scoring` (a candidate's ranking row
+and pair margins), `verdict` (class verdicts) and `select` (the driver `diagnose`);
+`types` (`Diagnosis`, `Round`, `CandidateScore`: the typed result and diagnosis.json);
+`markdown` and `figure`; `pp_table` (the diagnosis of a published P-P table).
 """
 
 # ruff: noqa: F401  (re-exports)
 # the names of the former module flighttrain/diagnose.py, re-exported (the function
-# ``where`` is bound after the submodule of that name is imported, so it is the one seen)
-from . import heldout, noise, noise_evidence, pp_table, render, select, settings, verdict, workspace
+# ``where``, ``features``, ``figure``, ``markdown`` are bound after the submodules of those
+# names are imported, so they are the ones seen)
+from . import (
+    books,
+    gaps,
+    heldout,
+    noise,
+    noise_evidence,
+    pp_table,
+    programs,
+    scoring,
+    select,
+    settings,
+    types,
+    verdict,
+    workspace,
+)
+from . import features as _features_module
+from . import figure as _figure_module
+from . import markdown as _markdown_module
+from . import where as _where_module
+from .books import ParameterBooks
+from .features import _ls_feature, features, spectrum
+from .figure import figure
+from .gaps import (
+    Phases,
+    _period_jit,
+    _smooth,
+    gap,
+    gap_table,
+    masked_residuals,
+    motor_shifts,
+    period_jit,
+    phases,
+    pp_errors,
+)
 from .heldout import (
     HeldOut,
     compare,
@@ -82,6 +119,7 @@ from .heldout import (
     run_param_inflation,
     shift_prior,
 )
+from .markdown import _class_lines, _fmt, markdown
 from .noise import bin_dataset, noise_autocovariance, quad_form
 from .noise_evidence import (
     NOISE_BAND_HI_FRACTION,
@@ -104,32 +142,9 @@ from .pp_table import (
     pp_markdown,
     pp_table_diagnosis,
 )
-from .render import _class_lines, _fmt, figure, markdown, to_json
-from .select import (
-    Trial,
-    _entry,
-    _gn_stderr,
-    _n_free,
-    _pair_margin,
-    _params,
-    _shrink,
-    _workspaces,
-    diagnose,
-)
+from .scoring import Trial, _entry, _gn_stderr, _n_free, _pair_margin, _params, _shrink
+from .select import Context, _workspaces, diagnose
 from .settings import FOLD_SCHEMES, PHASES, SHIFT_BOUND_S, SHIFT_SD_S, Z_CRIT, diagnosis_recipe
-from .where import (
-    Phases,
-    _ls_feature,
-    _period_jit,
-    _pp,
-    _smooth,
-    features,
-    gap,
-    gap_table,
-    motor_shifts,
-    phases,
-    pp_errors,
-    spectrum,
-    where,
-)
+from .types import CandidateScore, Diagnosis, Round, to_json
+from .where import where
 from .workspace import CompilePool, Solution, Workspace

@@ -149,7 +149,9 @@ def _scored(ws, active, ext, spectra, label: dict) -> list[dict]:
         gain = _gain(ws, active, ext, spec)
         if gain is not None:
             ev = recorder_noise_evidence(spec, gain)
-            out.append(dict(label, suspension=spec["suspension"], lowpass_hz=spec["lowpass_hz"], **ev))
+            out.append(
+                dict(label, suspension=spec["suspension"], lowpass_hz=spec["lowpass_hz"], **ev)
+            )
     return out
 
 

@@ -17,10 +17,8 @@ from .. import fit as fitmod
 from ..effects import LIBRARY
 from ..errors import FlightTrainError
 from ..imu import Dataset, Run
-from .where import _period_jit
+from .gaps import period_jit
 from .workspace import Workspace
-
-# ----------------------------------------------------------------------------- P-P tables
 
 #: candidates that cannot act on a peak-to-peak value, and why
 PP_NOT_ACTING = {
@@ -105,7 +103,7 @@ class _PPModel:
                 theta[self.ws.gidx[self.k_name]]
             )
         )
-        period = float(_period_jit(self.system.replace(rayleigh_k=k)))
+        period = float(period_jit(self.system.replace(rayleigh_k=k)))
         start = np.array(
             [
                 fitmod.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_on_s, period)
@@ -119,6 +117,30 @@ class _PPModel:
             ]
         )
         return start, stop
+
+
+def _pp_parameters(names, specs, u: np.ndarray, predict, err) -> dict[str, dict[str, Any]]:
+    """The fitted globals (external units) with Gauss-Newton errors from the central
+    finite-difference Jacobian (step 1e-5, internal units) of ``predict(u) / err`` (the
+    rows' P-P over their errors) at the optimum ``u``."""
+    jac = np.empty((len(err), len(u)))
+    h = 1e-5
+    for j in range(len(u)):
+        up, dn = u.copy(), u.copy()
+        up[j] += h
+        dn[j] -= h
+        jac[:, j] = (predict(up) - predict(dn)) / (2 * h) / err
+    cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
+    params = {}
+    for j, (n, s) in enumerate(zip(names, specs)):
+        frac = float(jax.nn.sigmoid(u[j]))
+        params[n] = dict(
+            value=float(s.to_external(u[j])),
+            stderr=float(abs(s.d_external(u[j])) * math.sqrt(max(cov[j, j], 0.0))),
+            unit=s.unit,
+            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
+        )
+    return params
 
 
 def _fit_pp_rows(
@@ -162,25 +184,7 @@ def _fit_pp_rows(
     base_th = best["th"]
     fitted = predict(best["u"])
     specs = [ws.layout.global_specs[i] for i in idx]
-    ext = [float(s.to_external(u)) for s, u in zip(specs, best["u"])]
-    # Gauss-Newton errors (external units) from the Jacobian at the optimum
-    jac = np.empty((len(rows), len(idx)))
-    h = 1e-5
-    for j in range(len(idx)):
-        up, dn = best["u"].copy(), best["u"].copy()
-        up[j] += h
-        dn[j] -= h
-        jac[:, j] = (predict(up) - predict(dn)) / (2 * h) / err
-    cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
-    params = {}
-    for j, (n, s) in enumerate(zip(names, specs)):
-        frac = float(jax.nn.sigmoid(best["u"][j]))
-        params[n] = dict(
-            value=ext[j],
-            stderr=float(abs(s.d_external(best["u"][j])) * math.sqrt(max(cov[j, j], 0.0))),
-            unit=s.unit,
-            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
-        )
+    params = _pp_parameters(names, specs, best["u"], predict, err)
     n_par = len(idx)
     n_rows = len(rows)
     return dict(
@@ -233,6 +237,92 @@ PP_CAVEAT = (
 )
 
 
+def _table_rows(table, susp: str, source: str | None) -> list[dict[str, Any]]:
+    """The rows of suspension ``susp`` (rpm, peak, measured P-P and its error, deg),
+    checked: the rig's motors only, errors > 0."""
+    from ..torque import SMALLSCALE_MOTORS
+
+    sub = table[table["suspension"] == susp]
+    if sub.empty:
+        raise FlightTrainError(f"P-P table{' ' + source if source else ''}: no {susp} rows")
+    rows = []
+    for _, r in sub.iterrows():
+        rpm = int(round(float(r["advertised_rpm"])))
+        if rpm not in SMALLSCALE_MOTORS or abs(float(r["advertised_rpm"]) - rpm) > 1e-9:
+            raise FlightTrainError(
+                f"P-P table row {susp}/{r['advertised_rpm']}: the P-P diagnosis knows the "
+                f"rig's {sorted(SMALLSCALE_MOTORS)} rpm motors only"
+            )
+        err = float(r["measured_err_deg"])
+        if not err > 0:
+            raise FlightTrainError(
+                f"P-P table row {susp}/{rpm}/{r['peak']}: "
+                f"measured_err_deg must be > 0, got {err}"
+            )
+        rows.append(dict(rpm=rpm, peak=str(r["peak"]), measured_deg=float(r["measured_deg"]),
+                         measured_err_deg=err))
+    return rows
+
+
+def _start_stop_ratios(rows: list[dict], rpms, base: dict, entries: list[dict]) -> dict:
+    """Start over stop P-P per motor speed with both peaks: measured, base, each fit."""
+
+    def ratio(vals, rpm):
+        s = next(v for r, v in zip(rows, vals) if r["rpm"] == rpm and r["peak"] == "start")
+        t = next(v for r, v in zip(rows, vals) if r["rpm"] == rpm and r["peak"] == "stop")
+        return s / t if t > 0 else float("nan")
+
+    have_pairs = [
+        rpm for rpm in rpms if {r["peak"] for r in rows if r["rpm"] == rpm} == {"start", "stop"}
+    ]
+    meas = [r["measured_deg"] for r in rows]
+    return dict(
+        measured={rpm: ratio(meas, rpm) for rpm in have_pairs},
+        base={rpm: ratio(base["fitted_deg"], rpm) for rpm in have_pairs},
+        **{e["effect"]: {rpm: ratio(e["fitted_deg"], rpm) for rpm in have_pairs} for e in entries},
+    )
+
+
+def _diagnose_suspension(susp: str, rows: list[dict], names: list[str], recipe, report):
+    """The base fit and each candidate's fit to one suspension's rows, ranked by BIC."""
+    rpms = sorted({r["rpm"] for r in rows})
+    effects = [LIBRARY[n]() for n in names]
+    closed = [e for e in effects if not e.has_force]
+    forced = [e for e in effects if e.has_force]
+    report(f"{susp}: prepare model", 0, 1)
+    models = {"closed": _PPModel(susp, rpms, closed, recipe)}
+    report(f"{susp}: prepare model", 1, 1)
+    m0 = models["closed"]
+    k0 = recipe.specs["rayleigh_k"].start
+    starts = [{m0.k_name: k, m0.f_name: f} for k in (k0, 4 * k0) for f in (0.5,)]
+    report(f"{susp}: base fit", 0, 1)
+    base = _fit_pp_rows(m0, (), rows, starts)
+    report(f"{susp}: base fit", 1, 1)
+    base_values = {n: p["value"] for n, p in base["parameters"].items()}
+    entries = []
+    for i, name in enumerate(names):
+        report(f"{susp}: {name}", i, len(names))
+        if LIBRARY[name].has_force and "forced" not in models:
+            models["forced"] = _PPModel(susp, rpms, closed + forced, recipe)
+        model = models["forced"] if LIBRARY[name].has_force else m0
+        fit = _fit_pp_rows(model, (name,), rows, _start_points(model, (name,), base_values))
+        fit.update(effect=name, delta_chi2=fit["chi2"] - base["chi2"],
+                   delta_bic=fit["bic"] - base["bic"])
+        entries.append(fit)
+        report(f"{susp}: {name}", i + 1, len(names))
+    entries.sort(key=lambda e: e["bic"])
+    best = entries[0] if entries and entries[0]["delta_bic"] < 0 else None
+    tied = [e["effect"] for e in entries[1:] if e["bic"] - best["bic"] < 2.0] if best else []
+    return dict(
+        rows=rows,
+        start_stop_ratio=_start_stop_ratios(rows, rpms, base, entries),
+        base=base,
+        ranking=entries,
+        best=best["effect"] if best else "none",
+        not_separable_from_best=tied,
+    )
+
+
 def pp_table_diagnosis(
     table,
     candidates: Sequence[str] | None = None,
@@ -266,96 +356,73 @@ def pp_table_diagnosis(
     out: dict[str, Any] = dict(
         source=source, candidates=names, not_acting_on_pp=skipped, suspensions={}, caveat=PP_CAVEAT
     )
-    from ..torque import SMALLSCALE_MOTORS
-
     t_all = time.perf_counter()
     for susp in suspensions:
-        sub = table[table["suspension"] == susp]
-        if sub.empty:
-            raise FlightTrainError(f"P-P table{' ' + source if source else ''}: no {susp} rows")
-        rows = []
-        for _, r in sub.iterrows():
-            rpm = int(round(float(r["advertised_rpm"])))
-            if rpm not in SMALLSCALE_MOTORS or abs(float(r["advertised_rpm"]) - rpm) > 1e-9:
-                raise FlightTrainError(
-                    f"P-P table row {susp}/{r['advertised_rpm']}: the P-P diagnosis knows the "
-                    f"rig's {sorted(SMALLSCALE_MOTORS)} rpm motors only"
-                )
-            err = float(r["measured_err_deg"])
-            if not err > 0:
-                raise FlightTrainError(
-                    f"P-P table row {susp}/{rpm}/{r['peak']}: "
-                    f"measured_err_deg must be > 0, got {err}"
-                )
-            rows.append(
-                dict(
-                    rpm=rpm,
-                    peak=str(r["peak"]),
-                    measured_deg=float(r["measured_deg"]),
-                    measured_err_deg=err,
-                )
-            )
-        rpms = sorted({r["rpm"] for r in rows})
-        effects = [LIBRARY[n]() for n in names]
-        closed = [e for e in effects if not e.has_force]
-        forced = [e for e in effects if e.has_force]
-        report(f"{susp}: prepare model", 0, 1)
-        models = {"closed": _PPModel(susp, rpms, closed, recipe)}
-        report(f"{susp}: prepare model", 1, 1)
-        m0 = models["closed"]
-        k0 = recipe.specs["rayleigh_k"].start
-        starts = [{m0.k_name: k, m0.f_name: f} for k in (k0, 4 * k0) for f in (0.5,)]
-        report(f"{susp}: base fit", 0, 1)
-        base = _fit_pp_rows(m0, (), rows, starts)
-        report(f"{susp}: base fit", 1, 1)
-        base_values = {n: p["value"] for n, p in base["parameters"].items()}
-        entries = []
-        for i, name in enumerate(names):
-            report(f"{susp}: {name}", i, len(names))
-            if LIBRARY[name].has_force:
-                if "forced" not in models:
-                    models["forced"] = _PPModel(susp, rpms, closed + forced, recipe)
-                model = models["forced"]
-            else:
-                model = m0
-            fit = _fit_pp_rows(model, (name,), rows, _start_points(model, (name,), base_values))
-            fit.update(
-                effect=name,
-                delta_chi2=fit["chi2"] - base["chi2"],
-                delta_bic=fit["bic"] - base["bic"],
-            )
-            entries.append(fit)
-            report(f"{susp}: {name}", i + 1, len(names))
-        entries.sort(key=lambda e: e["bic"])
-        best = entries[0] if entries and entries[0]["delta_bic"] < 0 else None
-        tied = [e["effect"] for e in entries[1:] if e["bic"] - best["bic"] < 2.0] if best else []
-
-        def ratio(vals, rpm):
-            s = next(v for r, v in zip(rows, vals) if r["rpm"] == rpm and r["peak"] == "start")
-            t = next(v for r, v in zip(rows, vals) if r["rpm"] == rpm and r["peak"] == "stop")
-            return s / t if t > 0 else float("nan")
-
-        have_pairs = [
-            rpm for rpm in rpms if {r["peak"] for r in rows if r["rpm"] == rpm} == {"start", "stop"}
-        ]
-        meas = [r["measured_deg"] for r in rows]
-        out["suspensions"][susp] = dict(
-            rows=rows,
-            start_stop_ratio=dict(
-                measured={rpm: ratio(meas, rpm) for rpm in have_pairs},
-                base={rpm: ratio(base["fitted_deg"], rpm) for rpm in have_pairs},
-                **{
-                    e["effect"]: {rpm: ratio(e["fitted_deg"], rpm) for rpm in have_pairs}
-                    for e in entries
-                },
-            ),
-            base=base,
-            ranking=entries,
-            best=best["effect"] if best else "none",
-            not_separable_from_best=tied,
-        )
+        rows = _table_rows(table, susp, source)
+        out["suspensions"][susp] = _diagnose_suspension(susp, rows, names, recipe, report)
     out["wall_s"] = time.perf_counter() - t_all
     return out
+
+
+def _pp_suspension_lines(susp: str, d: dict) -> list[str]:
+    """One suspension's section: the best fit, the fits, the P-P values, the ratios."""
+    lines: list[str] = []
+    rows = d["rows"]
+    lines += [
+        f"## {susp}",
+        "",
+        f"Best (lowest BIC, and below the base model's): **{d['best']}**"
+        + (
+            f"; within 2 BIC of it, not separable by these numbers: "
+            f"{', '.join(d['not_separable_from_best'])}"
+            if d["not_separable_from_best"]
+            else ""
+        )
+        + ".",
+        "",
+        "| model | chi2 | dof | BIC | delta BIC | parameters |",
+        "|---|---|---|---|---|---|",
+    ]
+    for e in [d["base"], *d["ranking"]]:
+        par = ", ".join(
+            f"{n}={p['value']:.3g}±{p['stderr']:.2g}" + (" (at bound)" if p["at_bound"] else "")
+            for n, p in e["parameters"].items()
+        )
+        dbic = e.get("delta_bic")
+        lines.append(
+            f"| {' + '.join(e['model'])} | {e['chi2']:.2f} | {e['dof']} | "
+            f"{e['bic']:.2f} | {'-' if dbic is None else format(dbic, '+.2f')} | "
+            f"{par} |"
+        )
+    lines += [
+        "",
+        "P-P (deg): measured ± error, and fitted (z in units of the error):",
+        "",
+        "| rpm | peak | measured | base | "
+        + " | ".join(e["effect"] for e in d["ranking"])
+        + " |",
+        "|---|---|---|---|" + "---|" * len(d["ranking"]),
+    ]
+    for j, r in enumerate(rows):
+        cells = [
+            f"{e['fitted_deg'][j]:.3f} ({e['z'][j]:+.1f})" for e in [d["base"], *d["ranking"]]
+        ]
+        lines.append(
+            f"| {r['rpm']} | {r['peak']} | {r['measured_deg']:.3f} ± "
+            f"{r['measured_err_deg']:.3f} | " + " | ".join(cells) + " |"
+        )
+    ssr = d["start_stop_ratio"]
+    lines += [
+        "",
+        "Start/stop P-P ratio per motor speed:",
+        "",
+        "| model | " + " | ".join(f"{rpm} rpm" for rpm in ssr["measured"]) + " |",
+        "|---|" + "---|" * len(ssr["measured"]),
+    ]
+    for name, v in ssr.items():
+        lines.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in v.values()) + " |")
+    lines.append("")
+    return lines
 
 
 def pp_markdown(pp: dict) -> str:
@@ -364,61 +431,7 @@ def pp_markdown(pp: dict) -> str:
     if pp.get("source"):
         lines += [f"Table: `{pp['source']}`.", ""]
     for susp, d in pp["suspensions"].items():
-        rows = d["rows"]
-        lines += [
-            f"## {susp}",
-            "",
-            f"Best (lowest BIC, and below the base model's): **{d['best']}**"
-            + (
-                f"; within 2 BIC of it, not separable by these numbers: "
-                f"{', '.join(d['not_separable_from_best'])}"
-                if d["not_separable_from_best"]
-                else ""
-            )
-            + ".",
-            "",
-            "| model | chi2 | dof | BIC | delta BIC | parameters |",
-            "|---|---|---|---|---|---|",
-        ]
-        for e in [d["base"], *d["ranking"]]:
-            par = ", ".join(
-                f"{n}={p['value']:.3g}±{p['stderr']:.2g}" + (" (at bound)" if p["at_bound"] else "")
-                for n, p in e["parameters"].items()
-            )
-            dbic = e.get("delta_bic")
-            lines.append(
-                f"| {' + '.join(e['model'])} | {e['chi2']:.2f} | {e['dof']} | "
-                f"{e['bic']:.2f} | {'-' if dbic is None else format(dbic, '+.2f')} | "
-                f"{par} |"
-            )
-        lines += [
-            "",
-            "P-P (deg): measured ± error, and fitted (z in units of the error):",
-            "",
-            "| rpm | peak | measured | base | "
-            + " | ".join(e["effect"] for e in d["ranking"])
-            + " |",
-            "|---|---|---|---|" + "---|" * len(d["ranking"]),
-        ]
-        for j, r in enumerate(rows):
-            cells = [
-                f"{e['fitted_deg'][j]:.3f} ({e['z'][j]:+.1f})" for e in [d["base"], *d["ranking"]]
-            ]
-            lines.append(
-                f"| {r['rpm']} | {r['peak']} | {r['measured_deg']:.3f} ± "
-                f"{r['measured_err_deg']:.3f} | " + " | ".join(cells) + " |"
-            )
-        ssr = d["start_stop_ratio"]
-        lines += [
-            "",
-            "Start/stop P-P ratio per motor speed:",
-            "",
-            "| model | " + " | ".join(f"{rpm} rpm" for rpm in ssr["measured"]) + " |",
-            "|---|" + "---|" * len(ssr["measured"]),
-        ]
-        for name, v in ssr.items():
-            lines.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in v.values()) + " |")
-        lines.append("")
+        lines += _pp_suspension_lines(susp, d)
     if pp["not_acting_on_pp"]:
         lines += [
             "Not tried (cannot act on a P-P value): "

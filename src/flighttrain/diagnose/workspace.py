@@ -4,6 +4,8 @@ A `Workspace` wraps `flighttrain.fit`'s problem for a data set and a tuple of ef
 any subset of them is fitted by holding the others at their *off* values
 (`flighttrain.effects.Effect.off`), so one compilation serves every candidate, fold and
 pair. Its Levenberg-Marquardt (`Workspace.solve`) runs on the exact-linear engine.
+The parameter books live in `flighttrain.diagnose.books`, the compiled programs in
+`flighttrain.diagnose.programs`.
 
 **Jacobian columns only where they are needed.** A fit of a subset frees the base
 globals, the active effects' globals and the runs' nuisance. The normal equations take
@@ -31,56 +33,29 @@ Jacobians are handed back trimmed to the unpadded batches (`Workspace.batches`).
 from __future__ import annotations
 
 import dataclasses
-import queue
-import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Future
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import fit as fitmod
 from ..effects import Effect
 from ..imu import Dataset
+from .books import BASE_PARAMS, ParameterBooks
+from .programs import (
+    PAD_SAMPLES,
+    CompilePool,
+    _directional_jacobians,
+    _pad_problem,
+    _prior_jac_jit,
+    _prior_jit,
+    _residuals_jit,
+)
 
-#: runs of a suspension are padded to a multiple of this many samples (see the module doc)
-PAD_SAMPLES = 256
-BASE_PARAMS = ("rayleigh_k", "torque_factor")
-
-
-class CompilePool:
-    """Background threads for compilations (XLA compiles without the GIL): ``submit``
-    returns a `concurrent.futures.Future`; ``close`` lets the threads end once the queue
-    is done. Daemon threads, so that compilations still running never hold up the
-    process's exit (an error, Ctrl-C)."""
-
-    def __init__(self, n_threads: int = 2):
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._n = n_threads
-        for i in range(n_threads):
-            name = f"flighttrain-compile-{i}"
-            threading.Thread(target=self._work, name=name, daemon=True).start()
-
-    def submit(self, fn: Callable, *args) -> Future:
-        fut: Future = Future()
-        self._queue.put((fut, fn, args))
-        return fut
-
-    def close(self) -> None:
-        for _ in range(self._n):
-            self._queue.put(None)
-
-    def _work(self) -> None:
-        while (item := self._queue.get()) is not None:
-            fut, fn, args = item
-            if fut.set_running_or_notify_cancel():
-                try:
-                    fut.set_result(fn(*args))
-                except BaseException as exc:  # handed to the waiting fit
-                    fut.set_exception(exc)
+__all__ = ["BASE_PARAMS", "PAD_SAMPLES", "CompilePool", "Solution", "Workspace"]
 
 
 @dataclasses.dataclass
@@ -96,116 +71,23 @@ class Solution:
     wall_s: float
 
 
-@eqx.filter_jit
-def _directional_jacobians(problem: fitmod.Problem, theta, tangents, susp: str):
-    """Weighted residuals (R, N) of suspension ``susp`` and their derivatives (R, N, K + P)
-    along the global directions ``tangents`` (K, G) and each run's own P nuisance
-    parameters (forward mode; the globals are not batched over the runs)."""
-    lay = problem.layout
-    g, nus = lay.split(theta)
-    model = problem.models[susp]
-    k, p = tangents.shape[0], lay.n_nuisance(susp)
-    dg = jnp.concatenate([tangents, jnp.zeros((p, lay.n_global))])
-    dn = jnp.concatenate([jnp.zeros((k, p)), jnp.eye(p)])
 
-    def one(nu, run, y, w):
-        def res(gg, nn):
-            return (model.predict(gg, nn, run, "linear") - y) * w
-
-        push = lambda a, b: jax.jvp(res, (g, nu), (a, b))  # noqa: E731
-        return jax.vmap(push, out_axes=(None, 1))(dg, dn)
-
-    return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
-
-
-@eqx.filter_jit
-def _prior_jit(problem: fitmod.Problem, theta):
-    """The motor-time shift prior's residuals (shift / sd per shift parameter)."""
-    return problem.prior_residuals(theta)
-
-
-@eqx.filter_jit
-def _prior_jac_jit(problem: fitmod.Problem, theta):
-    """The motor-time shift prior's residuals and their Jacobian (all of theta)."""
-    return problem.prior_residuals(theta), jax.jacfwd(problem.prior_residuals)(theta)
-
-
-@eqx.filter_jit
-def _residuals_jit(problem: fitmod.Problem, theta):
-    """Weighted residuals per suspension, (R, N) each (the exact-linear engine)."""
-    return problem.residuals(theta, "linear")
-
-
-def _pad_problem(problem: fitmod.Problem, n_pad: dict[str, int]) -> fitmod.Problem:
-    """``problem`` with each suspension's runs padded to ``n_pad[s]`` samples (zero weight),
-    the times continued so that `linear_pitch_forced` keeps each run's grid step."""
-    inputs, ys, ws = dict(problem.inputs), dict(problem.y), dict(problem.w)
-    for s, n_new in n_pad.items():
-        t = np.asarray(problem.inputs[s].t)
-        n = t.shape[1]
-        if n_new == n:
-            continue
-        t_end = t[:, -1] * (n_new // 2 + 1) / (n // 2 + 1)
-        extra = np.repeat(t_end[:, None], n_new - n, axis=1)
-        inputs[s] = eqx.tree_at(lambda r: r.t, inputs[s], jnp.asarray(np.concatenate([t, extra], 1)))
-        pad = ((0, 0), (0, n_new - n))
-        ys[s] = jnp.asarray(np.pad(np.asarray(problem.y[s]), pad))
-        ws[s] = jnp.asarray(np.pad(np.asarray(problem.w[s]), pad))
-    return eqx.tree_at(lambda p: (p.inputs, p.y, p.w), problem, (inputs, ys, ws))
-
-
-class Workspace:
+class Workspace(ParameterBooks):
     """One compiled model holding several effects; any subset is fitted by holding the
-    others at their *off* values. Wraps `flighttrain.fit`'s problem.
+    others at their *off* values. Wraps `flighttrain.fit`'s problem (padded, ``problem``)
+    and keeps its parameter books (`ParameterBooks`).
     """
 
     def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: fitmod.Recipe):
-        self.dataset = dataset
-        self.effects = tuple(effects)
-        self.recipe = recipe
-        self.batches, self.layout, problem, self.theta0 = fitmod.prepare(
-            dataset, recipe, "all", self.effects
-        )
+        batches, layout, problem, theta0 = fitmod.prepare(dataset, recipe, "all", tuple(effects))
+        super().__init__(dataset, effects, recipe, batches, layout, theta0)
         lay = self.layout
         self.n_real = {s: self.batches[s].t.shape[1] for s in lay.suspensions}
         self.problem = _pad_problem(
             problem, {s: -(-n // PAD_SAMPLES) * PAD_SAMPLES for s, n in self.n_real.items()}
         )
         self.w = dict(self.problem.w)
-        self.gidx = {n: i for i, n in enumerate(lay.global_names)}
-        _, self.nus = lay.split(np.arange(lay.size))
-        self.run_ids = [r.run_id for s in lay.suspensions for r in self.batches[s].runs]
-        self.run_loc = {
-            r.run_id: (s, i) for s in lay.suspensions for i, r in enumerate(self.batches[s].runs)
-        }
-        self.effect_globals = {
-            e.name: [
-                n
-                for n in lay.global_names
-                if any(
-                    n == sp.name
-                    or n.startswith(sp.name + "_")
-                    and n[len(sp.name) + 1 :] in lay.suspensions
-                    for sp in e.param_specs()
-                )
-            ]
-            for e in self.effects
-        }
-        self.effect_runparams = {e.name: list(e.run_param_names()) for e in self.effects}
-        self.base_globals = [
-            n
-            for n in lay.global_names
-            if n.startswith("rayleigh_k") or n.startswith("torque_factor")
-        ]
-        self.n_samples = int(sum(np.sum(b.mask) for b in self.batches.values()))
-        # the globals each suspension's model reads, and the fixed number of directions
-        self.reads = {
-            s: {
-                self.gidx[lay.physical_name(n, s)]
-                for n in BASE_PARAMS + tuple(sp.name for e in self.effects for sp in e.param_specs())
-            }
-            for s in lay.suspensions
-        }
+        # the fixed number of global directions per suspension (the module doc)
         self.n_directions = {}
         for s in lay.suspensions:
             sizes = sorted(
@@ -237,61 +119,7 @@ class Workspace:
         while self._pending:
             self._pending.pop().result()
 
-    # -- parameter bookkeeping
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(e.name for e in self.effects)
-
-    def effect(self, name: str) -> Effect:
-        return next(e for e in self.effects if e.name == name)
-
-    def with_active(self, theta, active: Sequence[str], start: Sequence[str] = ()) -> np.ndarray:
-        """``theta`` with the effects not in ``active`` switched off, and those in
-        ``start`` moved to their start values (per-run parameters to 0)."""
-        th = np.array(theta, dtype=float)
-        for e in self.effects:
-            on = e.name in active
-            offs = e.off()
-            if on and e.name not in start:
-                continue
-            for spec in e.param_specs():
-                for n in self.effect_globals[e.name]:
-                    if n == spec.name or n.startswith(spec.name + "_"):
-                        i = self.gidx[n]
-                        value = spec.start if on else offs[spec.name]
-                        th[i] = self.layout.global_specs[i].to_internal(value)
-            for s in self.layout.suspensions:
-                for j, nm in enumerate(self.layout.nuisance_names[s]):
-                    if nm in self.effect_runparams[e.name]:
-                        th[self.nus[s][:, j]] = 0.0
-        return th
-
-    def free_mask(
-        self, active: Sequence[str], runs: Sequence[str] | None = None, globals_free: bool = True
-    ) -> np.ndarray:
-        """Free parameters: base and active-effect globals, and the nuisance (base and
-        active per-run effect parameters) of ``runs`` (all runs by default)."""
-        lay = self.layout
-        free = np.zeros(lay.size, bool)
-        if globals_free:
-            for n in self.base_globals:
-                free[self.gidx[n]] = True
-            for name in active:
-                for n in self.effect_globals[name]:
-                    free[self.gidx[n]] = True
-        run_set = set(self.run_ids if runs is None else runs)
-        off_params = {
-            p for e in self.effects if e.name not in active for p in self.effect_runparams[e.name]
-        }
-        for s in lay.suspensions:
-            for i, run in enumerate(self.batches[s].runs):
-                if run.run_id not in run_set:
-                    continue
-                for j, nm in enumerate(lay.nuisance_names[s]):
-                    if nm not in off_params:
-                        free[self.nus[s][i, j]] = True
-        return free
+    # -- evaluation
 
     def problem_for(self, runs: Sequence[str] | None):
         """The problem with only ``runs`` weighted (same structure: same compilation)."""
@@ -306,28 +134,6 @@ class Workspace:
             for s in self.layout.suspensions
         }
         return eqx.tree_at(lambda p: p.w, self.problem, w)
-
-    def globals_external(self, theta) -> dict[str, float]:
-        return {
-            spec.name: float(spec.to_external(theta[i]))
-            for i, spec in enumerate(self.layout.global_specs)
-        }
-
-    def transfer(self, other: Workspace, theta) -> np.ndarray:
-        """``theta`` of workspace ``other`` mapped onto this one (by parameter name;
-        globals this one has and ``other`` lacks stay at this one's off values)."""
-        th = self.with_active(self.theta0, ())
-        for n, i in other.gidx.items():
-            if n in self.gidx:
-                th[self.gidx[n]] = theta[i]
-        for s in self.layout.suspensions:
-            names = self.layout.nuisance_names[s]
-            for j, nm in enumerate(other.layout.nuisance_names[s]):
-                if nm in names:
-                    th[self.nus[s][:, names.index(nm)]] = theta[other.nus[s][:, j]]
-        return th
-
-    # -- evaluation
 
     def loss(self, problem, theta) -> float:
         """Half the chi^2 of ``problem``'s weighted runs, shift prior included."""
@@ -384,28 +190,34 @@ class Workspace:
             r, jac = np.asarray(r)[:, :n], np.asarray(jac)[:, :n]
             blocks[s] = (cols, r, jac)
             loss += 0.5 * float(np.sum(r**2))
-            p = lay.n_nuisance(s)
-            valid = np.where(cols >= 0)[0]
-            gk = cols[valid]
-            a = np.matmul(jac.transpose(0, 2, 1), jac)  # (R, K + P, K + P)
-            b = np.matmul(jac.transpose(0, 2, 1), r[:, :, None])[:, :, 0]
-            k = len(cols)
-            nk = k + np.arange(p)
-            jtj[np.ix_(gk, gk)] += a[:, valid][:, :, valid].sum(axis=0)
-            jtr[gk] += b[:, valid].sum(axis=0)
-            for i in range(lay.n_runs[s]):
-                idx = np.arange(sl.start + i * p, sl.start + (i + 1) * p)
-                cross = a[i][np.ix_(valid, nk)]
-                jtj[np.ix_(gk, idx)] += cross
-                jtj[np.ix_(idx, gk)] += cross.T
-                jtj[np.ix_(idx, idx)] += a[i][np.ix_(nk, nk)]
-                jtr[idx] += b[i, nk]
+            self._accumulate(jtj, jtr, s, sl, cols, r, jac)
         prior, j_prior = (np.asarray(x) for x in _prior_jac_jit(problem, jnp.asarray(theta)))
         if prior.size:
             loss += 0.5 * float(np.sum(prior**2))
             jtj += j_prior.T @ j_prior
             jtr += j_prior.T @ prior
         return loss, jtj, jtr, blocks
+
+    def _accumulate(self, jtj, jtr, s: str, sl: slice, cols, r, jac) -> None:
+        """Add suspension ``s``'s compact block (global columns ``cols``, residuals ``r``,
+        Jacobian ``jac``) to ``J^T J`` and ``J^T r`` (in place); ``sl``: its nuisance."""
+        lay = self.layout
+        p = lay.n_nuisance(s)
+        valid = np.where(cols >= 0)[0]
+        gk = cols[valid]
+        a = np.matmul(jac.transpose(0, 2, 1), jac)  # (R, K + P, K + P)
+        b = np.matmul(jac.transpose(0, 2, 1), r[:, :, None])[:, :, 0]
+        k = len(cols)
+        nk = k + np.arange(p)
+        jtj[np.ix_(gk, gk)] += a[:, valid][:, :, valid].sum(axis=0)
+        jtr[gk] += b[:, valid].sum(axis=0)
+        for i in range(lay.n_runs[s]):
+            idx = np.arange(sl.start + i * p, sl.start + (i + 1) * p)
+            cross = a[i][np.ix_(valid, nk)]
+            jtj[np.ix_(gk, idx)] += cross
+            jtj[np.ix_(idx, gk)] += cross.T
+            jtj[np.ix_(idx, idx)] += a[i][np.ix_(nk, nk)]
+            jtr[idx] += b[i, nk]
 
     def full_blocks(self, blocks: dict) -> dict:
         """Compact blocks as ``suspension -> (r (R, N), J (R, N, G + P))`` (the columns
@@ -441,36 +253,7 @@ class Workspace:
         problem = self.problem_for(runs)
         free = self.free_mask(active, runs, globals_free)
         theta = self.with_active(theta, active)
-        f_idx = np.where(free)[0]
-        loss, jtj, jtr, blocks = self.normal_equations(problem, theta, free)
-        lam = 1e-3
-        it = 0
-        for it in range(1, max_iter + 1):
-            a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
-            diag = np.diag(a).copy()
-            diag[diag <= 0] = 1.0
-            accepted = False
-            for _ in range(10):
-                step = np.zeros_like(theta)
-                try:
-                    step[f_idx] = np.linalg.solve(a + lam * np.diag(diag), -b)
-                except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
-                trial = theta + step
-                new = self.loss(problem, trial)
-                if np.isfinite(new) and new <= loss:
-                    lam = max(lam / 5, 1e-9)
-                    accepted = True
-                    break
-                lam *= 6
-            if not accepted:
-                break
-            theta = trial
-            gain = loss - new
-            loss, jtj, jtr, blocks = self.normal_equations(problem, theta, free)
-            if 2 * gain < tol:
-                break
+        theta, loss, blocks, it = _levenberg_marquardt(self, problem, free, theta, max_iter, tol)
         return Solution(
             active=tuple(active),
             theta=theta,
@@ -500,3 +283,44 @@ class Workspace:
             s: self.batches[s].y + sol.blocks[s][0] * self.batches[s].sigma[:, None]
             for s in self.layout.suspensions
         }
+
+
+def _levenberg_marquardt(ws: Workspace, problem, free: np.ndarray, theta, max_iter: int,
+                         tol: float):
+    """The workspace's Levenberg-Marquardt over the ``free`` parameters: damping
+    ``lambda diag(J^T J)`` from 1e-3, /5 on an accepted step and x6 on a rejected one
+    (x10 on a singular system), 10 tries per iteration; stops when an accepted step
+    lowers the loss by less than ``tol / 2`` (chi^2 by ``tol``), when no try is
+    accepted, or after ``max_iter`` iterations. Returns ``(theta, loss, compact blocks,
+    iterations)``."""
+    f_idx = np.where(free)[0]
+    loss, jtj, jtr, blocks = ws.normal_equations(problem, theta, free)
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iter + 1):
+        a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
+        diag = np.diag(a).copy()
+        diag[diag <= 0] = 1.0
+        accepted = False
+        for _ in range(10):
+            step = np.zeros_like(theta)
+            try:
+                step[f_idx] = np.linalg.solve(a + lam * np.diag(diag), -b)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            trial = theta + step
+            new = ws.loss(problem, trial)
+            if np.isfinite(new) and new <= loss:
+                lam = max(lam / 5, 1e-9)
+                accepted = True
+                break
+            lam *= 6
+        if not accepted:
+            break
+        theta = trial
+        gain = loss - new
+        loss, jtj, jtr, blocks = ws.normal_equations(problem, theta, free)
+        if 2 * gain < tol:
+            break
+    return theta, loss, blocks, it

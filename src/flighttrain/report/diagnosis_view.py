@@ -7,8 +7,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 
-import numpy as np
-
 
 def diagnose_available() -> bool:
     """Whether the sim-to-real diagnosis module (`flighttrain.diagnose`) is installed."""
@@ -120,7 +118,7 @@ def diagnosed_calibration(diag: dict, suspension: str, fallback=None):
     the effect the diagnosis selects (its ``verdict``), or ``(None, verdict)`` when it
     selects none or reports no refitted values. A missing standard error takes the
     relative error of ``fallback`` (the base calibration)."""
-    from ..transfer import Calibrated
+    from ..diagnose.types import refitted_calibration
 
     if not diag.get("available"):
         return None, None
@@ -132,32 +130,4 @@ def diagnosed_calibration(diag: dict, suspension: str, fallback=None):
     params = (entry or {}).get("parameters") or {}
     if not isinstance(params, dict):
         return None, verdict
-
-    def get(base, rel_fallback):
-        for key in (f"{base}_{suspension}", base):
-            p = params.get(key)
-            if isinstance(p, dict) and p.get("value") is not None:
-                v = float(p["value"])
-                se = p.get("stderr")
-                se = float(se) if se is not None and np.isfinite(se) else rel_fallback * v
-                return v, se
-        return None
-
-    rel = (0.0, 0.0)
-    if fallback is not None:
-        rel = (fallback.stderr[0] / fallback.k, fallback.stderr[1] / fallback.f)
-    k, f = get("rayleigh_k", rel[0]), get("torque_factor", rel[1])
-    if k is None or f is None:
-        return None, verdict
-    cov = np.diag([k[1] ** 2, f[1] ** 2])
-    return (
-        Calibrated(
-            suspension=suspension,
-            k=k[0],
-            f=f[0],
-            cov=cov,
-            source=f"diagnosis: refit with {verdict}",
-        ),
-        verdict,
-    )
-
+    return refitted_calibration(verdict, params, suspension, fallback), verdict

@@ -1,23 +1,12 @@
-"""The diagnosis's outputs: ``diagnosis.json`` (`to_json`), the markdown report and the
-four-panel figure."""
+"""The diagnosis as a markdown report (`markdown`): the verdict, where the gap lies,
+which effect (every selection round), how far the gap shrinks."""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from .noise_evidence import NOISE_BAND_HI_FRACTION, NOISE_BAND_LO_HZ
 from .settings import FOLD_SCHEMES, PHASES
-
-
-def to_json(result: dict) -> dict:
-    """``result`` without the spectrum arrays (they go to the figure)."""
-    out = dict(result)
-    w = dict(out["where"])
-    w["spectrum"] = {s: dict(mode_freqs_hz=v["mode_freqs_hz"]) for s, v in w["spectrum"].items()}
-    out["where"] = w
-    return out
 
 
 def _fmt(x, spec=".3g"):
@@ -49,9 +38,9 @@ def _class_lines(cls: dict | None) -> list[str]:
     return out
 
 
-def markdown(result: dict) -> str:
-    """The diagnosis as a readable markdown report."""
-    w = result["where"]
+def _summary_lines(result: dict) -> list[str]:
+    """The title, the verdict (and its class), the held-out gap before and after, the data
+    and the base model's parameters."""
     lines = ["# Sim-to-real gap diagnosis", ""]
     sel = result["selected"]
     if sel:
@@ -95,7 +84,12 @@ def markdown(result: dict) -> str:
         + " (white-noise Gauss-Newton errors).",
         "",
     ]
-    # where
+    return lines
+
+
+def _gap_tables(w: dict) -> list[str]:
+    """The base model's gap per suspension and phase, and per suspension and motor speed."""
+    lines: list[str] = []
     lines += [
         "## Where the gap lies (calibrated base model, in-sample)",
         "",
@@ -124,6 +118,12 @@ def markdown(result: dict) -> str:
             + " | ".join(f"{v['phases'][p]:.3f}" for p in PHASES)
             + " |"
         )
+    return lines
+
+
+def _band_feature_tables(w: dict) -> list[str]:
+    """The residual power per band, the pooled features and the fitted motor-time shifts."""
+    lines: list[str] = []
     lines += [
         "",
         "Residual power over the noise floor (measured before motor-on), per band:",
@@ -163,6 +163,12 @@ def markdown(result: dict) -> str:
             lines.append(
                 f"| {g} | {v['on_s']:+.3f} | {v['off_s']:+.3f} | {v['on_minus_off_s']:+.3f} |"
             )
+    return lines
+
+
+def _carrier_lines(w: dict) -> list[str]:
+    """What carries the gap, as a list."""
+    lines: list[str] = []
     lines += ["", "**What carries the gap** (z > 3 and, for phases, > 10 % of the excess):", ""]
     for c in w["carriers"]:
         if c["kind"] == "phase":
@@ -188,7 +194,85 @@ def markdown(result: dict) -> str:
         "offset splits the difference.",
         "",
     ]
-    # which
+    return lines
+
+
+def _recorder_noise_lines(e: dict) -> list[str]:
+    """A candidate's held-out recorder-noise evidence (an effect that filters the noise)."""
+    rn = e.get("recorder_noise")
+    if not rn:
+        return []
+    return [
+        "",
+        f"Recorder noise (spectrum of the samples before motor-on, "
+        f"{NOISE_BAND_LO_HZ:g} Hz to {NOISE_BAND_HI_FRACTION:g} x Nyquist): "
+        f"`{e['effect']}`, held out (each fold's held-out runs at the filter "
+        f"fitted on its training runs), Whittle deviance gain "
+        + ", ".join(f"{s} {d:.1f}" for s, d in rn["deviance_gain"].items())
+        + " ("
+        + ", ".join(
+            f"{s} {g['fold']} {g['suspension']}: {g['deviance']:.1f}, fraction "
+            f"filtered {g['fraction_filtered']:.2f}"
+            for s, gs in rn["groups"].items()
+            for g in gs
+        )
+        + "); a roll-off of the noise floor is what a filter in the recording "
+        "chain does to the sensor noise.",
+    ]
+
+
+def _round_lines(rd: dict) -> list[str]:
+    """One selection round: the ranking table, the recorder-noise evidence, the margin."""
+    lines: list[str] = []
+    lines += [
+        f"### Round {rd['round']}: against {' + '.join(rd['reference'])}",
+        "",
+        "| rank | effect | held-out dchi2 rpm-out (z) | trial-out (z) | dBIC | "
+        "gap before -> after | shrink | P-P err start/stop before -> after (deg) | "
+        "parameters | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in rd["ranking"]:
+        ho = e["heldout"]
+        cells = [
+            f"{ho[sch]['delta_chi2']:.0f} ({ho[sch]['z']:.1f})"
+            for sch in FOLD_SCHEMES
+            if sch in ho
+        ]
+        params = ", ".join(
+            f"{n}={v['value']:.3g}{' (at bound)' if v.get('at_bound') else ''}"
+            if "value" in v
+            else f"median abs drift {v['median_abs']:.2g} deg/s"
+            for n, v in e["params"].items()
+        )
+        ppb, ppa = e["pp_error_before_deg"], e["pp_error_after_deg"]
+        lines.append(
+            f"| {e['rank']} | {e['effect']} | "
+            + " | ".join(cells)
+            + f" | {e['delta_bic']:.0f} | {e['gap_before']:.3f} -> {e['gap_after']:.3f} | "
+            f"{e['shrink_fraction']:.0%} | "
+            f"{_fmt(ppb['start'], '.4f')}/{_fmt(ppb['stop'], '.4f')} -> "
+            f"{_fmt(ppa['start'], '.4f')}/{_fmt(ppa['stop'], '.4f')} | "
+            f"{params} | {'**passes**' if e['passes'] else 'fails'} |"
+        )
+    for e in rd["ranking"]:
+        lines += _recorder_noise_lines(e)
+    m = rd["margin"]
+    if m:
+        lines += [
+            "",
+            f"Winner over runner-up: `{m['winner']}` vs `{m['runner_up']}`, mean held-out chi2 "
+            f"difference {m['score_difference']:.1f}; per scheme "
+            + ", ".join(f"{k} z {v['z']:.1f}" for k, v in m["by_scheme"].items())
+            + ".",
+        ]
+    lines.append("")
+    return lines
+
+
+def _which_lines(result: dict) -> list[str]:
+    """The test and every selection round."""
+    lines: list[str] = []
     t = result["test"]
     lines += [
         "## Which effect",
@@ -198,68 +282,14 @@ def markdown(result: dict) -> str:
         "",
     ]
     for rd in result["rounds"]:
-        lines += [
-            f"### Round {rd['round']}: against {' + '.join(rd['reference'])}",
-            "",
-            "| rank | effect | held-out dchi2 rpm-out (z) | trial-out (z) | dBIC | "
-            "gap before -> after | shrink | P-P err start/stop before -> after (deg) | "
-            "parameters | verdict |",
-            "|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        for e in rd["ranking"]:
-            ho = e["heldout"]
-            cells = [
-                f"{ho[sch]['delta_chi2']:.0f} ({ho[sch]['z']:.1f})"
-                for sch in FOLD_SCHEMES
-                if sch in ho
-            ]
-            params = ", ".join(
-                f"{n}={v['value']:.3g}{' (at bound)' if v.get('at_bound') else ''}"
-                if "value" in v
-                else f"median abs drift {v['median_abs']:.2g} deg/s"
-                for n, v in e["params"].items()
-            )
-            ppb, ppa = e["pp_error_before_deg"], e["pp_error_after_deg"]
-            lines.append(
-                f"| {e['rank']} | {e['effect']} | "
-                + " | ".join(cells)
-                + f" | {e['delta_bic']:.0f} | {e['gap_before']:.3f} -> {e['gap_after']:.3f} | "
-                f"{e['shrink_fraction']:.0%} | "
-                f"{_fmt(ppb['start'], '.4f')}/{_fmt(ppb['stop'], '.4f')} -> "
-                f"{_fmt(ppa['start'], '.4f')}/{_fmt(ppa['stop'], '.4f')} | "
-                f"{params} | {'**passes**' if e['passes'] else 'fails'} |"
-            )
-        for e in rd["ranking"]:
-            rn = e.get("recorder_noise")
-            if rn:
-                lines += [
-                    "",
-                    f"Recorder noise (spectrum of the samples before motor-on, "
-                    f"{NOISE_BAND_LO_HZ:g} Hz to {NOISE_BAND_HI_FRACTION:g} x Nyquist): "
-                    f"`{e['effect']}`, held out (each fold's held-out runs at the filter "
-                    f"fitted on its training runs), Whittle deviance gain "
-                    + ", ".join(f"{s} {d:.1f}" for s, d in rn["deviance_gain"].items())
-                    + " ("
-                    + ", ".join(
-                        f"{s} {g['fold']} {g['suspension']}: {g['deviance']:.1f}, fraction "
-                        f"filtered {g['fraction_filtered']:.2f}"
-                        for s, gs in rn["groups"].items()
-                        for g in gs
-                    )
-                    + "); a roll-off of the noise floor is what a filter in the recording "
-                    "chain does to the sensor noise.",
-                ]
-        m = rd["margin"]
-        if m:
-            lines += [
-                "",
-                f"Winner over runner-up: `{m['winner']}` vs `{m['runner_up']}`, mean held-out chi2 "
-                f"difference {m['score_difference']:.1f}; per scheme "
-                + ", ".join(f"{k} z {v['z']:.1f}" for k, v in m["by_scheme"].items())
-                + ".",
-            ]
-        lines.append("")
-    # how far
+        lines += _round_lines(rd)
+    return lines
+
+
+def _how_far_lines(result: dict) -> list[str]:
+    """How far the gap shrinks per phase, the final model's parameters, the wall time."""
+    lines: list[str] = []
+    hf = result["how_far"]
     lines += [
         "## How far the gap shrinks (held out, pooled over both schemes)",
         "",
@@ -285,80 +315,13 @@ def markdown(result: dict) -> str:
         f"Wall time {result['timing']['total_s']:.0f} s.",
         "",
     ]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
-def figure(result: dict, path) -> None:
-    """Four panels: gap per phase (base, in-sample), residual spectrum against the noise
-    floor, the candidates' held-out z, and the gap before/after the selected model."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def markdown(result: dict) -> str:
+    """The diagnosis as a readable markdown report."""
     w = result["where"]
-    fig, axes = plt.subplots(2, 2, figsize=(13, 9), constrained_layout=True)
-    ax = axes[0, 0]
-    susps = list(w["by_suspension"])
-    x = np.arange(len(PHASES))
-    for k, s in enumerate(susps):
-        vals = [w["by_suspension"][s]["phases"][p]["gap"] for p in PHASES]
-        ax.bar(x + (k - (len(susps) - 1) / 2) * 0.38, vals, 0.38, label=s)
-    ax.set_xticks(x, [p.replace("_", " ") for p in PHASES])
-    ax.set(ylabel="gap, sqrt(chi2/N - 1) (noise units)", title="where: base-model gap per phase")
-    ax.legend()
-    ax = axes[0, 1]
-    for k, s in enumerate(susps):
-        sp = w["spectrum"][s]
-        f = np.asarray(sp["freqs_hz"])
-        sel = f > 0
-        ax.loglog(
-            f[sel],
-            np.asarray(sp["residual_psd"])[sel],
-            lw=0.7,
-            color=f"C{k}",
-            label=f"{s} residual",
-        )
-        ax.loglog(
-            f[sel],
-            np.asarray(sp["noise_psd"])[sel],
-            lw=1.2,
-            ls="--",
-            color=f"C{k}",
-            label=f"{s} noise floor",
-        )
-        for fm in sp["mode_freqs_hz"]:
-            ax.axvspan(fm * 0.88, fm * 1.12, color=f"C{k}", alpha=0.12)
-    ax.set(
-        xlabel="frequency (Hz)",
-        ylabel="PSD (noise units^2 / Hz)",
-        title="where: residual spectrum vs noise floor (bands: pitch modes)",
-    )
-    ax.legend(fontsize=8)
-    ax = axes[1, 0]
-    rk = result["rounds"][0]["ranking"] if result["rounds"] else []
-    names = [e["effect"] for e in rk]
-    y = np.arange(len(names))
-    for k, sch in enumerate(FOLD_SCHEMES):
-        zs = [e["heldout"][sch]["z"] if sch in e["heldout"] else 0 for e in rk]
-        ax.barh(y + (k - 0.5) * 0.38, zs, 0.38, label=sch.replace("_", " "))
-    ax.axvline(result["test"]["z_crit"], color="k", ls="--", lw=0.8, label="z_crit")
-    ax.set_xscale("symlog", linthresh=3)
-    ax.set_yticks(y, names)
-    ax.invert_yaxis()
-    ax.set(xlabel="held-out z (vs base)", title=f"which: round 1, verdict {result['verdict']}")
-    ax.legend(fontsize=8)
-    ax = axes[1, 1]
-    hf = result["how_far"]
-    b = [hf["before"]["phases"][p]["gap"] for p in PHASES] + [hf["before"]["gap"]]
-    a = [hf["after"]["phases"][p]["gap"] for p in PHASES] + [hf["after"]["gap"]]
-    x = np.arange(len(b))
-    ax.bar(x - 0.2, b, 0.4, label="base")
-    ax.bar(x + 0.2, a, 0.4, label=" + ".join(hf["model"]))
-    ax.set_xticks(x, [p.replace("_", " ") for p in PHASES] + ["all"])
-    ax.set(
-        ylabel="held-out gap (noise units)", title=f"how far: shrink {hf['shrink_fraction']:.0%}"
-    )
-    ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    lines = _summary_lines(result)
+    lines += _gap_tables(w) + _band_feature_tables(w) + _carrier_lines(w)
+    lines += _which_lines(result) + _how_far_lines(result)
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,113 @@
+"""The workspace's compiled programs and their compilation: directional Jacobians of one
+suspension's weighted residuals, the residuals, the motor-time shift prior, the padding
+of a problem's runs to repeating shapes (see `flighttrain.diagnose.workspace`), and a
+pool of background threads that compiles them."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import fit as fitmod
+
+#: runs of a suspension are padded to a multiple of this many samples (see the module doc)
+PAD_SAMPLES = 256
+
+
+class CompilePool:
+    """Background threads for compilations (XLA compiles without the GIL): ``submit``
+    returns a `concurrent.futures.Future`; ``close`` lets the threads end once the queue
+    is done. Daemon threads, so that compilations still running never hold up the
+    process's exit (an error, Ctrl-C)."""
+
+    def __init__(self, n_threads: int = 2):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._n = n_threads
+        for i in range(n_threads):
+            name = f"flighttrain-compile-{i}"
+            threading.Thread(target=self._work, name=name, daemon=True).start()
+
+    def submit(self, fn: Callable, *args) -> Future:
+        fut: Future = Future()
+        self._queue.put((fut, fn, args))
+        return fut
+
+    def close(self) -> None:
+        for _ in range(self._n):
+            self._queue.put(None)
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fut, fn, args = item
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn(*args))
+                except BaseException as exc:  # handed to the waiting fit
+                    fut.set_exception(exc)
+
+
+
+@eqx.filter_jit
+def _directional_jacobians(problem: fitmod.Problem, theta, tangents, susp: str):
+    """Weighted residuals (R, N) of suspension ``susp`` and their derivatives (R, N, K + P)
+    along the global directions ``tangents`` (K, G) and each run's own P nuisance
+    parameters (forward mode; the globals are not batched over the runs)."""
+    lay = problem.layout
+    g, nus = lay.split(theta)
+    model = problem.models[susp]
+    k, p = tangents.shape[0], lay.n_nuisance(susp)
+    dg = jnp.concatenate([tangents, jnp.zeros((p, lay.n_global))])
+    dn = jnp.concatenate([jnp.zeros((k, p)), jnp.eye(p)])
+
+    def one(nu, run, y, w):
+        def res(gg, nn):
+            return (model.predict(gg, nn, run, "linear") - y) * w
+
+        push = lambda a, b: jax.jvp(res, (g, nu), (a, b))  # noqa: E731
+        return jax.vmap(push, out_axes=(None, 1))(dg, dn)
+
+    return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
+
+
+@eqx.filter_jit
+def _prior_jit(problem: fitmod.Problem, theta):
+    """The motor-time shift prior's residuals (shift / sd per shift parameter)."""
+    return problem.prior_residuals(theta)
+
+
+@eqx.filter_jit
+def _prior_jac_jit(problem: fitmod.Problem, theta):
+    """The motor-time shift prior's residuals and their Jacobian (all of theta)."""
+    return problem.prior_residuals(theta), jax.jacfwd(problem.prior_residuals)(theta)
+
+
+@eqx.filter_jit
+def _residuals_jit(problem: fitmod.Problem, theta):
+    """Weighted residuals per suspension, (R, N) each (the exact-linear engine)."""
+    return problem.residuals(theta, "linear")
+
+
+def _pad_problem(problem: fitmod.Problem, n_pad: dict[str, int]) -> fitmod.Problem:
+    """``problem`` with each suspension's runs padded to ``n_pad[s]`` samples (zero weight),
+    the times continued so that `linear_pitch_forced` keeps each run's grid step."""
+    inputs, ys, ws = dict(problem.inputs), dict(problem.y), dict(problem.w)
+    for s, n_new in n_pad.items():
+        t = np.asarray(problem.inputs[s].t)
+        n = t.shape[1]
+        if n_new == n:
+            continue
+        t_end = t[:, -1] * (n_new // 2 + 1) / (n // 2 + 1)
+        extra = np.repeat(t_end[:, None], n_new - n, axis=1)
+        t_new = jnp.asarray(np.concatenate([t, extra], 1))
+        inputs[s] = eqx.tree_at(lambda r: r.t, inputs[s], t_new)
+        pad = ((0, 0), (0, n_new - n))
+        ys[s] = jnp.asarray(np.pad(np.asarray(problem.y[s]), pad))
+        ws[s] = jnp.asarray(np.pad(np.asarray(problem.w[s]), pad))
+    return eqx.tree_at(lambda p: (p.inputs, p.y, p.w), problem, (inputs, ys, ws))
