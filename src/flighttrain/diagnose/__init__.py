@@ -100,6 +100,7 @@ from .figure import figure
 from .gaps import (
     Phases,
     _period_jit,
+    _pp,
     _smooth,
     gap,
     gap_table,

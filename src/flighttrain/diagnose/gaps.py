@@ -12,6 +12,7 @@ import equinox as eqx
 import numpy as np
 
 from ..linear import dominant_pitch_period
+from ..metrics import moving_average, window_pp
 from .settings import PHASES
 from .workspace import Solution, Workspace
 
@@ -113,12 +114,13 @@ def gap_table(ws: Workspace, residual, labels: dict) -> dict[str, Any]:
 
 
 def _smooth(y: np.ndarray, width: int) -> np.ndarray:
-    if width <= 1:
-        return y
-    k = np.ones(width) / width
-    pad = width // 2
-    yp = np.concatenate([np.full(pad, y[0]), y, np.full(width - 1 - pad, y[-1])])
-    return np.convolve(yp, k, mode="valid")
+    """Centred moving average over ``width`` samples (`flighttrain.metrics.moving_average`)."""
+    return moving_average(y, width)
+
+
+def _pp(t, y, t0, length):
+    """P-P in the window ``[t0, t0 + length]`` (`flighttrain.metrics.window_pp`)."""
+    return window_pp(t, y, t0, length)
 
 
 def pp_errors(
