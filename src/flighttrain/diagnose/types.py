@@ -138,28 +138,17 @@ class Diagnosis:
         keys of `flighttrain.diagnose.diagnose`'s result, in its order, the spectrum
         arrays left out."""
         rounds = [r.to_json() for r in self.rounds]
-        where = dict(self.where)
-        where["spectrum"] = {
-            s: dict(mode_freqs_hz=v["mode_freqs_hz"]) for s, v in where["spectrum"].items()
-        }
-        out = dict(
-            verdict=self.verdict,
-            verdict_class=self.verdict_class,
-            selected=self.selected,
-            ranking=rounds[0]["ranking"] if rounds else [],
-            rounds=rounds,
-            where=where,
-            how_far=self.how_far,
-            base=self.base,
-            final=self.final,
-            test=self.test,
-            data=self.data,
-            timing=self.timing,
-        )
-        if self.timing is None:
-            del out["timing"]
-        if self.load_messages is not None:
-            out["load_messages"] = self.load_messages
+        out = {}
+        for key, value in _fields_json(self, skip_none=("timing", "load_messages")).items():
+            if key == "rounds":
+                out["ranking"] = rounds[0]["ranking"] if rounds else []
+                value = rounds
+            elif key == "where":
+                value = dict(value)
+                value["spectrum"] = {
+                    s: dict(mode_freqs_hz=v["mode_freqs_hz"]) for s, v in value["spectrum"].items()
+                }
+            out[key] = value
         return out
 
     @classmethod
