@@ -11,6 +11,7 @@ import numpy as np
 
 from ..constants import SUSPENSIONS
 from ..errors import FlightTrainError
+from ..metrics import window_pp
 from ..systems import load_system
 from ..torque import SMALLSCALE_MOTORS
 from .problem import residuals_jit
@@ -42,10 +43,8 @@ def measured_table(path: str | Path | None = None):
 
 
 def masked_window_pp(t, y, mask, t0, length):
-    sel = mask & (t >= t0) & (t <= t0 + length)
-    if not np.any(sel):
-        return np.nan
-    return float(np.max(y[sel]) - np.min(y[sel]))
+    """`flighttrain.metrics.window_pp` with the mask third (its older spelling)."""
+    return window_pp(t, y, t0, length, mask)
 
 
 def model_pp(
