@@ -202,3 +202,19 @@ def test_hac_long_run_fft_equals_direct_sum_and_andrews_bandwidth():
     widths = [andrews_bandwidth(r, 20000) for r in (0.3, 0.6, 0.9, 0.985)]
     assert widths == sorted(widths) and widths[-1] == 509  # 1.1447 (alpha N)^(1/3), ceil
     assert andrews_bandwidth(0.999, 400) == 100
+
+
+def test_calibration_is_typed_and_round_trips(dataset, result):
+    """calibration.json from the typed `Calibration` reads back to itself; the estimates
+    are keyed by `ParamKey`, the solver state is apart (`FitState`)."""
+    from flighttrain.calibrate import Calibration, FitState, ParamKey
+    from flighttrain.outputs import jsonable
+
+    cal = jsonable(fit.calibration_dict(result, dataset))
+    assert Calibration.from_json(cal).to_json() == cal
+    typed = result.calibration(dataset)
+    assert isinstance(result.state, FitState) and result.theta is result.state.theta
+    key = ParamKey("rayleigh_k", "single")
+    assert typed.estimates[key].value == result.parameters[str(key)]["value"]
+    assert typed.for_suspension("single")["rayleigh_k"] is typed.estimates[key]
+    assert result.layout.physical_key("rayleigh_k", "single") == key

@@ -28,7 +28,8 @@ when the residuals are autocorrelated (a wrong or incomplete model).
 Modules, in the order of the data flow: `params` (ParamSpec, Layout), `recipe`,
 `batch` (the padded runs), `run_model` (the model of one run), `problem` (residuals,
 normal equations), `optimise` (optax start, Levenberg-Marquardt), `nonlinear` (the
-diffrax final check), `covariance` (HAC), `result` (FitResult, calibration.json),
+diffrax final check), `covariance` (HAC, identifiability), `result` (Calibration: calibration.json),
+`summary` (FitState, FitResult),
 `pp` (P-P tables), `driver` (`fit`).
 """
 
@@ -41,11 +42,19 @@ from .batch import (
     make_batch,
     table_torque,
 )
-from .covariance import andrews_bandwidth, hac_covariance
+from .covariance import Identifiability, andrews_bandwidth, hac_covariance
 from .driver import fit
 from .nonlinear import NonlinearCheck, diffrax_final_check, length_groups, nonlinear_residuals
-from .optimise import GN_TOL, levenberg_marquardt, optax_start
-from .params import Layout, ParamSpec, make_layout
+from .optimise import (
+    FIT_LM,
+    GN_TOL,
+    LMOptions,
+    LMSolution,
+    levenberg_marquardt,
+    minimise_lm,
+    optax_start,
+)
+from .params import Layout, ParamKey, ParamSpec, make_layout
 from .pp import (
     fit_pp_table,
     masked_window_pp,
@@ -69,22 +78,43 @@ from .recipe import (
     shift_prior_scale,
     shift_sd,
 )
-from .result import FitResult, calibration_dict, summarise, versions
+from .result import (
+    Calibration,
+    Convergence,
+    Covariance,
+    DataRef,
+    Estimate,
+    RunFit,
+    versions,
+)
 from .run_model import EffectContext, Model, initial_modes, recorder_lowpass, run_scenario
+from .summary import FitResult, FitState, calibration_dict, summarise
 
 __all__ = [
     "DEFAULT_SPECS",
+    "FIT_LM",
     "GN_TOL",
     "TORQUE_PER_LOAD_RPM",
     "Batch",
+    "Calibration",
+    "Convergence",
+    "Covariance",
+    "DataRef",
     "EffectContext",
+    "Estimate",
     "FitResult",
+    "FitState",
+    "Identifiability",
+    "LMOptions",
+    "LMSolution",
     "Layout",
     "Model",
     "NonlinearCheck",
+    "ParamKey",
     "ParamSpec",
     "Problem",
     "Recipe",
+    "RunFit",
     "RunInputs",
     "andrews_bandwidth",
     "batch_inputs",
@@ -103,6 +133,7 @@ __all__ = [
     "make_layout",
     "masked_window_pp",
     "measured_table",
+    "minimise_lm",
     "model_pp",
     "nonlinear_residuals",
     "normal_equations",

@@ -3,6 +3,7 @@ the exact-linear engine, the nonlinear solve as the final check, the summary."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 
@@ -14,7 +15,7 @@ from .nonlinear import diffrax_final_check, length_groups
 from .optimise import levenberg_marquardt, optax_start
 from .problem import prepare
 from .recipe import Recipe, default_recipe
-from .result import FitResult, summarise
+from .summary import FitResult, FitState, summarise
 
 
 def fit(
@@ -50,12 +51,48 @@ def fit(
     if needs_ode and engine == "linear" and not all(e.linear_force for e in effects if e.has_force):
         engine = "diffrax"
     batches, layout, problem, start = prepare(dataset, recipe, suspension, effects, exclude_runs)
-    messages = []
     theta = start if theta0 is None else np.array(theta0, dtype=float)
     if len(theta) != layout.size:
         raise FlightTrainError(f"theta0 has {len(theta)} entries, the layout needs {layout.size}")
+    theta, free = _held(layout, batches, theta, fixed or {}, exclude_runs)
+    info = dict(adam_steps=0)
+    if (theta0 is None if robust_start is None else robust_start) and not needs_ode:
+        theta, info = optax_start(problem, theta, recipe, progress, free=free)
+    check = None
+    if engine == "diffrax" and not needs_ode:
+        # converge on the exact-linear engine first (fast), then the nonlinear solve as
+        # the final check
+        theta, *lin_ne, lin_info = levenberg_marquardt(
+            problem, theta, "linear", recipe, progress, free=free
+        )
+        info.update({f"linear_{k}": v for k, v in lin_info.items()})
+        groups = {s: length_groups(b) for s, b in batches.items()}
+        sigma = {s: b.sigma for s, b in batches.items()}
+        theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
+            problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
+        )
+    else:
+        theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
+            problem, theta, engine, recipe, progress, free=free
+        )
+    info.update(lm_info)
+    state = FitState(
+        recipe=recipe, layout=layout, theta=np.asarray(theta), problem=problem,
+        batches=batches, effects=tuple(effects), free=free, excluded=tuple(exclude_runs),
+        engine=engine, cov_internal=None, cov_internal_hac=None,
+        final_residuals=(engine, problem, np.array(theta),
+                         {s: r for s, (r, _) in blocks.items()}),
+    )
+    result = summarise(state, loss, jtj, jtr, blocks, info)
+    return dataclasses.replace(result, nonlinear_check=check,
+                               wall_s=time.perf_counter() - t_start)
+
+
+def _held(layout, batches, theta, fixed: dict[str, float], exclude_runs):
+    """``(theta, free)``: the ``fixed`` global parameters set (external units) and held,
+    the nuisance parameters of the ``exclude_runs`` held."""
     free = np.ones(layout.size, bool)
-    for name, value in (fixed or {}).items():
+    for name, value in fixed.items():
         if name not in layout.global_names:
             raise FlightTrainError(
                 f"fixed: unknown parameter {name!r}; known {layout.global_names}"
@@ -68,47 +105,4 @@ def fit(
         for r, run in enumerate(b.runs):
             if run.run_id in set(exclude_runs):
                 free[nus[s_][r]] = False
-    info = dict(adam_steps=0)
-    if (theta0 is None if robust_start is None else robust_start) and not needs_ode:
-        theta, info = optax_start(problem, theta, recipe, progress, free=free)
-    if engine == "diffrax" and not needs_ode:
-        # converge on the exact-linear engine first (fast), then on the nonlinear solve
-        theta, *lin_ne, lin_info = levenberg_marquardt(
-            problem, theta, "linear", recipe, progress, free=free
-        )
-        info.update({f"linear_{k}": v for k, v in lin_info.items()})
-    check = None
-    if engine == "diffrax" and not needs_ode:  # the nonlinear solve as the final check
-        groups = {s: length_groups(b) for s, b in batches.items()}
-        sigma = {s: b.sigma for s, b in batches.items()}
-        theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
-            problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
-        )
-    else:
-        theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
-            problem, theta, engine, recipe, progress, free=free
-        )
-    info.update(lm_info)
-    result = summarise(
-        problem,
-        batches,
-        layout,
-        recipe,
-        theta,
-        loss,
-        jtj,
-        jtr,
-        blocks,
-        engine,
-        info,
-        messages,
-        effects,
-        free=free,
-        excluded=tuple(exclude_runs),
-    )
-    result.nonlinear_check = check
-    result._final_residuals = (
-        engine, problem, np.array(theta), {s: r for s, (r, _) in blocks.items()}
-    )
-    result.wall_s = time.perf_counter() - t_start
-    return result
+    return theta, free

@@ -1,4 +1,5 @@
-"""The fitted parameters: `ParamSpec` (start, bounds, transform of one global
+"""The fitted parameters: `ParamKey` (a global parameter's name: its base and the
+suspension it belongs to, if any), `ParamSpec` (start, bounds, transform of one global
 parameter) and `Layout`, the map of the flat internal parameter vector onto names
 (global parameters, then each run's nuisance block)."""
 
@@ -16,6 +17,37 @@ from ..constants import SUSPENSIONS
 if TYPE_CHECKING:  # annotations only: recipe and batch import this module
     from .batch import Batch
     from .recipe import Recipe
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamKey:
+    """A global parameter's name: ``base`` (``rayleigh_k``, ``torque_factor``, an effect's
+    parameter) and the ``suspension`` it belongs to, ``None`` when shared (or when the fit
+    has one suspension). ``str()`` is its name in the layout and in calibration.json:
+    ``rayleigh_k_quad``, ``rayleigh_k``."""
+
+    base: str
+    suspension: str | None = None
+
+    def __post_init__(self):
+        if self.suspension is not None and self.suspension not in SUSPENSIONS:
+            raise ValueError(f"suspension: one of {SUSPENSIONS} or None, got {self.suspension!r}")
+
+    def __str__(self) -> str:
+        return self.base if self.suspension is None else f"{self.base}_{self.suspension}"
+
+    @classmethod
+    def parse(cls, name: str, suspensions: tuple[str, ...] = SUSPENSIONS) -> ParamKey:
+        """The key whose `str` is ``name``: a ``_quad``/``_single`` suffix (of those in
+        ``suspensions``) is the suspension."""
+        for s in suspensions:
+            if name.endswith(f"_{s}"):
+                return cls(name[: -len(s) - 1], s)
+        return cls(name)
+
+    def applies_to(self, suspension: str) -> bool:
+        """Whether the parameter acts on runs of ``suspension`` (its own, or shared)."""
+        return self.suspension in (None, suspension)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +90,8 @@ class Layout:
     """
 
     global_specs: tuple[ParamSpec, ...]
-    global_names: tuple[str, ...]
+    global_names: tuple[str, ...]  # str(key) of each global_keys entry
+    global_keys: tuple[ParamKey, ...]
     nuisance_names: dict[str, tuple[str, ...]]  # per suspension
     n_runs: dict[str, int]
     suspensions: tuple[str, ...]
@@ -110,29 +143,37 @@ class Layout:
             s: theta[sl[s]].reshape(self.n_runs[s], self.n_nuisance(s)) for s in self.suspensions
         }
 
+    def physical_key(self, base: str, susp: str) -> ParamKey:
+        """The global parameter that plays ``base`` for suspension ``susp``."""
+        per = ParamKey(base, susp)
+        return per if per in self.global_keys else ParamKey(base)
+
     def physical_name(self, name: str, susp: str) -> str:
-        """The global parameter that plays ``name`` for suspension ``susp``."""
-        per = f"{name}_{susp}"
-        return per if per in self.global_names else name
+        """The name of the global parameter that plays ``name`` for suspension ``susp``."""
+        return str(self.physical_key(name, susp))
 
 
 def make_layout(
     recipe: Recipe, batches: dict[str, Batch], effects=(), n_init: dict[str, int] | None = None
 ):
+    """The layout of a fit of ``batches`` (suspension -> `Batch`) under ``recipe`` with
+    ``effects``; ``n_init``: initial-oscillation modes per suspension."""
     susps = tuple(s for s in SUSPENSIONS if s in batches)
-    gspecs = []
-    for name in ("rayleigh_k", "torque_factor"):
-        spec = recipe.specs[name]
-        if recipe.share[name] == "shared" or len(susps) == 1:
-            gspecs.append(spec)
+    keyed: list[tuple[ParamKey, ParamSpec]] = []
+
+    def add(spec: ParamSpec, shared: bool):
+        if shared or len(susps) == 1:
+            keyed.append((ParamKey(spec.name), spec))
         else:
-            gspecs += [dataclasses.replace(spec, name=f"{name}_{s}") for s in susps]
+            for s in susps:
+                key = ParamKey(spec.name, s)
+                keyed.append((key, dataclasses.replace(spec, name=str(key))))
+
+    for name in ("rayleigh_k", "torque_factor"):
+        add(recipe.specs[name], recipe.share[name] == "shared")
     for eff in effects:
         for spec in eff.param_specs():
-            if eff.shared or len(susps) == 1:
-                gspecs.append(spec)
-            else:
-                gspecs += [dataclasses.replace(spec, name=f"{spec.name}_{s}") for s in susps]
+            add(spec, eff.shared)
     nuis = {}
     for s in susps:
         names = []
@@ -148,8 +189,9 @@ def make_layout(
             names += [n for n in eff.run_param_names() if n not in names]
         nuis[s] = tuple(names)
     return Layout(
-        global_specs=tuple(gspecs),
-        global_names=tuple(p.name for p in gspecs),
+        global_specs=tuple(spec for _, spec in keyed),
+        global_names=tuple(spec.name for _, spec in keyed),
+        global_keys=tuple(key for key, _ in keyed),
         nuisance_names=nuis,
         n_runs={s: batches[s].n_runs for s in susps},
         suspensions=susps,

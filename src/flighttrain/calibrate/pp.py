@@ -16,7 +16,7 @@ from ..systems import load_system
 from ..torque import SMALLSCALE_MOTORS
 from .problem import residuals_jit
 from .recipe import Recipe, default_recipe
-from .result import FitResult
+from .summary import FitResult
 
 
 def measured_table(path: str | Path | None = None):

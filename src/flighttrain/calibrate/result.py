@@ -1,263 +1,296 @@
-"""A fit's result: `FitResult` (parameters, covariances, identifiability, per-run
-numbers), `summarise` (which builds it from the final normal equations) and the content
-of ``calibration.json`` (`calibration_dict`)."""
+"""What a calibration says, as typed, frozen records: `Estimate` (one global parameter),
+`RunFit` (one run's residual summary and nuisance values), `Convergence`, `DataRef`
+(the data set it was fitted to), `Covariance`, and `Calibration`, the content of
+``calibration.json`` (`Calibration.to_json`, `Calibration.from_json`). The solver's
+state (internal vector, problem, batches) is `flighttrain.calibrate.summary.FitState`,
+never serialised."""
 
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ..imu import Dataset
-from .covariance import _acf, _describe_direction, _same_run, andrews_bandwidth, hac_covariance
+from .covariance import Identifiability
 from .nonlinear import NonlinearCheck
-from .optimise import GN_TOL
-from .params import Layout
-from .problem import Problem, residuals_jit
-from .recipe import Recipe, shift_sd
+from .params import ParamKey
+
+#: calibration.json's ``stderr_method``
+STDERR_METHOD = (
+    "Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
+    "bandwidth by Andrews' (1991) AR(1) plug-in rule on the residuals' lag-1 "
+    "autocorrelation; "
+    "stderr_white assumes white noise"
+)
 
 
-@dataclasses.dataclass
-class FitResult:
-    """A converged fit: parameters, covariance, diagnostics, per-run summaries."""
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """One global parameter's estimate (external units ``unit``): ``stderr`` the HAC
+    standard error, ``stderr_white`` the white-noise (Gauss-Newton) one, ``bounds`` the
+    recipe's ``(lower, upper)``, ``at_bound`` within 1e-3 of a bound in the logistic
+    internal coordinate (not identified), ``fixed`` held by the caller (zero errors;
+    not serialised: `from_json` reads False)."""
 
-    recipe: Recipe
-    layout: Layout
-    theta: np.ndarray
-    loss: float
-    grad_norm: float
+    value: float
+    stderr: float
+    stderr_white: float
+    unit: str
+    bounds: tuple[float, float]
+    at_bound: bool
+    fixed: bool = False
+
+    @property
+    def identified(self) -> bool:
+        return not self.at_bound
+
+    def record(self) -> dict[str, Any]:
+        """The `FitResult.parameters` entry (``lower``/``upper`` apart, ``fixed``)."""
+        return dict(
+            value=self.value,
+            stderr=self.stderr,
+            stderr_white=self.stderr_white,
+            lower=self.bounds[0],
+            upper=self.bounds[1],
+            unit=self.unit,
+            at_bound=self.at_bound,
+            fixed=self.fixed,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return dict(
+            value=self.value,
+            stderr=self.stderr,
+            stderr_white=self.stderr_white,
+            unit=self.unit,
+            bounds=list(self.bounds),
+            at_bound=self.at_bound,
+            identified=self.identified,
+        )
+
+    @classmethod
+    def from_json(cls, d: dict) -> Estimate:
+        lo, hi = d["bounds"]
+        return cls(d["value"], d["stderr"], d["stderr_white"], d["unit"], (lo, hi),
+                   d["at_bound"])
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFit:
+    """One fitted run: its noise rms and residual rms (deg), chi^2 per sample, samples
+    fitted, nuisance values (offset deg, motor shifts s, initial amplitudes deg) and the
+    residuals' lag-1 autocorrelation."""
+
+    run_id: str
+    suspension: str
+    rpm: float
+    trial: Any
+    noise_deg: float
+    residual_rms_deg: float
+    chi2_per_sample: float
+    n_samples: int
+    nuisance: dict[str, float]
+    lag1_autocorrelation: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)} | dict(
+            nuisance=dict(self.nuisance)
+        )
+
+    @classmethod
+    def from_json(cls, d: dict) -> RunFit:
+        return cls(**{f.name: d[f.name] for f in dataclasses.fields(cls)})
+
+
+@dataclasses.dataclass(frozen=True)
+class Convergence:
+    """How the optimiser ended: ``converged`` (the Gauss-Newton stop rule met),
+    ``identified`` (no parameter at a bound), the loss (half the chi^2), the internal
+    gradient norm, the final engine and the optimiser's ``iterations`` record (Adam
+    steps, Levenberg-Marquardt iterations and loss history, ...)."""
+
     converged: bool
-    iterations: dict
-    cov_internal: np.ndarray
-    cov_internal_hac: np.ndarray
-    parameters: dict
-    correlation: dict
-    identifiability: dict
-    runs: list
-    residual_acf: dict
+    identified: bool
+    loss: float
+    gradient_norm_internal: float
     engine: str
-    wall_s: float
-    messages: list
-    problem: Problem = dataclasses.field(repr=False)
-    batches: dict = dataclasses.field(repr=False)
-    effects: tuple = ()
-    free: np.ndarray | None = None
-    excluded: tuple = ()
-    nonlinear_check: NonlinearCheck | None = None
-    # (engine, problem, theta, residuals per suspension) of the last Levenberg-Marquardt pass: the
-    # predictions at the fitted theta without compiling the engine's residuals again
-    _final_residuals: tuple | None = dataclasses.field(default=None, repr=False)
+    iterations: dict
 
-    def value(self, name: str) -> float:
-        return self.parameters[name]["value"]
+    def to_json(self) -> dict[str, Any]:
+        fixed = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        del fixed["iterations"]
+        return {**fixed, **self.iterations}
 
-    def global_covariance(self, hac: bool = True) -> tuple[list[str], np.ndarray]:
-        """Covariance of the global parameters in external units (delta method)."""
-        ng = self.layout.n_global
-        cov = (self.cov_internal_hac if hac else self.cov_internal)[:ng, :ng]
-        d = np.array(
-            [
-                float(spec.d_external(self.theta[i]))
-                for i, spec in enumerate(self.layout.global_specs)
-            ]
+    @classmethod
+    def from_json(cls, d: dict) -> Convergence:
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "iterations"]
+        rest = {k: v for k, v in d.items() if k not in names}
+        return cls(**{n: d[n] for n in names}, iterations=rest)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataRef:
+    """The data set a calibration was fitted to: its folder (absolute), the sha256 of
+    the bytes loaded (`flighttrain.imu.Dataset.fingerprint`) and the runs fitted."""
+
+    folder: str
+    sha256: str
+    n_runs: int
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> DataRef:
+        return cls(**d)
+
+
+@dataclasses.dataclass(frozen=True)
+class Covariance:
+    """HAC covariance of the global parameters in external units (delta method):
+    ``names`` and the matrix as nested tuples (`array` for a NumPy array)."""
+
+    names: tuple[str, ...]
+    matrix: tuple[tuple[float, ...], ...]
+
+    @classmethod
+    def of(cls, names, matrix: np.ndarray) -> Covariance:
+        return cls(tuple(names), tuple(tuple(row) for row in matrix.tolist()))
+
+    @property
+    def array(self) -> np.ndarray:
+        return np.array(self.matrix, dtype=float).reshape(len(self.names), len(self.names))
+
+    def to_json(self) -> dict[str, Any]:
+        return dict(names=list(self.names), matrix=[list(row) for row in self.matrix])
+
+    @classmethod
+    def from_json(cls, d: dict) -> Covariance:
+        return cls(tuple(d["names"]), tuple(tuple(row) for row in d["matrix"]))
+
+
+def _frozen_json(x):
+    """JSON lists as tuples, recursively (dict fields stay dicts)."""
+    if isinstance(x, list):
+        return tuple(_frozen_json(v) for v in x)
+    if isinstance(x, dict):
+        return {k: _frozen_json(v) for k, v in x.items()}
+    return x
+
+
+def _json_lists(x):
+    """The inverse of `_frozen_json`: tuples back to lists."""
+    if isinstance(x, tuple):
+        return [_json_lists(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _json_lists(v) for k, v in x.items()}
+    return x
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """A calibration: estimates by `ParamKey` (in the layout's order), their correlation
+    and covariance, the run fits, identifiability, convergence, the nonlinear check (or
+    None), the recipe, effects and layout it used, the data it was fitted to, messages,
+    package versions, wall time and the internal parameter vector. `to_json` is
+    ``calibration.json``; `from_json` reads it back."""
+
+    estimates: dict[ParamKey, Estimate]
+    correlation: dict[str, dict[str, float]]
+    covariance: Covariance
+    runs: tuple[RunFit, ...]
+    residual_autocorrelation: dict
+    identifiability: Identifiability
+    convergence: Convergence
+    nonlinear_check: NonlinearCheck | None
+    recipe: dict
+    effects: tuple[str, ...]
+    data: DataRef
+    messages: tuple[str, ...]
+    versions: dict[str, str]
+    wall_time_s: float
+    internal_theta: tuple[float, ...]
+    layout: dict
+    stderr_method: str = STDERR_METHOD
+    #: keys a later stage adds to calibration.json (the pipeline's ``pp_comparison``),
+    #: carried through `from_json` / `to_json` unchanged
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    def __getitem__(self, key: ParamKey | str) -> Estimate:
+        """The estimate of ``key`` (a `ParamKey` or its name)."""
+        if isinstance(key, str):
+            key = next((k for k in self.estimates if str(k) == key), None)
+        if key not in self.estimates:
+            raise KeyError(f"no parameter {key}; have {[str(k) for k in self.estimates]}")
+        return self.estimates[key]
+
+    def for_suspension(self, suspension: str) -> dict[str, Estimate]:
+        """The estimates acting on ``suspension``'s runs (its own and the shared ones),
+        by base name: ``{"rayleigh_k": ..., "torque_factor": ...}``."""
+        return {k.base: e for k, e in self.estimates.items() if k.applies_to(suspension)}
+
+    def to_json(self) -> dict[str, Any]:
+        """The content of ``calibration.json``."""
+        return dict(
+            parameters={str(k): e.to_json() for k, e in self.estimates.items()},
+            correlation={a: dict(row) for a, row in self.correlation.items()},
+            covariance=self.covariance.to_json(),
+            stderr_method=self.stderr_method,
+            runs=[r.to_json() for r in self.runs],
+            residual_autocorrelation=_json_lists(self.residual_autocorrelation),
+            identifiability=self.identifiability.to_json(),
+            convergence=self.convergence.to_json(),
+            nonlinear_check=(
+                None if self.nonlinear_check is None
+                else dataclasses.asdict(self.nonlinear_check)
+            ),
+            recipe=_json_lists(self.recipe),
+            effects=list(self.effects),
+            data=self.data.to_json(),
+            messages=list(self.messages),
+            versions=dict(self.versions),
+            wall_time_s=self.wall_time_s,
+            internal_theta=list(self.internal_theta),
+            layout=_json_lists(self.layout),
+            **self.extra,
         )
-        return list(self.layout.global_names), cov * np.outer(d, d)
 
-    def predictions(self, engine: str | None = None) -> dict[str, np.ndarray]:
-        """Model pitch (deg) per suspension at the data's times, (R, N)."""
-        eng = engine or self.engine
-        final = self._final_residuals
-        if (final is not None and eng == final[0] and final[1] is self.problem
-                and np.array_equal(final[2], self.theta)):
-            res = final[3]  # the residuals of the fit's last Jacobian pass, at this theta
-        else:
-            res = residuals_jit(self.problem, jnp.asarray(self.theta), eng)
-        return {
-            s: np.asarray(res[s])
-            / np.where(np.asarray(self.problem.w[s]) > 0, np.asarray(self.problem.w[s]), np.inf)
-            + np.asarray(self.problem.y[s])
-            for s in res
-        }
+    @classmethod
+    def from_json(cls, d: dict) -> Calibration:
+        """A `Calibration` from the content of ``calibration.json``."""
+        layout = d["layout"]
+        susps = tuple(layout["nuisance_names"])
+        nl = d.get("nonlinear_check")
+        return cls(
+            estimates={ParamKey.parse(n, susps): Estimate.from_json(p)
+                       for n, p in d["parameters"].items()},
+            correlation={a: dict(row) for a, row in d["correlation"].items()},
+            covariance=Covariance.from_json(d["covariance"]),
+            runs=tuple(RunFit.from_json(r) for r in d["runs"]),
+            residual_autocorrelation=_frozen_json(d["residual_autocorrelation"]),
+            identifiability=Identifiability.from_json(d["identifiability"]),
+            convergence=Convergence.from_json(d["convergence"]),
+            nonlinear_check=None if nl is None else NonlinearCheck(**nl),
+            recipe=_frozen_json(d["recipe"]),
+            effects=tuple(d["effects"]),
+            data=DataRef.from_json(d["data"]),
+            messages=tuple(d["messages"]),
+            versions=dict(d["versions"]),
+            wall_time_s=d["wall_time_s"],
+            internal_theta=tuple(d["internal_theta"]),
+            layout=_frozen_json(layout),
+            stderr_method=d["stderr_method"],
+            extra={k: v for k, v in d.items() if k not in _JSON_KEYS},
+        )
 
 
-def summarise(
-    problem,
-    batches,
-    layout,
-    recipe,
-    theta,
-    loss,
-    jtj,
-    jtr,
-    blocks,
-    engine,
-    info,
-    messages,
-    effects=(),
-    free=None,
-    excluded=(),
-) -> FitResult:
-    """Parameters with Gauss-Newton and HAC errors, identifiability, per-run numbers.
-
-    Held (not free) parameters get zero variance and are left out of identifiability.
-    """
-    all_names = list(layout.global_names)
-    for s in layout.suspensions:
-        for r in batches[s].runs:
-            all_names += [f"{r.run_id}.{n}" for n in layout.nuisance_names[s]]
-    free = np.ones(layout.size, bool) if free is None else np.asarray(free, bool)
-    f_idx = np.where(free)[0]
-    names = [all_names[i] for i in f_idx]
-    sub = jtj[np.ix_(f_idx, f_idx)]
-    scale = np.sqrt(np.maximum(np.diag(sub), 1e-300))
-    scaled = sub / np.outer(scale, scale)
-    evals, evecs = np.linalg.eigh(scaled)
-    flat = evals < 1e-10 * max(evals.max(), 1e-300)
-    jtj_inv = np.zeros_like(jtj)
-    jtj_inv[np.ix_(f_idx, f_idx)] = np.linalg.pinv(sub, rcond=1e-13, hermitian=True)
-    # residual autocorrelation and the HAC bandwidth per suspension
-    acf, lags = {}, {}
-    for s in layout.suspensions:
-        r, _ = blocks[s]
-        mask = batches[s].mask
-        per_run = [
-            _acf(r[i][mask[i]], 200)
-            for i in range(len(mask))
-            if batches[s].runs[i].run_id not in set(excluded)
-        ] or [np.zeros(201)]
-        mean = np.mean(per_run, axis=0)
-        acf[s] = dict(
-            lag_s=[float(k * np.median(batches[s].dt)) for k in (1, 10, 50, 100, 200)],
-            acf=[float(mean[k]) for k in (1, 10, 50, 100, 200)],
-        )
-        n_valid = [
-            int(mask[i].sum())
-            for i in range(len(mask))
-            if batches[s].runs[i].run_id not in set(excluded)
-        ] or [1]
-        lags[s] = andrews_bandwidth(mean[1], int(np.median(n_valid)))
-    cov_hac = hac_covariance(blocks, layout, jtj_inv, lags)
-    gn_se = np.sqrt(np.maximum(np.diag(jtj_inv), 0))
-    hac_se = np.sqrt(np.maximum(np.diag(cov_hac), 0))
-    params = {}
-    ng = layout.n_global
-    for i, spec in enumerate(layout.global_specs):
-        val = float(spec.to_external(theta[i]))
-        d = float(spec.d_external(theta[i]))
-        frac = float(jax.nn.sigmoid(theta[i]))
-        params[spec.name] = dict(
-            value=val,
-            stderr=abs(d) * float(hac_se[i]),
-            stderr_white=abs(d) * float(gn_se[i]),
-            lower=spec.lower,
-            upper=spec.upper,
-            unit=spec.unit,
-            at_bound=bool(free[i] and (frac < 1e-3 or frac > 1 - 1e-3)),
-            fixed=not bool(free[i]),
-        )
-    sd = np.sqrt(np.maximum(np.diag(jtj_inv), 1e-300))
-    corr_all = jtj_inv / np.outer(sd, sd)
-    correlation = {
-        all_names[i]: {all_names[j]: float(corr_all[i, j]) for j in range(ng)} for i in range(ng)
-    }
-    corr_full = corr_all[np.ix_(f_idx, f_idx)]
-    n_glob_free = int(np.sum(free[:ng]))
-    # identifiability (free parameters only)
-    col_norm = np.sqrt(np.maximum(np.diag(sub), 0))
-    no_effect = [names[i] for i in range(len(names)) if col_norm[i] <= 1e-9 * col_norm.max()]
-    high_corr = []
-    for i in range(len(names)):
-        for j in range(i + 1, len(names)):
-            glob = i < n_glob_free or j < n_glob_free
-            if (glob or _same_run(names[i], names[j])) and abs(corr_full[i, j]) > 0.95:
-                high_corr.append(dict(a=names[i], b=names[j], correlation=float(corr_full[i, j])))
-    flat_dirs = [_describe_direction(evecs[:, k], names) for k in np.where(flat)[0]]
-    stuck = [n for n, p in params.items() if p["at_bound"]]
-    for i in range(ng, len(all_names)):
-        if free[i] and (
-            all_names[i].endswith("shift_on_s") or all_names[i].endswith("shift_off_s")
-        ):
-            if abs(np.tanh(theta[i])) > 0.99:
-                stuck.append(all_names[i])
-    ident = dict(
-        no_effect=no_effect,
-        flat_directions=flat_dirs,
-        correlated_pairs=high_corr,
-        at_bound=stuck,
-        min_scaled_hessian_eigenvalue=float(evals.min()),
-        hac_lag_samples=lags,
-    )
-    # per-run numbers
-    runs = []
-    _, nus = layout.split(theta)
-    for s in layout.suspensions:
-        r, _ = blocks[s]
-        b = batches[s]
-        for i, run in enumerate(b.runs):
-            if run.run_id in set(excluded):
-                continue
-            m = b.mask[i]
-            rr = r[i][m]
-            nu = {n: float(v) for n, v in zip(layout.nuisance_names[s], nus[s][i])}
-            for key in ("shift_on_s", "shift_off_s"):
-                if key in nu:
-                    nu[key] = float(recipe.shift_bound_s * np.tanh(nu[key]))
-            runs.append(
-                dict(
-                    run_id=run.run_id,
-                    suspension=s,
-                    rpm=float(run.advertised_rpm),
-                    trial=run.trial,
-                    noise_deg=float(b.sigma[i]),
-                    residual_rms_deg=float(np.sqrt(np.mean((rr * b.sigma[i]) ** 2))),
-                    chi2_per_sample=float(np.mean(rr**2)),
-                    n_samples=int(m.sum()),
-                    nuisance=nu,
-                    lag1_autocorrelation=float(_acf(rr, 1)[1]),
-                )
-            )
-    grad_norm = float(np.linalg.norm(jtr))
-    at_bound = [n for n, p in params.items() if p["at_bound"]]
-    if at_bound:
-        messages.append(
-            f"{', '.join(at_bound)} ended at a bound: not identified by the data "
-            "(identified: false); a standard error at a bound is not an uncertainty"
-        )
-    converged = bool(info.get("lm_converged", False))
-    if not converged:
-        messages.append(
-            f"Levenberg-Marquardt stopped after {info.get('lm_iterations')} iterations with a "
-            f"Gauss-Newton predicted decrease of {info.get('gn_predicted_decrease'):.3g} "
-            f"(> {GN_TOL:g}); |gradient| {grad_norm:.3g}"
-        )
-    return FitResult(
-        recipe=recipe,
-        layout=layout,
-        theta=np.asarray(theta),
-        loss=float(loss),
-        grad_norm=grad_norm,
-        converged=converged,
-        iterations=info,
-        cov_internal=jtj_inv,
-        cov_internal_hac=cov_hac,
-        parameters=params,
-        correlation=correlation,
-        identifiability=ident,
-        runs=runs,
-        residual_acf=acf,
-        engine=engine,
-        wall_s=0.0,
-        messages=messages,
-        problem=problem,
-        batches=batches,
-        effects=tuple(effects),
-        free=free,
-        excluded=tuple(excluded),
-    )
+_JSON_KEYS = frozenset(
+    ("parameters", "correlation", "covariance", "stderr_method", "runs",
+     "residual_autocorrelation", "identifiability", "convergence", "nonlinear_check",
+     "recipe", "effects", "data", "messages", "versions", "wall_time_s", "internal_theta",
+     "layout")
+)
 
 
 def versions() -> dict[str, str]:
@@ -270,73 +303,3 @@ def versions() -> dict[str, str]:
         except md.PackageNotFoundError:  # pragma: no cover
             out[pkg] = "unknown"
     return out
-
-
-def calibration_dict(result: FitResult, dataset: Dataset) -> dict[str, Any]:
-    """The content of ``calibration.json``."""
-    return dict(
-        parameters={
-            n: dict(
-                value=p["value"],
-                stderr=p["stderr"],
-                stderr_white=p["stderr_white"],
-                unit=p["unit"],
-                bounds=[p["lower"], p["upper"]],
-                at_bound=p["at_bound"],
-                identified=not p["at_bound"],
-            )
-            for n, p in result.parameters.items()
-        },
-        correlation=result.correlation,
-        covariance=dict(
-            zip(
-                ("names", "matrix"),
-                (lambda n, c: (n, c.tolist()))(*result.global_covariance(hac=True)),
-            )
-        ),
-        stderr_method="Newey-West (HAC) sandwich on the Gauss-Newton Hessian, Bartlett weights, "
-        "bandwidth by Andrews' (1991) AR(1) plug-in rule on the residuals' lag-1 "
-        "autocorrelation; "
-        "stderr_white assumes white noise",
-        runs=result.runs,
-        residual_autocorrelation=result.residual_acf,
-        identifiability=result.identifiability,
-        convergence=dict(
-            converged=result.converged,
-            identified=not any(p["at_bound"] for p in result.parameters.values()),
-            loss=result.loss,
-            gradient_norm_internal=result.grad_norm,
-            engine=result.engine,
-            **{k: v for k, v in result.iterations.items()},
-        ),
-        nonlinear_check=(
-            None if result.nonlinear_check is None
-            else dataclasses.asdict(result.nonlinear_check)
-        ),
-        recipe=dict(
-            name=result.recipe.name,
-            source=result.recipe.source,
-            share=result.recipe.share,
-            initial_state=result.recipe.initial_state,
-            motor_shift=list(result.recipe.motor_shift),
-            shift_bound_s=result.recipe.shift_bound_s,
-            shift_sd_s=shift_sd(result.recipe),
-        ),
-        effects=[e.name for e in result.effects],
-        data=dict(
-            folder=str(Path(dataset.folder).resolve()),
-            sha256=dataset.fingerprint(),
-            n_runs=len(result.runs),
-        ),
-        messages=[*dataset.messages, *result.messages],
-        versions=versions(),
-        wall_time_s=result.wall_s,
-        internal_theta=[float(x) for x in result.theta],
-        layout=dict(
-            global_names=list(result.layout.global_names),
-            nuisance_names={s: list(v) for s, v in result.layout.nuisance_names.items()},
-            run_ids={
-                s: [r.run_id for r in result.batches[s].runs] for s in result.layout.suspensions
-            },
-        ),
-    )
