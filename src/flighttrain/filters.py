@@ -12,6 +12,30 @@ import numpy as np
 from jaxtyping import Array, Float
 
 
+def butterworth2_coefficients(dt, cutoff_hz, xp=jnp):
+    """``(b0, b1, b2, a1, a2)`` of the second-order Butterworth low-pass (bilinear
+    transform, cutoff prewarped) for sample interval ``dt`` (s) and -3 dB frequency
+    ``cutoff_hz``; ``xp`` the array module (``jax.numpy``, or ``numpy`` for the gain)."""
+    k = xp.tan(xp.pi * cutoff_hz * dt)
+    q = xp.sqrt(2.0)
+    norm = 1.0 / (1.0 + q * k + k * k)
+    b0 = k * k * norm
+    a1 = 2 * (k * k - 1) * norm
+    a2 = (1 - q * k + k * k) * norm
+    return b0, 2 * b0, b0, a1, a2
+
+
+def butterworth2_recurrence(x0, dt, cutoff_hz):
+    """`butterworth2` as the affine recurrence of its transposed direct form II,
+    ``s_n = mat s_{n-1} + vec_x x_n``, ``out_n = b0 x_n + s_{n-1}[0]``:
+    ``(b0, mat, vec_x, s_init)`` with ``s_init`` the steady state for the input ``x0``."""
+    b0, b1, b2, a1, a2 = butterworth2_coefficients(dt, cutoff_hz)
+    s_init = jnp.stack([x0 - b0 * x0, b2 * x0 - a2 * x0])
+    mat = jnp.stack([jnp.stack([-a1, jnp.ones_like(a1)]), jnp.stack([-a2, jnp.zeros_like(a2)])])
+    vec_x = jnp.stack([b1 - a1 * b0, b2 - a2 * b0])
+    return b0, mat, vec_x, s_init
+
+
 def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
     """Second-order Butterworth low-pass (bilinear transform, cutoff prewarped).
 
@@ -19,21 +43,9 @@ def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
     -3 dB frequency. The filter starts in steady state at ``y[0]``, so a constant input
     passes unchanged and no start-up transient appears.
     """
-    k = jnp.tan(jnp.pi * cutoff_hz * dt)
-    q = jnp.sqrt(2.0)
-    norm = 1.0 / (1.0 + q * k + k * k)
-    b0 = k * k * norm
-    b1 = 2 * b0
-    b2 = b0
-    a1 = 2 * (k * k - 1) * norm
-    a2 = (1 - q * k + k * k) * norm
-
     # transposed direct form II as an affine recurrence s_n = A s_{n-1} + B x_n, out_n =
     # b0 x_n + s1_{n-1}: evaluated with a parallel prefix scan (fast on CPU and GPU)
-    x0 = y[0]
-    s_init = jnp.stack([x0 - b0 * x0, b2 * x0 - a2 * x0])  # steady state for input x0
-    mat = jnp.array([[-a1, 1.0], [-a2, 0.0]])
-    vec_x = jnp.stack([b1 - a1 * b0, b2 - a2 * b0])
+    b0, mat, vec_x, s_init = butterworth2_recurrence(y[0], dt, cutoff_hz)
     states = _affine_scan(mat, vec_x, y, s_init)  # state after each sample
     prev = jnp.concatenate([s_init[None], states[:-1]], axis=0)
     return b0 * y + prev[:, 0]
@@ -42,12 +54,7 @@ def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
 def butterworth2_gain(freqs_hz, dt, cutoff_hz):
     """Power gain |H(f)|^2 of `butterworth2` (the digital filter, bilinear transform) at
     ``freqs_hz`` (numpy, any shape) for sample interval ``dt`` (s)."""
-    k = np.tan(np.pi * cutoff_hz * dt)
-    q = np.sqrt(2.0)
-    norm = 1.0 / (1.0 + q * k + k * k)
-    b0 = k * k * norm
-    a1 = 2 * (k * k - 1) * norm
-    a2 = (1 - q * k + k * k) * norm
+    b0, _, _, a1, a2 = butterworth2_coefficients(dt, cutoff_hz, xp=np)
     z1 = np.exp(-2j * np.pi * np.asarray(freqs_hz, float) * dt)
     h = b0 * (1 + 2 * z1 + z1**2) / (1 + a1 * z1 + a2 * z1**2)
     return np.abs(h) ** 2

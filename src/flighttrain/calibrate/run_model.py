@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..filters import butterworth2_recurrence
 from ..forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced
 from ..linear import linearise, undamped_modes
 from ..simulate import SolverConfig
@@ -118,19 +119,9 @@ def recorder_lowpass(y, dt, cutoff_hz):
     Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
     ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
     fit compiles it into every program it runs; the sequential scan compiles in a
-    fraction of a second and runs in milliseconds. (A candidate for `flighttrain.filters`.)
+    fraction of a second and runs in milliseconds.
     """
-    k = jnp.tan(jnp.pi * cutoff_hz * dt)
-    q = jnp.sqrt(2.0)
-    norm = 1.0 / (1.0 + q * k + k * k)
-    b0 = k * k * norm
-    a1 = 2 * (k * k - 1) * norm
-    a2 = (1 - q * k + k * k) * norm
-    b1, b2 = 2 * b0, b0
-    x0 = y[0]
-    state = jnp.stack([x0 - b0 * x0, b2 * x0 - a2 * x0])
-    mat = jnp.stack([jnp.stack([-a1, jnp.ones_like(a1)]), jnp.stack([-a2, jnp.zeros_like(a2)])])
-    vec_x = jnp.stack([b1 - a1 * b0, b2 - a2 * b0])
+    b0, mat, vec_x, state = butterworth2_recurrence(y[0], dt, cutoff_hz)
 
     def step(s, x):
         return mat @ s + vec_x * x, b0 * x + s[0]
