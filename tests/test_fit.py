@@ -218,3 +218,13 @@ def test_calibration_is_typed_and_round_trips(dataset, result):
     assert typed.estimates[key].value == result.parameters[str(key)]["value"]
     assert typed.for_suspension("single")["rayleigh_k"] is typed.estimates[key]
     assert result.layout.physical_key("rayleigh_k", "single") == key
+
+
+def test_hac_stderr_at_the_fit_bandwidth_is_the_fit_stderr(result):
+    """uncertainty.hac_stderr with lag factor 1 recomputes the fit's HAC errors."""
+    from flighttrain import uncertainty
+
+    se = uncertainty.hac_stderr(result, lag_factor=1.0)
+    assert list(se) == list(result.parameters)
+    for name, p in result.parameters.items():
+        assert se[name] == pytest.approx(p["stderr"], rel=1e-9), name

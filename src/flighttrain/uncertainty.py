@@ -114,21 +114,14 @@ def hac_stderr(result, lag_factor: float = 3.0, engine: str | None = None) -> di
     eng = engine or result.engine
     _, jtj, _, blocks = fitmod.normal_equations(result.problem, jnp.asarray(result.theta), eng)
     free = np.ones(len(result.theta), bool) if result.free is None else np.asarray(result.free)
-    f_idx = np.where(free)[0]
-    inv = np.zeros_like(jtj)
-    inv[np.ix_(f_idx, f_idx)] = np.linalg.pinv(
-        jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True
-    )
+    inv = fitmod.gn_inverse(jtj, free)
     lags = {
         s: int(min(max(round(lag_factor * max(v, 1)), 1), 2000))
         for s, v in result.identifiability["hac_lag_samples"].items()
     }
     cov = fitmod.hac_covariance(blocks, result.layout, inv, lags)
-    out = {}
-    for i, spec in enumerate(result.layout.global_specs):
-        d = float(spec.d_external(result.theta[i]))
-        out[spec.name] = float(abs(d) * np.sqrt(max(cov[i, i], 0.0)))
-    return out
+    est = fitmod.estimates(result.layout, result.theta, free, inv, cov)
+    return {str(key): e.stderr for key, e in est.items()}
 
 
 def draw_calibrated(cal: Calibrated, n: int = DEFAULT_DRAWS, seed: int = 0):

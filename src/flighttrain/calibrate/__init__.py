@@ -42,7 +42,7 @@ from .batch import (
     make_batch,
     table_torque,
 )
-from .covariance import Identifiability, andrews_bandwidth, hac_covariance
+from .covariance import Identifiability, andrews_bandwidth, gn_inverse, hac_covariance
 from .driver import fit
 from .nonlinear import NonlinearCheck, diffrax_final_check, length_groups, nonlinear_residuals
 from .optimise import (
@@ -88,7 +88,7 @@ from .result import (
     versions,
 )
 from .run_model import EffectContext, Model, initial_modes, recorder_lowpass, run_scenario
-from .summary import FitResult, FitState, calibration_dict, summarise
+from .summary import FitResult, FitState, calibration_dict, estimates, summarise
 
 __all__ = [
     "DEFAULT_SPECS",
@@ -122,8 +122,10 @@ __all__ = [
     "default_recipe",
     "diffrax_final_check",
     "estimate_noise",
+    "estimates",
     "fit",
     "fit_pp_table",
+    "gn_inverse",
     "hac_covariance",
     "initial_modes",
     "length_groups",
