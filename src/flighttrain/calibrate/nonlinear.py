@@ -126,32 +126,17 @@ def diffrax_final_check(
     for it in range(max_iter + 1):
         if progress:
             progress("diffrax_check", it, max_iter)
-        if it == 0 and linear is not None:
-            loss_lin, jtj, jtr_lin, blocks_lin = linear
-        else:
-            loss_lin, jtj, jtr_lin, blocks_lin = normal_equations(problem, theta, "linear")
-        r_lin = {s: r for s, (r, _) in blocks_lin.items()}
-        r_nl = {s: np.asarray(r) for s, r in
-                nonlinear_residuals(problem, jnp.asarray(theta), groups).items()}
-        if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
-            raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
-                                   "(non-finite pitch); try tighter tolerances or --engine linear")
-        jtr = jtr_lin + _jt_vector(problem.layout, blocks_lin,
-                                   {s: r_nl[s] - r_lin[s] for s in r_nl})
-        loss = loss_lin + 0.5 * sum(float(np.sum(r_nl[s] ** 2 - r_lin[s] ** 2)) for s in r_nl)
+        lin = linear if it == 0 and linear is not None else None
+        loss, jtj, jtr, blocks, r_lin, r_nl = _mixed_normal_equations(problem, theta, groups, lin)
         if state is not None and loss > state[1]:  # a correction that does not help: undo
             theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
             it -= 1
             break
         history.append(loss)
         step, predicted = _gn_step(jtj, jtr, f_idx)
-        blocks = {s: (r_nl[s], blocks_lin[s][1]) for s in r_nl}
         state = (theta, loss, jtj, jtr, blocks, r_lin, r_nl)
         if first_shift is None:
-            inv = np.linalg.pinv(jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True)
-            se = np.sqrt(np.maximum(np.diag(inv), 1e-300))
-            glob = f_idx < ng
-            first_shift = float(np.max(np.abs(step[glob]) / se[glob])) if glob.any() else 0.0
+            first_shift = _step_over_stderr(jtj, step, f_idx, ng)
         if predicted < GN_TOL:
             converged = True
             break
@@ -161,16 +146,7 @@ def diffrax_final_check(
         full[f_idx] = step
         theta = theta + full
     theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
-    diff = _model_difference(problem, r_lin, r_nl)
-    check = NonlinearCheck(
-        max_abs_diff_deg={s: float(np.max(np.abs(d))) for s, d in diff.items()},
-        rms_diff_deg={s: _rms_valid(d, problem.w[s]) for s, d in diff.items()},
-        rms_diff_over_noise={
-            s: _rms_valid(d, problem.w[s]) / float(np.median(sigma[s])) for s, d in diff.items()
-        },
-        first_step_over_stderr=first_shift,
-        corrections=it,
-    )
+    check = _check_record(problem, r_lin, r_nl, sigma, first_shift, it)
     info = dict(
         lm_iterations=it,
         lm_history=history,
@@ -179,6 +155,50 @@ def diffrax_final_check(
         final_stage="diffrax check at the exact-linear optimum (Jacobian: exact-linear engine)",
     )
     return theta, loss, jtj, jtr, blocks, info, check
+
+
+def _mixed_normal_equations(problem: Problem, theta, groups: dict, linear: tuple | None):
+    """The normal equations of the nonlinear residuals with the exact-linear Jacobian:
+    ``(loss, jtj, jtr, blocks, r_lin, r_nl)``, ``blocks`` holding the nonlinear
+    residuals and the linear Jacobians; ``linear`` the linear engine's normal equations
+    at ``theta`` when the caller has them."""
+    if linear is None:
+        linear = normal_equations(problem, theta, "linear")
+    loss_lin, jtj, jtr_lin, blocks_lin = linear
+    r_lin = {s: r for s, (r, _) in blocks_lin.items()}
+    r_nl = {s: np.asarray(r) for s, r in
+            nonlinear_residuals(problem, jnp.asarray(theta), groups).items()}
+    if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
+        raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
+                               "(non-finite pitch); try tighter tolerances or --engine linear")
+    jtr = jtr_lin + _jt_vector(problem.layout, blocks_lin,
+                               {s: r_nl[s] - r_lin[s] for s in r_nl})
+    loss = loss_lin + 0.5 * sum(float(np.sum(r_nl[s] ** 2 - r_lin[s] ** 2)) for s in r_nl)
+    blocks = {s: (r_nl[s], blocks_lin[s][1]) for s in r_nl}
+    return loss, jtj, jtr, blocks, r_lin, r_nl
+
+
+def _step_over_stderr(jtj, step, f_idx, n_global: int) -> float:
+    """The largest shift of a free global parameter in ``step``, in its (white)
+    standard errors."""
+    inv = np.linalg.pinv(jtj[np.ix_(f_idx, f_idx)], rcond=1e-13, hermitian=True)
+    se = np.sqrt(np.maximum(np.diag(inv), 1e-300))
+    glob = f_idx < n_global
+    return float(np.max(np.abs(step[glob]) / se[glob])) if glob.any() else 0.0
+
+
+def _check_record(problem: Problem, r_lin, r_nl, sigma, first_shift, corrections):
+    """The `NonlinearCheck` of the nonlinear and linear residuals at the final theta."""
+    diff = _model_difference(problem, r_lin, r_nl)
+    return NonlinearCheck(
+        max_abs_diff_deg={s: float(np.max(np.abs(d))) for s, d in diff.items()},
+        rms_diff_deg={s: _rms_valid(d, problem.w[s]) for s, d in diff.items()},
+        rms_diff_over_noise={
+            s: _rms_valid(d, problem.w[s]) / float(np.median(sigma[s])) for s, d in diff.items()
+        },
+        first_step_over_stderr=first_shift,
+        corrections=corrections,
+    )
 
 
 def _rms_valid(d: np.ndarray, w) -> float:

@@ -14,6 +14,7 @@ from ..errors import FlightTrainError
 from ..metrics import window_pp
 from ..systems import load_system
 from ..torque import SMALLSCALE_MOTORS
+from .params import ParamKey
 from .problem import residuals_jit
 from .recipe import Recipe, default_recipe
 from .summary import FitResult
@@ -87,10 +88,10 @@ def uncalibrated_theta(result: FitResult, k: float = 9.0, factor: float = 1.0) -
     """The thesis's starting model (k = 9, factor 1) with the fitted offsets, no initial
     motion and no motor-time shifts: the reference the calibration must beat."""
     theta = np.array(result.theta, dtype=float)
-    for i, spec in enumerate(result.layout.global_specs):
-        if spec.name.startswith("rayleigh_k"):
+    for i, (key, spec) in enumerate(zip(result.layout.global_keys, result.layout.global_specs)):
+        if key.base == "rayleigh_k":
             theta[i] = spec.to_internal(k)
-        elif spec.name.startswith("torque_factor"):
+        elif key.base == "torque_factor":
             theta[i] = spec.to_internal(factor)
         else:
             theta[i] = spec.to_internal(spec.start)
@@ -202,7 +203,7 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
         f = float(np.sum(p * m / e**2) / np.sum(p**2 / e**2))
         se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
         chi2 = float(np.sum(((f * p - m) / e) ** 2))
-        name = "torque_factor" if key == "all" else f"torque_factor_{key}"
+        name = str(ParamKey("torque_factor", None if key == "all" else key))
         params[name] = dict(
             value=f,
             stderr=se,
