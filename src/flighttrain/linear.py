@@ -3,14 +3,10 @@ r"""Linearisation at rest: modes, damping ratios and the exact linear response.
 About the hanging equilibrium ``q = 0`` the equations of motion are
 $M_0 \ddot q + C \dot q + K q = B \tau$ with $M_0 = M(0)$, $K = \nabla^2 V(0)$,
 $C = k\,\mathbb 1$ (Rayleigh) and $B = \partial Q/\partial\tau$ at rest. In first-order
-form $\dot x = A x + G \tau$, $x = (q, \dot q)$. For a piecewise-constant torque the
-response is exact in closed form: with $A = V \Lambda V^{-1}$ and modal state
-$z = V^{-1} x$, over a segment starting at $t_i$
-
-$$z(t) = e^{\Lambda (t - t_i)} z_i + \frac{e^{\Lambda (t-t_i)} - 1}{\Lambda}\, V^{-1} G \tau_i .$$
-
-Responses of ~1e-4 rad make this almost exact for the nonlinear system too (the tests
-check it against the diffrax solve).
+form $\dot x = A x + G \tau$, $x = (q, \dot q)$; its modes (`undamped_modes`,
+`modal_decomposition`, `mode_table`). The exact response to a piecewise-linear torque in
+closed form is `flighttrain.solve.closed_form` (``linear_response`` and
+``linear_trajectory`` are re-exported here).
 """
 
 from __future__ import annotations
@@ -26,8 +22,6 @@ from jaxtyping import Array, Float
 from .errors import FlightTrainError
 from .lagrangian import generalized_torque, mass_matrix, potential_energy
 from .systems import FlightTrain
-from .torque import Scenario
-from .trajectory import Trajectory, window_times
 
 
 class LinearModel(eqx.Module):
@@ -138,117 +132,6 @@ def modal_decomposition(lin: LinearModel):
     return lam, vecs, vecs_inv, vecs_inv @ g.astype(vecs.dtype)
 
 
-def _phi1(lam, dt):
-    """``(exp(lam dt) - 1) / lam``, stable as ``lam dt -> 0`` (series below 1e-3)."""
-    x = lam * dt
-    small = jnp.abs(x) < 1e-3
-    safe_lam = jnp.where(small, 1.0, lam)
-    direct = (jnp.exp(jnp.where(small, 0.0, x)) - 1.0) / safe_lam
-    series = dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24)
-    return jnp.where(small, series, direct)
-
-
-def _modal_setup(lin: LinearModel, scenario: Scenario, y0):
-    """Modal decomposition and the modal state at every segment start.
-
-    **Returns:** ``(lam, vecs, z_starts, forcing, edges)`` with ``z_starts`` (n_seg, 2n)
-    the modal state at each segment's start and ``forcing`` (n_seg, 2n) ``V^-1 G tau``.
-    """
-    n = lin.n_dof
-    lam, vecs, vecs_inv, g_modal = modal_decomposition(lin)
-    edges = scenario.edges()
-    torques = scenario.torques()
-    if y0 is None:
-        x0 = jnp.zeros(2 * n)
-    else:
-        x0 = jnp.concatenate([jnp.asarray(y0[0]), jnp.asarray(y0[1])])
-    z0 = vecs_inv @ x0.astype(vecs.dtype)
-    forcing = torques.astype(vecs.dtype) @ g_modal.T  # (n_seg, 2n)
-    durations = jnp.diff(edges)
-
-    def advance(z, inputs):
-        dt, f = inputs
-        z_next = jnp.exp(lam * dt) * z + _phi1(lam, dt) * f
-        return z_next, z
-
-    _, z_starts = jax.lax.scan(advance, z0, (durations, forcing))
-    return lam, vecs, z_starts, forcing, edges
-
-
-def _modal_states(lam, z_starts, forcing, edges, ts):
-    """Modal states ``z`` (N, 2n) at times ``ts`` (s): one complex exponential per time
-    and mode (``exp(lam dt)`` is shared by the free response and `_phi1`)."""
-    n_seg = z_starts.shape[0]
-    seg = jnp.searchsorted(edges, ts, side="right", method="scan") - 1
-    seg = jnp.clip(seg, 0, n_seg - 1)
-    dt = (ts - edges[seg])[:, None]
-    x = lam * dt
-    e = jnp.exp(x)
-    small = jnp.abs(x) < 1e-3
-    # _phi1(lam, dt) with exp(lam dt) computed once (same values)
-    phi1 = jnp.where(
-        small, dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24), (e - 1.0) / jnp.where(small, 1.0, lam)
-    )
-    return e * z_starts[seg] + phi1 * forcing[seg]
-
-
-def linear_response(
-    system: FlightTrain,
-    scenario: Scenario,
-    ts: Float[Array, " N"],
-    y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None = None,
-    mode: str = "exact",
-    lin: LinearModel | None = None,
-):
-    """Exact response of the linearised system at times ``ts`` (s, any order).
-
-    **Returns:** ``(q, qdot)`` of shape ``(N, n)`` (rad, rad/s).
-    """
-    lin = linearise(system, mode) if lin is None else lin
-    n = lin.n_dof
-    lam, vecs, z_starts, forcing, edges = _modal_setup(lin, scenario, y0)
-    z = _modal_states(lam, z_starts, forcing, edges, jnp.asarray(ts, dtype=float))
-    x = jnp.real(z @ vecs.T)
-    return x[:, :n], x[:, n:]
-
-
-def linear_trajectory(
-    system: FlightTrain,
-    scenario: Scenario,
-    ts: Float[Array, " N"],
-    y0=None,
-    mode: str = "exact",
-    window_s=None,
-) -> Trajectory:
-    """The exact linear response as a `Trajectory` (with the P-P windows), so the
-    metrics of `flighttrain.trajectory` apply unchanged. Closed form, no ODE solver."""
-    lin = linearise(system, mode)
-    if window_s is None:
-        window_s = dominant_pitch_period(system, mode)
-    win_t = window_times(scenario, window_s)
-    ts = jnp.asarray(ts, dtype=float)
-    n = lin.n_dof
-    lam, vecs, z_starts, forcing, edges = _modal_setup(lin, scenario, y0)
-    x = jnp.real(_modal_states(lam, z_starts, forcing, edges, ts) @ vecs.T)
-    # the windows need the pitch only
-    z_win = _modal_states(lam, z_starts, forcing, edges, win_t.reshape(-1))
-    window_pitch = jnp.real(z_win @ vecs[system.pitch_index])
-    zero = jnp.zeros((), dtype=jnp.int32)
-    return Trajectory(
-        t=ts,
-        q=x[:, :n],
-        qdot=x[:, n:],
-        window_t=win_t,
-        window_pitch=window_pitch.reshape(win_t.shape),
-        num_steps=zero,
-        num_rejected=zero,
-        result=zero,
-        pitch_index=system.pitch_index,
-        roll_index=system.roll_index,
-        yaw_index=system.yaw_index,
-    )
-
-
 class _ModeData(NamedTuple):
     omega: Array  # (n,) rad/s, undamped, ascending
     shapes: Array  # (n, n) mass-normalised undamped shapes (columns)
@@ -322,3 +205,13 @@ def check_linear_ok(system: FlightTrain) -> None:
             f"{system.name}: linear response needs rayleigh_k > 0 when the top joint is "
             "spherical (the undamped free yaw is not diagonalisable); use the nonlinear solve"
         )
+
+
+def __getattr__(name: str):
+    """The closed-form responses, re-exported from `flighttrain.solve.closed_form` (which
+    imports this module, so they are looked up on first use)."""
+    if name in ("linear_response", "linear_trajectory"):
+        from .solve import closed_form
+
+        return getattr(closed_form, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -51,6 +51,7 @@ from .linear import (
 )
 from .metrics import N_WINDOW, envelope_settle_time_s, parabola_peak, relative_threshold
 from .metrics import refined_pp as window_pp
+from .solve.closed_form import exp_phi
 from .systems import FlightTrain
 from .torque import (
     SPB2_ACCEL_S,
@@ -176,14 +177,6 @@ N_PHASE = 256
 RINGING_FRACTION = 1e-3
 
 
-def _phi1(lam, dt):
-    """``(exp(lam dt) - 1) / lam`` (broadcast), stable for ``lam dt -> 0``."""
-    x = lam * dt
-    small = jnp.abs(x) < 1e-3
-    direct = (jnp.exp(jnp.where(small, 0.0, x)) - 1.0) / jnp.where(small, 1.0, lam)
-    return jnp.where(small, dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24), direct)
-
-
 def phase_period_s(lam, pitch_amp) -> jax.Array:
     """Period (s) of the slowest oscillating mode whose pitch amplitude ``pitch_amp``
     (per eigenvalue ``lam``) is at least `RINGING_FRACTION` of the largest."""
@@ -228,15 +221,16 @@ def stop_phase_envelope(
     delta = period * jnp.arange(n_phase) / n_phase
     f_const = g_modal @ scenario.constant_torque[-1].astype(vecs.dtype)
     f_dec = g_modal @ (-scenario.accel_torque[-1]).astype(vecs.dtype)
-    z_d = jnp.exp(lam * delta[:, None]) * z_off + _phi1(lam, delta[:, None]) * f_const
+    e_d, phi1_d, _ = exp_phi(lam, delta[:, None])
+    z_d = e_d * z_off + phi1_d * f_const
     tau = (window_s * jnp.linspace(0.0, 1.0, N_WINDOW))[:, None]
     d0 = scenario.t_on[-1] + scenario.accel_s[-1] + scenario.constant_s[-1] - t_off
     a = jnp.clip(tau, 0.0, d0)
     b = jnp.clip(tau - d0, 0.0, scenario.decel_s[-1])
     c = jnp.maximum(tau - d0 - scenario.decel_s[-1], 0.0)
     forced = (
-        jnp.exp(lam * (tau - a)) * _phi1(lam, a) * f_const
-        + jnp.exp(lam * c) * _phi1(lam, b) * f_dec
+        jnp.exp(lam * (tau - a)) * exp_phi(lam, a)[1] * f_const
+        + jnp.exp(lam * c) * exp_phi(lam, b)[1] * f_dec
     )
     free = vp[:, None] * jnp.exp(lam[:, None] * tau[:, 0][None, :])  # (2n, K)
     pitch = (

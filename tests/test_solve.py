@@ -1,0 +1,112 @@
+"""`flighttrain.solve`: one entry (`respond`), engines as small modules, one modal kernel.
+
+The engines must give the numbers of the public entry points they serve (the old paths
+re-export the same objects), and the kernel's series branch must join its closed form."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from flighttrain import drive, forward, linear, load_system, simulate, solve, torque
+from flighttrain.solve import closed_form, forced, ode
+
+
+@pytest.fixture(scope="module")
+def case():
+    system = load_system("quad")
+    scenario = drive.smallscale_scenario(20, after_off_s=10.0)
+    ts = jnp.linspace(0.0, float(scenario.t_end), 801)
+    return system, scenario, ts
+
+
+def test_old_paths_are_the_same_objects():
+    assert linear.linear_response is closed_form.linear_response
+    assert linear.linear_trajectory is closed_form.linear_trajectory
+    assert forward.Input is drive.Input and torque.Scenario is drive.Scenario
+    assert forward.linear_pitch is closed_form.linear_pitch
+    assert forward.linear_pitch_forced is forced.linear_pitch_forced
+    assert forward.diffrax_pitch is ode.diffrax_pitch
+    assert simulate.solve is ode.solve and simulate.SolverConfig is ode.SolverConfig
+    assert simulate.check_result is ode.check_result
+
+
+def test_closed_form_engine_is_linear_response(case):
+    system, scenario, ts = case
+    q, qd = linear.linear_response(system, scenario, ts)
+    r = solve.respond(system, scenario, ts)
+    np.testing.assert_array_equal(r.q, q)
+    np.testing.assert_array_equal(r.qdot, qd)
+    np.testing.assert_array_equal(r.pitch, q[:, system.pitch_index])
+
+
+def test_pitch_only_engine_is_linear_pitch(case):
+    system, scenario, ts = case
+    inp = drive.Input.from_scenario(scenario)
+    coords = forward.pitch_subspace(system)
+    engine = solve.ClosedForm(pitch_only=True, coords=coords)
+    got = solve.respond(system, inp, ts, engine).pitch
+    np.testing.assert_array_equal(got, forward.linear_pitch(system, inp, ts, coords=coords))
+    # the real-arithmetic pitch agrees with the complex kernel's
+    q, _ = linear.linear_response(system, scenario, ts)
+    np.testing.assert_allclose(got, q[:, system.pitch_index], rtol=0, atol=1e-12)
+
+
+def test_kernel_takes_a_slope(case):
+    """A ramped torque through the modal kernel (all coordinates) against the pitch-only
+    closed form, which sums the same terms in another order."""
+    system, scenario, ts = case
+    inp = drive.Input.from_scenario(scenario).split(1, 20.2, slope_after=jnp.array([0.0, 0.4, 0.0]))
+    q, _ = closed_form.linear_response(system, inp, ts)
+    pitch = forward.linear_pitch(system, inp, ts)
+    scale = float(jnp.max(jnp.abs(pitch)))
+    np.testing.assert_allclose(q[:, system.pitch_index], pitch, rtol=0, atol=1e-11 * scale)
+
+
+def test_forced_engine_is_linear_pitch_forced(case):
+    system, scenario, ts = case
+    inp = drive.Input.from_scenario(scenario)
+    coords = forward.pitch_subspace(system)
+
+    def friction(q, qd):
+        return -1e-3 * jnp.tanh(qd / 1e-3)
+
+    want = forward.linear_pitch_forced(system, inp, ts, None, friction, coords=coords)
+    got = solve.respond(system, inp, ts, solve.Forced(friction, coords=coords)).pitch
+    np.testing.assert_array_equal(got, want)
+
+
+def test_ode_engine_is_solve(case):
+    system, scenario, ts = case
+    traj = simulate.solve(system, scenario, ts)
+    r = solve.respond(system, scenario, ts, solve.ODE())
+    np.testing.assert_array_equal(r.q, traj.q)
+    assert int(r.result) == 0
+    # and the closed form is the linearisation of the same motion (~1e-5 deg here)
+    lin = solve.respond(system, scenario, ts).pitch
+    assert float(jnp.max(jnp.abs(jnp.rad2deg(lin - r.pitch)))) < 1e-4
+
+
+def _phi_series(x: complex, k: int) -> complex:
+    """``sum_j x^j / (j + k)!`` to convergence: phi_k(lam, dt) = dt^k times this."""
+    term, total, j = 1.0 / math.factorial(k), 0.0, 0
+    while abs(term) > 1e-30:
+        total += term
+        j += 1
+        term *= x / (j + k)
+    return total
+
+
+@pytest.mark.parametrize("lam", [0.0, -0.3, 2.0 + 5.0j, -1e-3 + 0.7j])
+def test_exp_phi_series_joins_the_closed_form(lam):
+    """Either side of the series threshold the phi functions equal their Taylor sums:
+    phi1 to 1e-12 relative, phi2 to 1e-9 (its closed form loses ~1e-16/|x|^2 to
+    cancellation just above the threshold); an eigenvalue of zero gives dt and dt^2/2."""
+    thr = closed_form.SERIES_BELOW
+    scale = abs(lam) if lam != 0 else 1.0
+    for dt in (thr * 0.999 / scale, thr * 1.001 / scale, 0.5):
+        _, p1, p2 = closed_form.exp_phi(jnp.asarray(lam, dtype=complex), jnp.asarray(dt))
+        x = complex(lam) * dt
+        assert abs(complex(p1) - dt * _phi_series(x, 1)) <= 1e-12 * dt
+        assert abs(complex(p2) - dt**2 * _phi_series(x, 2)) <= 1e-9 * dt**2
