@@ -215,10 +215,28 @@ def _fastest_record(truth: dict, layout: dict, systems: dict, with_effect: bool)
     with or without the hidden effect."""
     name = truth["effect"]
     susp = "single" if "single" in layout["suspensions"] else layout["suspensions"][0]
-    rpm = max(layout["rpms"])
     effects = {name: truth["effect_params"]} if with_effect else {}
-    lp = None if (name == "sensor_lowpass" and with_effect) else MANIFEST_LOWPASS[susp]
-    _, _, noise_free, _ = gen.record_run(
+    return noise_free_record(
+        truth, systems, susp, max(layout["rpms"]), layout["after_off_s"], effects, with_effect
+    )
+
+
+def noise_free_record(
+    truth: dict,
+    systems: dict,
+    susp: str,
+    rpm: int,
+    after_off_s: float,
+    effects: dict,
+    with_effect: bool,
+    record=None,
+    **options,
+) -> np.ndarray:
+    """The noise-free record (deg) of trial 1 of ``susp`` at ``rpm`` with the set's k,
+    torque factor and seed, the manifest's low-pass unless the hidden effect is that
+    low-pass; ``record`` (default `generators.record_run`) and its further ``options``."""
+    lp = None if (truth["effect"] == "sensor_lowpass" and with_effect) else MANIFEST_LOWPASS[susp]
+    _, _, noise_free, _ = (gen.record_run if record is None else record)(
         systems[susp],
         rpm,
         1,
@@ -228,9 +246,10 @@ def _fastest_record(truth: dict, layout: dict, systems: dict, with_effect: bool)
         seed=truth["seed"],
         t_on=20.0,
         t_off=gen.MOTOR_OFF_S[rpm],
-        after_off_s=layout["after_off_s"],
+        after_off_s=after_off_s,
         noise_rms_deg=NOISE[susp],
         lowpass_hz=lp,
+        **options,
     )
     return noise_free
 

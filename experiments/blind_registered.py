@@ -102,29 +102,21 @@ def draw_set(spec: dict, reg: Registry) -> dict:
 def _reference_record(truth: dict, with_effect: bool, systems: dict, reg: Registry, family: str):
     """The noise-free 20 rpm reference-suspension record (deg), trial 1, the set's seed."""
     from experiments import blind_benchmark as bb
-    from experiments import generators as gen
 
     record, make = _records(family)
-    name, susp = truth["effect"], reg.noise_reference
+    name = truth["effect"]
     effects = {name: make(name, truth["effect_params"])} if with_effect else {}
-    lp = None if (name == "sensor_lowpass" and with_effect) else bb.MANIFEST_LOWPASS[susp]
-    layout = bb.LAYOUTS[reg.layout]
-    _, _, noise_free, _ = record(
-        systems[susp],
+    return bb.noise_free_record(
+        truth,
+        systems,
+        reg.noise_reference,
         REF_RPM,
-        1,
-        rayleigh_k=truth["rayleigh_k"][susp],
-        torque_factor=truth["torque_factor"][susp],
-        effects=effects,
-        seed=truth["seed"],
-        t_on=20.0,
-        t_off=gen.MOTOR_OFF_S[REF_RPM],
-        after_off_s=layout["after_off_s"],
-        noise_rms_deg=bb.NOISE[susp],
-        lowpass_hz=lp,
+        bb.LAYOUTS[reg.layout]["after_off_s"],
+        effects,
+        with_effect,
+        record=record,
         motor_time_error_s=truth["motor_time_error_s"],
     )
-    return noise_free
 
 
 def effect_size_noise(truth: dict, systems: dict, reg: Registry, family: str, base=None) -> float:

@@ -31,6 +31,7 @@ manifest as family (a) (`blind_benchmark.make_set`).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from dataclasses import dataclass
 
@@ -428,28 +429,35 @@ def _record(physical, t, effects, rng, noise_rms_deg, declared_lp_hz):
     return gen.quantise(analog), noise_free, drift
 
 
-def record_run(
-    system,
-    rpm: int,
-    trial: int,
-    *,
-    rayleigh_k: float,
-    torque_factor: float,
-    effects: dict,
-    seed: int,
-    t_on: float = 20.0,
-    t_off: float | None = None,
-    after_off_s: float = 60.0,
-    noise_rms_deg: float,
-    lowpass_hz: float | None = None,
-    noise_after_filter: bool = False,
-    motor_time_error_s: float = gen.MOTOR_TIME_ERROR_S,
-):
+def record_run(system, rpm: int, trial: int, **options):
     """One synthetic clockwise run with family (b) ``effects`` (instances of this
-    module's forms, keyed by the effect names); the signature and the returns
+    module's forms, keyed by the effect names); the signature (one definition: the
+    keyword ``options`` are bound to `generators.record_run`'s) and the returns
     ``(t, recorded_deg, noise_free_deg, info)`` are `generators.record_run`'s, the random
     draws (`generators.draw_run`) the same, so the two families differ only in the
     forms. ``noise_after_filter`` is not supported (family a's option)."""
+    bound = inspect.signature(gen.record_run).bind(system, rpm, trial, **options)
+    bound.apply_defaults()
+    return _record_run(**bound.arguments)
+
+
+def _record_run(
+    system,
+    rpm,
+    trial,
+    *,
+    rayleigh_k,
+    torque_factor,
+    effects,
+    seed,
+    t_on,
+    t_off,
+    after_off_s,
+    noise_rms_deg,
+    lowpass_hz,
+    noise_after_filter,
+    motor_time_error_s,
+):
     if noise_after_filter:
         raise ValueError("family b: noise_after_filter is not supported")
     t_off = gen.MOTOR_OFF_S[rpm] if t_off is None else float(t_off)
