@@ -1,6 +1,7 @@
 """The `Effect` base class: the identity extension of the base model, and its hooks.
 
-See `flighttrain.effects` for the hooks' contract.
+See `flighttrain.effects` for the hooks' contract and `flighttrain.effects.Chain` for
+how effects compose.
 """
 
 from __future__ import annotations
@@ -10,6 +11,11 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
+from .delta import TorqueDelta, add_torque
+
+#: the stages of a chain, in the order it applies them (``"none"``: the identity)
+STAGES = ("drive", "force", "output")
+
 
 def _spec(*args, **kw):
     from ..fit import ParamSpec  # fit imports this module's users lazily: no cycle at import
@@ -18,12 +24,23 @@ def _spec(*args, **kw):
 
 
 class Effect(eqx.Module):
-    """Base class: the identity extension."""
+    """Base class: the identity extension.
+
+    ``stage`` says which hook carries the effect: ``"drive"`` (`torque_delta`),
+    ``"force"`` (`force`, `generalised_force`; ``has_force``) or ``"output"``
+    (`modify_output`, applied by rank ``output_rank``, lowest first). A ``base`` effect
+    is part of the base model (the manifest's recorder filter, the offset): a chain holds
+    it beside the candidates, always on (`Chain`).
+    """
 
     name: ClassVar[str] = "none"
+    stage: ClassVar[str] = "none"
     shared: ClassVar[bool] = True
     has_force: ClassVar[bool] = False
     linear_force: ClassVar[bool] = False
+    base: ClassVar[bool] = False
+    #: where an output effect acts in the recording chain (lowest first; `Chain`)
+    output_rank: ClassVar[int] = 0
     #: what the effect does to the signal, in one line (reports)
     summary: ClassVar[str] = ""
 
@@ -34,7 +51,8 @@ class Effect(eqx.Module):
         return ()
 
     def off(self) -> dict[str, float]:
-        """Parameter values (external units) at which the effect is absent."""
+        """Parameter values (external units) at which the effect is absent, or nearly
+        (an inactive effect in a `Chain` is absent exactly)."""
         return {}
 
     def extra_starts(self) -> tuple[dict[str, float], ...]:
@@ -51,7 +69,19 @@ class Effect(eqx.Module):
             out[name] = (run_values or {}).get(name, 0.0)
         return out
 
+    def rate(self, u):
+        """The physical value of the internal per-run parameter ``u`` (for `GyroDrift` the
+        drift rate, deg/s); the identity unless an effect bounds it."""
+        return u
+
+    def torque_delta(self, p, ctx) -> tuple[TorqueDelta, ...]:
+        """The change of the nominal torque input (a drive effect's), as added pieces."""
+        return ()
+
     def modify_input(self, inp, p, ctx):
+        """``inp`` plus the effect's `torque_delta`, piece by piece."""
+        for d in self.torque_delta(p, ctx):
+            inp = add_torque(inp, d.edges, d.value, d.slope)
         return inp
 
     def modify_output(self, out, p, ctx):

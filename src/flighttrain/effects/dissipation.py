@@ -26,6 +26,7 @@ class CoulombFriction(Effect):
     """
 
     name: ClassVar[str] = "coulomb_friction"
+    stage: ClassVar[str] = "force"
     shared: ClassVar[bool] = False
     has_force: ClassVar[bool] = True
     linear_force: ClassVar[bool] = True
@@ -56,6 +57,7 @@ class QuadraticDrag(Effect):
     """
 
     name: ClassVar[str] = "quadratic_drag"
+    stage: ClassVar[str] = "force"
     shared: ClassVar[bool] = False
     has_force: ClassVar[bool] = True
     linear_force: ClassVar[bool] = True

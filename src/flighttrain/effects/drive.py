@@ -1,5 +1,6 @@
 """Drive effects: changes of the nominal motor torque, written as added piecewise-linear
-torques (`add_torque`) so that they compose additively."""
+torques (`Effect.torque_delta`, summed into the input by `flighttrain.effects.add_torque`)
+so that they compose additively and a chain can weigh each by its entry of the active mask."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from ..forward import Input
 from .base import Effect, _spec
+from .delta import TorqueDelta
 
 #: Table 4.1: telescope mass (kg); section 4.2: the telescope starts at 84 deg elevation.
 TELESCOPE_MASS_KG = 16.33
@@ -19,28 +20,6 @@ G = 9.81
 # ----------------------------------------------------------------------------- helpers
 
 
-def add_torque(inp: Input, edges, value, slope) -> Input:
-    """``inp`` plus a piecewise-linear body torque given on its own ``edges`` (K+1,)
-    (zero outside them; ``value``/``slope`` (K, 3), N m and N m/s at each segment start).
-
-    The edges are merged (sorted, traced): the result is exact and differentiable in
-    every edge time. Zero-length segments (coinciding edges) are harmless.
-    """
-    merged = jnp.sort(jnp.concatenate([inp.edges, edges]))
-    starts = merged[:-1]
-
-    def at(e, v, d):
-        i = jnp.searchsorted(e, starts, side="right", method="compare_all") - 1
-        inside = (i >= 0) & (i < e.shape[0] - 1)
-        ic = jnp.clip(i, 0, e.shape[0] - 2)
-        val = v[ic] + d[ic] * (starts - e[ic])[:, None]
-        return jnp.where(inside[:, None], val, 0.0), jnp.where(inside[:, None], d[ic], 0.0)
-
-    v0, d0 = at(inp.edges, inp.value, inp.slope)
-    v1, d1 = at(edges, value, slope)
-    return Input(edges=merged, value=v0 + v1, slope=d0 + d1)
-
-
 def _pulses(ctx):
     """The nominal motor pulses of the run: ``(start, length, torque vector)`` at motor-on
     and motor-off (the fitted, shifted times; torque = factor x Table 4.3)."""
@@ -48,11 +27,6 @@ def _pulses(ctx):
     tau = sc.accel_torque[0]
     on, off = sc.t_on[0], sc.t_on[0] + sc.accel_s[0] + sc.constant_s[0]
     return (on, sc.accel_s[0], tau), (off, sc.decel_s[0], -tau)
-
-
-def _motor_rad_s(ctx):
-    """Motor speed under load (rad/s): load rpm = telescope speed x 30 (1:30 reducer)."""
-    return ctx.run.telescope_deg_s * 30.0 * 2 * math.pi / 360.0
 
 
 # ----------------------------------------------------------------------------- drive
@@ -104,6 +78,7 @@ class TorqueRamp(Effect):
     """
 
     name: ClassVar[str] = "torque_ramp"
+    stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = (
         "motor torque rises and falls over rise_s (start and stop): linear, lag or S-curve"
     )
@@ -121,19 +96,22 @@ class TorqueRamp(Effect):
         # a first-order lag (tau 0.1 s) is a local optimum apart from a short linear edge
         return ({"rise_s": 0.5, "edge_shape": 0.9},)
 
-    def modify_input(self, inp, p, ctx):
+    def torque_delta(self, p, ctx):
         r = p["rise_s"]
         cdf = ramp_edge_cdf(p["edge_shape"])
         knots = r * jnp.linspace(0.0, 1.0, RAMP_BINS + 1)
         rate = jnp.diff(cdf) / (r / RAMP_BINS)  # (K,) 1/s
+        out = []
         for e0, length, v in _pulses(ctx):
             # the rise's deficit -v (1 - F) on [e0, e0 + r] and the fall's tail
             # +v (1 - F) on [e0 + L, e0 + L + r]: v (F(s) - F(s - L)) in all
             value = -(1.0 - cdf[:-1])[:, None] * v[None, :]
             slope = rate[:, None] * v[None, :]
-            inp = add_torque(inp, e0 + knots, value, slope)
-            inp = add_torque(inp, e0 + length + knots, -value, -slope)
-        return inp
+            out += [
+                TorqueDelta(e0 + knots, value, slope),
+                TorqueDelta(e0 + length + knots, -value, -slope),
+            ]
+        return tuple(out)
 
 
 class Backlash(Effect):
@@ -159,6 +137,7 @@ class Backlash(Effect):
     """
 
     name: ClassVar[str] = "backlash"
+    stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = (
         "start impulse delivered as one short engagement impact after a dead-zone delay "
         "(start only)"
@@ -178,13 +157,15 @@ class Backlash(Effect):
         # reducer (params.toml gear_ratio): 0.2 / 0.72 deg/s = a quarter second at 4 rpm
         return ({"contact_s": 0.08, "dead_deg": 0.2},)
 
-    def modify_input(self, inp, p, ctx):
+    def torque_delta(self, p, ctx):
         (on, length, v), _ = _pulses(ctx)
         w = p["contact_s"]
         delay = p["dead_deg"] / ctx.run.telescope_deg_s
-        inp = add_torque(inp, jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3)))
         hit = on + delay
-        return add_torque(inp, jnp.stack([hit, hit + w]), (v * length / w)[None], jnp.zeros((1, 3)))
+        return (
+            TorqueDelta(jnp.stack([on, on + length]), -v[None], jnp.zeros((1, 3))),
+            TorqueDelta(jnp.stack([hit, hit + w]), (v * length / w)[None], jnp.zeros((1, 3))),
+        )
 
 
 class GradualStop(Effect):
@@ -202,6 +183,7 @@ class GradualStop(Effect):
     """
 
     name: ClassVar[str] = "gradual_stop"
+    stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = "stop impulse spread over a friction-limited run-down (stop only)"
 
     def param_specs(self):
@@ -210,13 +192,13 @@ class GradualStop(Effect):
     def off(self):
         return {"brake_nm": 1000.0}
 
-    def modify_input(self, inp, p, ctx):
+    def torque_delta(self, p, ctx):
         _, (off, length, v) = _pulses(ctx)
         impulse = jnp.abs(v[1]) * length
         dur = length + impulse / p["brake_nm"]
         edges = jnp.stack([off, off + length, off + dur])
         value = jnp.stack([v * (length / dur - 1.0), v * length / dur])
-        return add_torque(inp, edges, value, jnp.zeros((2, 3)))
+        return (TorqueDelta(edges, value, jnp.zeros((2, 3))),)
 
 
 class ComShift(Effect):
@@ -234,6 +216,7 @@ class ComShift(Effect):
     """
 
     name: ClassVar[str] = "com_shift"
+    stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = (
         "gravity torque growing with the telescope travel: tilt drifts while it turns"
     )
@@ -244,7 +227,7 @@ class ComShift(Effect):
     def off(self):
         return {"com_offset_m": 0.0}
 
-    def modify_input(self, inp, p, ctx):
+    def torque_delta(self, p, ctx):
         (on, _, _), (off, _, _) = _pulses(ctx)
         w_t = jnp.deg2rad(ctx.run.telescope_deg_s)
         rate = (
@@ -258,4 +241,4 @@ class ComShift(Effect):
         edges = jnp.stack([on, off, ctx.scenario.t_end])
         value = jnp.stack([0.0 * unit, rate * (off - on) * unit])
         slope = jnp.stack([rate * unit, 0.0 * unit])
-        return add_torque(inp, edges, value, slope)
+        return (TorqueDelta(edges, value, slope),)

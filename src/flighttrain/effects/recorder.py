@@ -1,4 +1,10 @@
-"""Recorder effects: changes of the recorded signal (an unnamed low-pass, gyro drift)."""
+"""Recorder effects: changes of the recorded signal. Candidates: an unnamed low-pass
+(`SensorLowpass`), gyro drift (`GyroDrift`); base effects (always active in a chain):
+the low-pass the manifest names (`ManifestLowpass`), the per-run offset (`Offset`).
+
+Their order in the recording chain (`Effect.output_rank`, lowest first): the unnamed
+low-pass (10) acts on the model pitch, the drift (20) is added to the filtered pitch,
+the manifest's low-pass (30) filters both, the offset (40) comes last."""
 
 from __future__ import annotations
 
@@ -31,6 +37,8 @@ class SensorLowpass(Effect):
     """
 
     name: ClassVar[str] = "sensor_lowpass"
+    stage: ClassVar[str] = "output"
+    output_rank: ClassVar[int] = 10
     summary: ClassVar[str] = "second-order low-pass in the recording chain: lag and attenuation"
 
     def param_specs(self):
@@ -65,6 +73,8 @@ class GyroDrift(Effect):
     """
 
     name: ClassVar[str] = "gyro_drift"
+    stage: ClassVar[str] = "output"
+    output_rank: ClassVar[int] = 20
     summary: ClassVar[str] = "a drift rate of its own in every run"
     max_rate_deg_s: ClassVar[float] = 2e-3
 
@@ -78,3 +88,40 @@ class GyroDrift(Effect):
 
     def modify_output(self, out, p, ctx):
         return out + self.rate(p["drift_deg_s"]) * ctx.run.t
+
+
+class ManifestLowpass(Effect):
+    r"""The recorder's low-pass that the run's manifest names (``lowpass_hz``; thesis 4.3:
+    3 Hz on the quad rope's recordings), applied to the model pitch like the recorder
+    applied it to the measured one (`recorder_lowpass`: a second-order Butterworth);
+    runs without one (``lowpass_hz`` 0) pass unchanged. A base effect: no parameters."""
+
+    name: ClassVar[str] = "manifest_lowpass"
+    stage: ClassVar[str] = "output"
+    base: ClassVar[bool] = True
+    output_rank: ClassVar[int] = 30
+    summary: ClassVar[str] = "the recorder's low-pass named in the manifest (base model)"
+
+    def modify_output(self, out, p, ctx):
+        from ..fit import recorder_lowpass  # fit imports this package lazily: no cycle
+
+        run = ctx.run
+        cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
+        return jnp.where(run.lowpass_hz > 0, recorder_lowpass(out, run.dt, cutoff), out)
+
+
+class Offset(Effect):
+    r"""The recording's constant pitch offset (deg), a per-run parameter ``offset_deg``
+    (the phone's mounting, the fused estimate's zero). A base effect."""
+
+    name: ClassVar[str] = "offset"
+    stage: ClassVar[str] = "output"
+    base: ClassVar[bool] = True
+    output_rank: ClassVar[int] = 40
+    summary: ClassVar[str] = "a constant offset of each recording (base model)"
+
+    def run_param_names(self):
+        return ("offset_deg",)
+
+    def modify_output(self, out, p, ctx):
+        return out + p["offset_deg"]
