@@ -80,6 +80,18 @@ class ParamSpec:
         """d(external)/d(internal), for the delta method."""
         return jax.grad(lambda v: self.to_external(v))(jnp.asarray(u, dtype=float))
 
+    def external_stderr(self, u, var_internal: float) -> float:
+        """Standard error in external units at internal ``u`` from an internal variance
+        (delta method): ``|d external / d internal| sqrt(max(var, 0))`` (NumPy's maximum:
+        a NaN variance stays NaN, -0.0 becomes 0.0)."""
+        return abs(float(self.d_external(u))) * float(np.sqrt(np.maximum(var_internal, 0.0)))
+
+    def at_bound(self, u, tol: float = 1e-3) -> bool:
+        """Whether internal ``u`` is within ``tol`` of a bound in the logistic coordinate
+        (the fraction of the way from lower to upper): not identified there."""
+        frac = float(jax.nn.sigmoid(u))
+        return bool(frac < tol or frac > 1 - tol)
+
 
 @dataclasses.dataclass(frozen=True)
 class Layout:

@@ -12,7 +12,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -198,19 +197,15 @@ def parameter_names(layout: Layout, batches: dict) -> list[str]:
 def estimates(layout: Layout, theta, free, jtj_inv, cov_hac) -> dict[ParamKey, Estimate]:
     """Each global parameter's `Estimate`: the delta method on the internal covariances;
     at a bound when within 1e-3 of it in the logistic coordinate (free parameters)."""
-    gn_se = np.sqrt(np.maximum(np.diag(jtj_inv), 0))
-    hac_se = np.sqrt(np.maximum(np.diag(cov_hac), 0))
     out = {}
     for i, (key, spec) in enumerate(zip(layout.global_keys, layout.global_specs)):
-        d = float(spec.d_external(theta[i]))
-        frac = float(jax.nn.sigmoid(theta[i]))
         out[key] = Estimate(
             value=float(spec.to_external(theta[i])),
-            stderr=abs(d) * float(hac_se[i]),
-            stderr_white=abs(d) * float(gn_se[i]),
+            stderr=spec.external_stderr(theta[i], cov_hac[i, i]),
+            stderr_white=spec.external_stderr(theta[i], jtj_inv[i, i]),
             unit=spec.unit,
             bounds=(spec.lower, spec.upper),
-            at_bound=bool(free[i] and (frac < 1e-3 or frac > 1 - 1e-3)),
+            at_bound=bool(free[i]) and spec.at_bound(theta[i]),
             fixed=not bool(free[i]),
         )
     return out
