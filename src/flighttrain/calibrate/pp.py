@@ -155,12 +155,39 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     with ``p`` the P-P at factor 1, ``m`` measured, ``e`` its error. Stop peaks depend
     on the phase of the motion at motor-off: state that when quoting the result.
     """
+    recipe = recipe or default_recipe()
+    k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
+    rows = _unit_pp_rows(table, k)
+    groups = (
+        {"all": rows}
+        if recipe.share["torque_factor"] == "shared"
+        else {s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
+    )
+    params = {}
+    for key, grp in groups.items():
+        if not grp:
+            continue
+        name = str(ParamKey("torque_factor", None if key == "all" else key))
+        params[name] = _factor_fit(grp)
+        for r in grp:
+            r["fitted_deg"] = params[name]["value"] * r["unit_pp_deg"]
+    return dict(
+        parameters=params,
+        rayleigh_k_fixed=k,
+        rows=rows,
+        caveat="P-P values only: stop peaks depend on the phase of the residual swing at "
+        "motor-off and the start/stop asymmetry is not in a rigid model with "
+        "zero initial motion; the factor absorbs every unmodelled loss",
+    )
+
+
+def _unit_pp_rows(table, k: float) -> list[dict]:
+    """The rows of a P-P table with ``unit_pp_deg``: the noise-free exact-linear P-P from
+    rest at factor 1 and Rayleigh ``k`` (Table 4.3 times, 30 s after motor-off)."""
     from ..linear import linear_trajectory
     from ..torque import smallscale_scenario
     from ..trajectory import start_stop_pp_deg
 
-    recipe = recipe or default_recipe()
-    k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
     rows = []
     pp_of = eqx.filter_jit(
         lambda system, sc: start_stop_pp_deg(
@@ -175,49 +202,33 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
                 "quad/single suspensions and 4/10/20 rpm motors only"
             )
         system = load_system(susp).replace(rayleigh_k=k)
-        sc = smallscale_scenario(rpm, after_off_s=30.0)
-        start, stop = pp_of(system, sc)
-        unit = float(start[0] if row["peak"] == "start" else stop[0])
+        start, stop = pp_of(system, smallscale_scenario(rpm, after_off_s=30.0))
         rows.append(
             dict(
                 suspension=susp,
                 rpm=rpm,
                 peak=row["peak"],
-                unit_pp_deg=unit,
+                unit_pp_deg=float(start[0] if row["peak"] == "start" else stop[0]),
                 measured_deg=float(row["measured_deg"]),
                 measured_err_deg=float(row["measured_err_deg"]),
             )
         )
-    groups = (
-        {"all": rows}
-        if recipe.share["torque_factor"] == "shared"
-        else {s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
-    )
-    params = {}
-    for key, grp in groups.items():
-        if not grp:
-            continue
-        p = np.array([r["unit_pp_deg"] for r in grp])
-        m = np.array([r["measured_deg"] for r in grp])
-        e = np.array([r["measured_err_deg"] for r in grp])
-        f = float(np.sum(p * m / e**2) / np.sum(p**2 / e**2))
-        se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
-        chi2 = float(np.sum(((f * p - m) / e) ** 2))
-        name = str(ParamKey("torque_factor", None if key == "all" else key))
-        params[name] = dict(
-            value=f,
-            stderr=se,
-            stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
-            chi2=chi2,
-            dof=len(grp) - 1,
-        )
-        for r in grp:
-            r["fitted_deg"] = f * r["unit_pp_deg"]
+    return rows
+
+
+def _factor_fit(grp: list[dict]) -> dict:
+    """Closed-form weighted least squares of the factor on rows with ``unit_pp_deg``:
+    value, stderr, stderr scaled by sqrt(chi2/dof) when above 1, chi2, dof."""
+    p = np.array([r["unit_pp_deg"] for r in grp])
+    m = np.array([r["measured_deg"] for r in grp])
+    e = np.array([r["measured_err_deg"] for r in grp])
+    f = float(np.sum(p * m / e**2) / np.sum(p**2 / e**2))
+    se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
+    chi2 = float(np.sum(((f * p - m) / e) ** 2))
     return dict(
-        parameters=params,
-        rayleigh_k_fixed=k,
-        rows=rows,
-        caveat="P-P values only: stop peaks depend on the phase of the residual swing at "
-        "motor-off and the start/stop asymmetry is not in a rigid model with "
-        "zero initial motion; the factor absorbs every unmodelled loss",
+        value=f,
+        stderr=se,
+        stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
+        chi2=chi2,
+        dof=len(grp) - 1,
     )
