@@ -1,6 +1,11 @@
 """The optimisers: a robust start with optax (Adam on a Cauchy loss, `optax_start`)
 on the fast exact-linear engine, then Levenberg-Marquardt (`levenberg_marquardt`)
-to the Gauss-Newton stop rule ``GN_TOL``."""
+to the Gauss-Newton stop rule ``GN_TOL``.
+
+`minimise_lm` is the package's one Levenberg-Marquardt: a function of a
+normal-equations callback, a start, the free mask and an `LMOptions` record (damping
+factors, trials, stop rule); the fit calls it with `FIT_LM`, the diagnosis's workspace
+with its own options."""
 
 from __future__ import annotations
 
