@@ -60,3 +60,14 @@ def test_typed_access():
     assert math.isfinite(cal.identifiability.min_scaled_hessian_eigenvalue)
     with pytest.raises(KeyError, match="no parameter"):
         cal["rayleigh_k_triple"]
+
+
+def test_recipe_checks_its_choices():
+    from flighttrain.calibrate import default_recipe
+
+    for change, match in ((dict(engine="rk4"), "engine"), (dict(initial_state="all"), "initial"),
+                          (dict(motor_shift=("on", "mid")), "motor_shift"),
+                          (dict(share={"rayleigh_k": "both"}), "share")):
+        with pytest.raises(ValueError, match=match):
+            default_recipe(**change)
+    assert default_recipe(engine="linear").engine == "linear"

@@ -37,6 +37,21 @@ class Recipe:
     tol: float = 1e-10
     source: str = "<default>"
 
+    def __post_init__(self):
+        """The recipe's choices are among the known ones (`load_recipe` says which file
+        and key first; this catches recipes made in code)."""
+        bad = [n for n, how in self.share.items() if how not in ("shared", "per_suspension")]
+        if bad:
+            raise ValueError(f"share: 'shared' or 'per_suspension' for {bad}")
+        if self.engine not in ("diffrax", "linear"):
+            raise ValueError(f"engine: 'diffrax' or 'linear', got {self.engine!r}")
+        if self.initial_state not in ("pitch_modes", "dominant", "none"):
+            raise ValueError(
+                f"initial_state: pitch_modes, dominant or none, got {self.initial_state!r}"
+            )
+        if not set(self.motor_shift) <= {"on", "off"}:
+            raise ValueError(f"motor_shift: a subset of ('on', 'off'), got {self.motor_shift!r}")
+
     def __hash__(self):  # static under jit: hash by value (dict fields by their items)
         return hash(
             (
