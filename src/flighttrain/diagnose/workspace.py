@@ -3,7 +3,9 @@ r"""The diagnosis's workspace: one model holding several effects, and its fast f
 A `Workspace` wraps `flighttrain.fit`'s problem for a data set and a tuple of effects;
 any subset of them is fitted by holding the others at their *off* values
 (`flighttrain.effects.Effect.off`), so one compilation serves every candidate, fold and
-pair. Its Levenberg-Marquardt (`Workspace.solve`) runs on the exact-linear engine.
+pair. Its fits (`Workspace.solve`: the package's one Levenberg-Marquardt,
+`flighttrain.calibrate.optimise.minimise_lm`, with the workspace's options `WORKSPACE_LM`)
+run on the exact-linear engine.
 The parameter books live in `flighttrain.diagnose.books`, the compiled programs in
 `flighttrain.diagnose.programs`.
 
@@ -42,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import fit as fitmod
+from ..calibrate.optimise import LMOptions, minimise_lm
 from ..effects import Effect
 from ..imu import Dataset
 from .books import BASE_PARAMS, ParameterBooks
@@ -55,7 +58,20 @@ from .programs import (
     _residuals_jit,
 )
 
-__all__ = ["BASE_PARAMS", "PAD_SAMPLES", "CompilePool", "Solution", "Workspace"]
+__all__ = ["BASE_PARAMS", "PAD_SAMPLES", "WORKSPACE_LM", "CompilePool", "Solution", "Workspace"]
+
+#: the workspace's Levenberg-Marquardt: damping from 1e-3, /5 on an accepted step, x6 on a
+#: rejected one (x10 on a singular system), 10 tries per iteration, stop when an accepted
+#: step lowers chi^2 by less than ``tol`` (`Workspace.solve` sets max_iter and tol)
+WORKSPACE_LM = LMOptions(
+    max_iter=25,
+    lam_decrease=5.0,
+    lam_increase=6.0,
+    tries=10,
+    singular_increase=10.0,
+    stop="chi2_gain",
+    tol=0.05,
+)
 
 
 @dataclasses.dataclass
@@ -244,23 +260,31 @@ class Workspace(ParameterBooks):
         max_iter: int = 25,
         tol: float = 0.05,
     ) -> Solution:
-        """Levenberg-Marquardt on the selected runs from ``theta``.
+        """Levenberg-Marquardt on the selected runs from ``theta``
+        (`flighttrain.calibrate.optimise.minimise_lm` with `WORKSPACE_LM`).
 
         Stops when an accepted step lowers chi^2 by less than ``tol`` (chi^2 units: far
-        below any decision threshold) or after ``max_iter`` iterations.
+        below any decision threshold), when no damped trial lowers it, or after
+        ``max_iter`` iterations.
         """
         t0 = time.perf_counter()
         problem = self.problem_for(runs)
         free = self.free_mask(active, runs, globals_free)
         theta = self.with_active(theta, active)
-        theta, loss, blocks, it = _levenberg_marquardt(self, problem, free, theta, max_iter, tol)
+        sol = minimise_lm(
+            lambda th: self.normal_equations(problem, th, free),
+            lambda th: self.loss(problem, th),
+            theta,
+            free,
+            dataclasses.replace(WORKSPACE_LM, max_iter=max_iter, tol=tol),
+        )
         return Solution(
             active=tuple(active),
-            theta=theta,
-            chi2=2 * float(loss),
-            blocks=self.full_blocks(blocks),
+            theta=sol.theta,
+            chi2=2 * float(sol.loss),
+            blocks=self.full_blocks(sol.aux),
             free=free,
-            iterations=it,
+            iterations=sol.iterations,
             wall_s=time.perf_counter() - t0,
         )
 
@@ -283,44 +307,3 @@ class Workspace(ParameterBooks):
             s: self.batches[s].y + sol.blocks[s][0] * self.batches[s].sigma[:, None]
             for s in self.layout.suspensions
         }
-
-
-def _levenberg_marquardt(ws: Workspace, problem, free: np.ndarray, theta, max_iter: int,
-                         tol: float):
-    """The workspace's Levenberg-Marquardt over the ``free`` parameters: damping
-    ``lambda diag(J^T J)`` from 1e-3, /5 on an accepted step and x6 on a rejected one
-    (x10 on a singular system), 10 tries per iteration; stops when an accepted step
-    lowers the loss by less than ``tol / 2`` (chi^2 by ``tol``), when no try is
-    accepted, or after ``max_iter`` iterations. Returns ``(theta, loss, compact blocks,
-    iterations)``."""
-    f_idx = np.where(free)[0]
-    loss, jtj, jtr, blocks = ws.normal_equations(problem, theta, free)
-    lam = 1e-3
-    it = 0
-    for it in range(1, max_iter + 1):
-        a, b = jtj[np.ix_(f_idx, f_idx)], jtr[f_idx]
-        diag = np.diag(a).copy()
-        diag[diag <= 0] = 1.0
-        accepted = False
-        for _ in range(10):
-            step = np.zeros_like(theta)
-            try:
-                step[f_idx] = np.linalg.solve(a + lam * np.diag(diag), -b)
-            except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            trial = theta + step
-            new = ws.loss(problem, trial)
-            if np.isfinite(new) and new <= loss:
-                lam = max(lam / 5, 1e-9)
-                accepted = True
-                break
-            lam *= 6
-        if not accepted:
-            break
-        theta = trial
-        gain = loss - new
-        loss, jtj, jtr, blocks = ws.normal_equations(problem, theta, free)
-        if 2 * gain < tol:
-            break
-    return theta, loss, blocks, it
