@@ -40,27 +40,21 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .errors import FlightTrainError
-from .forward import Input, linear_pitch
-from .linear import (
-    dominant_pitch_period,
-    linear_response,
-    linear_trajectory,
-    linearise,
-    modal_decomposition,
-)
-from .metrics import N_WINDOW, envelope_settle_time_s, parabola_peak, relative_threshold
-from .metrics import refined_pp as window_pp
-from .solve.closed_form import exp_phi
-from .systems import FlightTrain
-from .torque import (
+from .drive import (
     SPB2_ACCEL_S,
     SPB2_ACCEL_TRIPLE,
     SPB2_CONSTANT_TRIPLE,
     SPB2_SCENARIOS,
+    Input,
     Scenario,
     triple_to_body,
 )
+from .errors import FlightTrainError
+from .linear import dominant_pitch_period, linearise, modal_decomposition
+from .metrics import N_WINDOW, envelope_settle_time_s, parabola_peak, relative_threshold
+from .metrics import refined_pp as window_pp
+from .solve.closed_form import exp_phi, linear_pitch, linear_response, linear_trajectory
+from .systems import FlightTrain
 from .trajectory import start_stop_pp_deg
 
 DEFAULT_SETTLE_DEG = 0.01  # a tenth of the 0.1 deg pointing requirement
@@ -124,20 +118,7 @@ def response_metrics(
     traj = linear_trajectory(system, scenario, t_end_move[None], mode=mode, window_s=window_s)
     start, stop = start_stop_pp_deg(traj)
     lin = linearise(system, mode)
-    if angles:
-        q, _ = linear_response(system, scenario, ts, mode=mode, lin=lin)
-        pitch = jnp.rad2deg(q[:, system.pitch_index])
-        out = dict(
-            max_abs_roll_deg=jnp.max(jnp.abs(jnp.rad2deg(q[:, system.roll_index]))),
-            max_abs_yaw_deg=(
-                jnp.zeros(())
-                if system.yaw_index is None
-                else jnp.max(jnp.abs(jnp.rad2deg(q[:, system.yaw_index])))
-            ),
-        )
-    else:  # pitch only: the faster real-arithmetic closed form
-        pitch = jnp.rad2deg(linear_pitch(system, Input.from_scenario(scenario), ts, mode=mode))
-        out = {}
+    pitch, out = _burst(system, scenario, ts, mode, lin, angles)
     win = jnp.rad2deg(traj.window_pitch)
     max_pitch = jnp.maximum(jnp.max(jnp.abs(pitch)), jnp.max(jnp.abs(win)))
     # settle times from the modal state at the end of the last deceleration
@@ -168,6 +149,23 @@ def response_metrics(
         settle_time_abs_s=settle(jnp.asarray(settle_threshold_deg, dtype=float)),
         **out,
     )
+
+
+def _burst(system, scenario, ts, mode, lin, angles: bool):
+    """Pitch (deg) at the burst times ``ts`` and, with ``angles``, the max |roll| and
+    |yaw| there (deg); without, the pitch by the faster real-arithmetic closed form."""
+    if not angles:
+        return jnp.rad2deg(linear_pitch(system, Input.from_scenario(scenario), ts, mode=mode)), {}
+    q, _ = linear_response(system, scenario, ts, mode=mode, lin=lin)
+    out = dict(
+        max_abs_roll_deg=jnp.max(jnp.abs(jnp.rad2deg(q[:, system.roll_index]))),
+        max_abs_yaw_deg=(
+            jnp.zeros(())
+            if system.yaw_index is None
+            else jnp.max(jnp.abs(jnp.rad2deg(q[:, system.yaw_index])))
+        ),
+    )
+    return jnp.rad2deg(q[:, system.pitch_index]), out
 
 
 #: phases per envelope (one period of the slowest ringing mode), refined by a parabola
@@ -620,7 +618,7 @@ def section51(
     P-P against mass; for each mass, against speed; R^2 of each line (the thesis
     reports R^2 >= 0.999 for both).
     """
-    from .torque import spb2_scenario
+    from .drive import spb2_scenario
 
     base = spb2_scenario("pm6", free_s=free_s)
     res = run_sweep(

@@ -12,8 +12,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import metrics
-from .metrics import N_WINDOW  # noqa: F401  (re-exported: design, sweep and tests read it here)
-from .torque import Scenario
+from .drive import Scenario
+from .metrics import N_WINDOW  # noqa: F401  (re-exported: design and tests read it here)
 
 
 def window_times(scenario: Scenario, window_s) -> Float[Array, "W K"]:
