@@ -1,6 +1,7 @@
-"""The effects chain (`flighttrain.effects.Chain`): an inactive effect contributes exactly
-nothing, an active one what the effect's own hooks give (today's composition), one
-compilation serves every subset, and the gradients agree with finite differences.
+"""The effects chain (`flighttrain.effects.Chain`, composed by `fit.Model.predict`): an
+inactive effect contributes exactly nothing, an active one what the effect's own hooks
+give, one compilation serves every subset, and the gradients agree with finite
+differences.
 
 One bundled run: tests/data/imu_folder_example, single rope, 20 rpm, trial 1 (the fit's
 batch row of it, padding included), with the diagnosis's recipe.
@@ -19,47 +20,42 @@ import pytest
 
 from flighttrain import fit, imu
 from flighttrain.diagnose import diagnosis_recipe
-from flighttrain.effects import (
-    LIBRARY,
-    Chain,
-    Effect,
-    ManifestLowpass,
-    Offset,
-    chain,
-)
-from flighttrain.forward import Input
-from flighttrain.simulate import SolverConfig
+from flighttrain.effects import LIBRARY, Chain, Effect, ManifestLowpass, Offset, chain
+from flighttrain.forward import Input, linear_pitch, linear_pitch_forced
 
 DATA = Path(__file__).parent / "data" / "imu_folder_example"
 RUN = "single_20rpm_cw_t1"
 NAMES = tuple(LIBRARY)
 
 
-def chain_predict(model, ch: Chain, g, nu, run, engine):
-    """``model.predict`` composed through the chain ``ch`` (the model's effects plus its
-    base effects)."""
+def sequential_predict(model, g, nu, run, engine="linear"):
+    """The reference composition (what `fit.Model.predict` did before the chain): each
+    effect's own hooks in turn, in the order of ``model.effects``, then the manifest's
+    low-pass and the offset."""
     ext = model.globals_external(g)
-    lay, susp, rec = model.layout, model.suspension, model.recipe
-    k = ext[lay.physical_name("rayleigh_k", susp)]
+    lay, susp = model.layout, model.suspension
     f = ext[lay.physical_name("torque_factor", susp)]
     val = {nm: nu[i] for i, nm in enumerate(lay.nuisance_names[susp])}
-    bound = rec.shift_bound_s
-    shift_on = bound * jnp.tanh(val["shift_on_s"])
-    shift_off = bound * jnp.tanh(val["shift_off_s"])
-    system = model.system.replace(rayleigh_k=k)
-    scenario = fit.run_scenario(run, f, shift_on, shift_off)
+    system = model.system.replace(rayleigh_k=ext[lay.physical_name("rayleigh_k", susp)])
+    scenario = fit.run_scenario(run, f, *model.motor_shifts(val))
     ctx = fit.EffectContext(run=run, scenario=scenario, torque_factor=f, suspension=susp)
-    n_modes = model.init_omegas.shape[0]
-    a = jnp.asarray([val[f"init_cos{j}_deg"] for j in range(n_modes)])
-    b = jnp.asarray([val[f"init_sin{j}_deg"] for j in range(n_modes)])
-    y0 = (
-        model.init_shapes @ jnp.deg2rad(a),
-        model.init_shapes @ (jnp.deg2rad(b) * model.init_omegas),
-    )
-    solver = SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000)
-    params = ch.params(ext, susp, val)
+    params = [e.params(ext, susp, val) for e in model.effects]
     inp = Input.from_scenario(scenario)
-    return ch.respond(system, inp, y0, params, ctx, engine, coords=model.coords, solver=solver)
+    for e, p in zip(model.effects, params):
+        inp = e.modify_input(inp, p, ctx)
+    forces = [(e, p) for e, p in zip(model.effects, params) if e.has_force]
+    y0 = model.initial_state(val)
+    if forces:
+        gen = lambda q, qd: sum(e.generalised_force(system, q, qd, p) for e, p in forces)  # noqa: E731
+        pitch = linear_pitch_forced(system, inp, run.t, y0, gen, coords=model.coords)
+    else:
+        pitch = linear_pitch(system, inp, run.t, y0, coords=model.coords)
+    out = jnp.rad2deg(pitch)
+    for e, p in zip(model.effects, params):
+        out = e.modify_output(out, p, ctx)
+    if model.recorder_filter:
+        out = ManifestLowpass().modify_output(out, {}, ctx)
+    return out + val.get("offset_deg", 0.0)
 
 
 @eqx.filter_jit
@@ -67,12 +63,7 @@ def predict_jit(model, g, nu, run, engine):
     return model.predict(g, nu, run, engine)
 
 
-chain_predict_jit = eqx.filter_jit(chain_predict)
-
-
-def model_chain(model, active=None) -> Chain:
-    base = (ManifestLowpass(),) if model.recorder_filter else ()
-    return chain(*model.effects, active=active, base=(*base, Offset()))
+sequential_jit = eqx.filter_jit(sequential_predict)
 
 
 @pytest.fixture(scope="module")
@@ -117,38 +108,33 @@ def test_inactive_effects_contribute_exactly_nothing(case):
     """All eight candidates inactive, at random parameter values: the base model's
     prediction bitwise, on the force-integrating closed form the chain then needs."""
     want = predict_jit(case["model_b"], case["g_b"], case["nu_b"], case["run"], "linear")
-    ch = model_chain(case["model_e"], np.zeros(len(NAMES)))
-    assert ch.engine == "forced"
-    got = chain_predict_jit(case["model_e"], ch, case["g_e"], case["nu_e"], case["run"], "linear")
+    model = case["model_e"].with_active([])
+    assert model.chain.engine == "forced"
+    got = predict_jit(model, case["g_e"], case["nu_e"], case["run"], "linear")
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
 def test_off_values_leave_a_bias_that_the_mask_does_not(case):
-    """Held at their off values, the candidates together move the prediction by a small
-    but nonzero amount (issue 11's bias); inactive, by nothing."""
-    base = np.asarray(
-        predict_jit(case["model_b"], case["g_b"], case["nu_b"], case["run"], "linear")
-    )
-    held = predict_jit(
-        case["model_e"], _off_globals(case), case["nu_e"].at[-1].set(0.0), case["run"], "linear"
-    )
-    bias = np.max(np.abs(np.asarray(held) - base))
+    """Held at their off values (per-run drift 0), the candidates together move the
+    prediction by a small but nonzero amount (issue 11's bias); inactive, by nothing."""
+    base = predict_jit(case["model_b"], case["g_b"], case["nu_b"], case["run"], "linear")
+    nu_off = case["nu_e"].at[-1].set(0.0)
+    held = predict_jit(case["model_e"], _off_globals(case), nu_off, case["run"], "linear")
+    bias = np.max(np.abs(np.asarray(held) - np.asarray(base)))
     assert 1e-6 < bias < 1e-2, bias
 
 
 @pytest.mark.parametrize("at", ["random", "off", "recorder_filter"])
 def test_active_reproduces_the_effects_own_composition(case, at):
-    """All active: what today's composition (`fit.Model.predict`: the effects' hooks in
-    the library's order, then the manifest's low-pass and the offset) gives, at random
-    parameter values, at the off values, and with a 3 Hz recorder filter, to roundoff."""
+    """All active: what each effect's own hooks give in turn (`sequential_predict`), at
+    random parameter values, at the off values, and with a 3 Hz recorder filter."""
     g = case["g_e"] if at != "off" else _off_globals(case)
     model, run = case["model_e"], case["run"]
     if at == "recorder_filter":
         model = dataclasses.replace(model, recorder_filter=True)
         run = eqx.tree_at(lambda r: r.lowpass_hz, run, jnp.asarray(3.0))
-    want = predict_jit(model, g, case["nu_e"], run, "linear")
-    ch = model_chain(model)
-    got = chain_predict_jit(model, ch, g, case["nu_e"], run, "linear")
+    want = sequential_jit(model, g, case["nu_e"], run)
+    got = predict_jit(model, g, case["nu_e"], run, "linear")
     # to roundoff: the mask's selections make another compiled program (ulps; the
     # recorder filter's recursion accumulates them to ~1e-15 deg)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0, atol=1e-14)
@@ -156,27 +142,28 @@ def test_active_reproduces_the_effects_own_composition(case, at):
 
 def test_one_compilation_serves_every_subset(case):
     """All 2^8 subsets through one jitted function (one trace), each subset's prediction
-    that of a chain holding only its effects (bitwise, checked for a few)."""
+    that of a model holding only its effects (to 1e-15 deg, checked for a few)."""
     traces = []
 
     @eqx.filter_jit
-    def predict(ch, g, nu, run):
+    def predict(model, g, nu, run):
         traces.append(1)  # Python side effect: runs once per trace
-        return chain_predict(case["model_e"], ch, g, nu, run, "linear")
+        return model.predict(g, nu, run, "linear")
 
     model, args = case["model_e"], (case["g_e"], case["nu_e"], case["run"])
-    full = model_chain(model)
     out = {}
     for mask in range(2 ** len(NAMES)):
         names = [n for i, n in enumerate(NAMES) if mask >> i & 1]
-        out[mask] = predict(full.with_active(names), *args)
+        out[mask] = predict(model.with_active(names), *args)
     assert len(traces) == 1
     assert len({np.asarray(v).tobytes() for v in out.values()}) == 2 ** len(NAMES)
     for mask in (0b00000101, 0b00110000, 0b11000001):
-        on = [i for i in range(len(NAMES)) if mask >> i & 1]
-        sub = dataclasses.replace(model, effects=tuple(model.effects[i] for i in on))
-        want = chain_predict_jit(sub, model_chain(sub), *args, "linear")
-        np.testing.assert_array_equal(np.asarray(out[mask]), np.asarray(want))
+        sub = dataclasses.replace(
+            model, effects=tuple(e for i, e in enumerate(model.effects) if mask >> i & 1)
+        )
+        want = predict_jit(sub, *args, "linear")
+        # the active effects' selections sit in another program: ulps (all off: bitwise)
+        np.testing.assert_allclose(np.asarray(out[mask]), np.asarray(want), rtol=0, atol=1e-15)
 
 
 @pytest.mark.slow
@@ -185,18 +172,16 @@ def test_gradient_matches_central_differences(case):
     recorder, force) with the other four inactive, forward mode against central
     differences (step 1e-5, relative 1e-5); an inactive candidate's parameters have a
     zero derivative."""
-    model, lay = case["model_e"], case["lay_e"]
-    ch = model_chain(model).with_active(
+    lay = case["lay_e"]
+    model = case["model_e"].with_active(
         ["torque_ramp", "backlash", "sensor_lowpass", "coulomb_friction"]
     )
     names = ("rise_s", "edge_shape", "contact_s", "dead_deg", "tau_s", "zeta", "friction_nm")
     idx = jnp.asarray([lay.global_names.index(n) for n in (*names, "brake_nm", "drag_nm_s2")])
 
     def loss(x):
-        pred = chain_predict(
-            model, ch, case["g_e"].at[idx].set(x), case["nu_e"], case["run"], "linear"
-        )
-        return jnp.sum(pred**2)
+        g = case["g_e"].at[idx].set(x)
+        return jnp.sum(model.predict(g, case["nu_e"], case["run"], "linear") ** 2)
 
     x0 = case["g_e"][idx]
     grad = np.asarray(jax.jit(jax.jacfwd(loss))(x0))

@@ -21,10 +21,6 @@ from .calibrate.problem import (  # noqa: F401
     _run_jacobians,
 )
 from .calibrate.recipe import _optional_positive  # noqa: F401
-from .calibrate.run_model import (  # noqa: F401
-    _combined_force,
-    _combined_generalised_force,
-)
 from .constants import SUSPENSIONS  # noqa: F401
 
 __all__ = [*_calibrate_all, "SUSPENSIONS"]

@@ -1,20 +1,27 @@
 """The model of one run: the telescope move (`run_scenario`), the initial free
 oscillation (`initial_modes`), and `Model`, the base model composed with the effects
-(`flighttrain.effects`) and the recorder's low-pass, mapping (globals, nuisance, run)
-to pitch. The composition (`Model.predict`, `EffectContext`, `_combined_force`,
-`_combined_generalised_force`) is the effects chain's to own."""
+through their chain (`flighttrain.effects.Chain`), mapping (globals, nuisance, run) to
+pitch. `EffectContext` and `recorder_lowpass` live in `flighttrain.effects` and are
+re-exported here."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Iterable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..filters import butterworth2_recurrence
-from ..forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced
+from ..effects import (
+    Chain,
+    EffectContext,
+    ManifestLowpass,
+    Offset,
+    recorder_lowpass,  # noqa: F401  (re-exported: calibrate, fit)
+)
+from ..forward import Input
 from ..linear import linearise, undamped_modes
 from ..simulate import SolverConfig
 from ..systems import FlightTrain
@@ -46,7 +53,11 @@ def run_scenario(run: RunInputs, torque_factor, shift_on=0.0, shift_off=0.0) -> 
 
 
 class Model(eqx.Module):
-    """Base model + effects for one suspension: maps (globals, nuisance, run) to pitch."""
+    r"""Base model + effects for one suspension: maps (globals, nuisance, run) to pitch.
+
+    ``effects`` (static) are the candidates; ``active`` ((E,) 0/1, traced; ``None``: all
+    on) switches them (`with_active`) without a new compilation, an inactive one
+    contributing exactly nothing (`flighttrain.effects.Chain`)."""
 
     system: FlightTrain
     layout: Layout = eqx.field(static=True)
@@ -57,108 +68,74 @@ class Model(eqx.Module):
     recipe: Recipe = eqx.field(static=True)
     recorder_filter: bool = eqx.field(static=True, default=False)
     coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
+    active: jax.Array | None = None
 
     def globals_external(self, g):
         return {
             spec.name: spec.to_external(g[i]) for i, spec in enumerate(self.layout.global_specs)
         }
 
-    def predict(self, g, nu, run: RunInputs, engine: str):
-        """Model pitch (deg) at ``run.t`` for internal globals ``g`` and nuisance ``nu``."""
-        ext = self.globals_external(g)
-        lay, susp, rec = self.layout, self.suspension, self.recipe
-        k = ext[lay.physical_name("rayleigh_k", susp)]
-        f = ext[lay.physical_name("torque_factor", susp)]
-        names = lay.nuisance_names[susp]
-        val = {nm: nu[i] for i, nm in enumerate(names)}
-        bound = rec.shift_bound_s
-        shift_on = bound * jnp.tanh(val["shift_on_s"]) if "shift_on_s" in val else 0.0
-        shift_off = bound * jnp.tanh(val["shift_off_s"]) if "shift_off_s" in val else 0.0
-        system = self.system.replace(rayleigh_k=k)
-        scenario = run_scenario(run, f, shift_on, shift_off)
-        inp = Input.from_scenario(scenario)
-        ctx = EffectContext(run=run, scenario=scenario, torque_factor=f, suspension=susp)
-        effect_params = [eff.params(ext, susp, val) for eff in self.effects]
-        for eff, p in zip(self.effects, effect_params):
-            inp = eff.modify_input(inp, p, ctx)
+    @property
+    def chain(self) -> Chain:
+        """The candidates (masked by ``active``) and the base model's output steps: the
+        manifest's recorder filter (when a run names one) and the per-run offset."""
+        active = jnp.ones(len(self.effects)) if self.active is None else self.active
+        base = (ManifestLowpass(),) if self.recorder_filter else ()
+        return Chain(effects=self.effects, active=active, base=(*base, Offset()))
+
+    def with_active(self, names: Iterable[str]) -> Model:
+        """The model with the candidates ``names`` on and the others off (a traced mask:
+        a jitted function taking the model compiles once for every subset)."""
+        return dataclasses.replace(self, active=self.chain.with_active(names).active)
+
+    def motor_shifts(self, val: dict):
+        """The motor-on and motor-off shifts (s) of the nuisance ``val``, each bounded by
+        the recipe's ``shift_bound_s`` (tanh); 0 where the recipe fits none."""
+        bound = self.recipe.shift_bound_s
+        on = bound * jnp.tanh(val["shift_on_s"]) if "shift_on_s" in val else 0.0
+        off = bound * jnp.tanh(val["shift_off_s"]) if "shift_off_s" in val else 0.0
+        return on, off
+
+    def initial_state(self, val: dict):
+        """``(q0, qdot0)`` of the initial free oscillation: the modes' cosine and sine
+        amplitudes (deg of pitch) of the nuisance ``val`` (0 where absent)."""
         n_modes = self.init_omegas.shape[0]
         a = jnp.asarray([val.get(f"init_cos{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
         b = jnp.asarray([val.get(f"init_sin{j}_deg", 0.0) for j in range(n_modes)], dtype=float)
         q0 = self.init_shapes @ jnp.deg2rad(a)
         qd0 = self.init_shapes @ (jnp.deg2rad(b) * self.init_omegas)
-        force_fn = _combined_force(self.effects, effect_params)
-        gen_force = _combined_generalised_force(system, self.effects, effect_params)
-        if engine == "linear" and gen_force is not None:  # forces the linear engine integrates
-            pitch = linear_pitch_forced(system, inp, run.t, (q0, qd0), gen_force, coords=self.coords)
-        elif engine == "linear":
-            pitch = linear_pitch(system, inp, run.t, (q0, qd0), coords=self.coords)
-        else:
-            pitch, _ = diffrax_pitch(
-                system,
-                inp,
-                run.t,
-                (q0, qd0),
-                force_fn=force_fn,
-                extra=None,
-                config=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
-            )
-        out = jnp.rad2deg(pitch)
-        for eff, p in zip(self.effects, effect_params):
-            out = eff.modify_output(out, p, ctx)
-        if self.recorder_filter:  # the manifest's lowpass_hz: model the recorder's filter
-            cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
-            out = jnp.where(run.lowpass_hz > 0, recorder_lowpass(out, run.dt, cutoff), out)
-        return out + (val["offset_deg"] if "offset_deg" in val else 0.0)
+        return q0, qd0
 
+    def predict(self, g, nu, run: RunInputs, engine: str):
+        """Model pitch (deg) at ``run.t`` for internal globals ``g`` and nuisance ``nu``,
+        on the ``"linear"`` family of engines or the ``"diffrax"`` solve.
 
-def recorder_lowpass(y, dt, cutoff_hz):
-    """The recorder's low-pass on model pitch (deg), ``y`` (N,), ``dt`` s, ``cutoff_hz``:
-    the recurrence of `flighttrain.filters.butterworth2` (its coefficients, transposed
-    direct form II, steady state at ``y[0]``) as a sequential `jax.lax.scan`.
-
-    Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
-    ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
-    fit compiles it into every program it runs; the sequential scan compiles in a
-    fraction of a second and runs in milliseconds.
-    """
-    b0, mat, vec_x, state = butterworth2_recurrence(y[0], dt, cutoff_hz)
-
-    def step(s, x):
-        return mat @ s + vec_x * x, b0 * x + s[0]
-
-    _, out = jax.lax.scan(step, state, y, unroll=8)
-    return out
-
-
-class EffectContext(eqx.Module):
-    """What an effect may read about the run it modifies."""
-
-    run: RunInputs
-    scenario: Scenario
-    torque_factor: jax.Array
-    suspension: str = eqx.field(static=True)
-
-
-def _combined_generalised_force(system, effects, effect_params) -> Callable | None:
-    """``Q(q, qdot)`` of the effects whose force the exact-linear engine can integrate."""
-    forces = [(e, p) for e, p in zip(effects, effect_params) if e.has_force and e.linear_force]
-    if not forces:
-        return None
-    return lambda q, qdot: sum(e.generalised_force(system, q, qdot, p) for e, p in forces)
-
-
-def _combined_force(effects, effect_params) -> Callable | None:
-    forces = [(e, p) for e, p in zip(effects, effect_params) if e.has_force]
-    if not forces:
-        return None
-
-    def force_fn(system, q, qdot, extra, mode):
-        total = jnp.zeros_like(q)
-        for e, p in forces:
-            total = total + e.force(system, q, qdot, p)
-        return total
-
-    return force_fn
+        The base model's steps, in order (the only place they are stated): the Rayleigh
+        ``k`` into the system; the nominal pulses moved by the motor-time shifts
+        (`motor_shifts`, `run_scenario`); the initial free oscillation
+        (`initial_state`); then the chain (`chain`): drive effects, forces on the engine
+        the chain needs (`Chain.engine_for`), output effects, the manifest's recorder
+        filter and the offset.
+        """
+        ext = self.globals_external(g)
+        lay, susp, rec = self.layout, self.suspension, self.recipe
+        k = ext[lay.physical_name("rayleigh_k", susp)]
+        f = ext[lay.physical_name("torque_factor", susp)]
+        val = {nm: nu[i] for i, nm in enumerate(lay.nuisance_names[susp])}
+        system = self.system.replace(rayleigh_k=k)
+        scenario = run_scenario(run, f, *self.motor_shifts(val))
+        ctx = EffectContext(run=run, scenario=scenario, torque_factor=f, suspension=susp)
+        chain = self.chain
+        return chain.respond(
+            system,
+            Input.from_scenario(scenario),
+            self.initial_state(val),
+            chain.params(ext, susp, val),
+            ctx,
+            engine,
+            coords=self.coords,
+            solver=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
+        )
 
 
 def initial_modes(system: FlightTrain, how: str):

@@ -1,7 +1,7 @@
 """Unmodelled effects: small, composable extensions of the base flight-train model.
 
 Each effect is an `Effect` with bounded, physically meaningful parameters
-(`flighttrain.fit.ParamSpec`) that the fit estimates with the base model's. By its
+(`flighttrain.calibrate.ParamSpec`) that the fit estimates with the base model's. By its
 ``stage`` an effect changes the torque input (``"drive"``: `Effect.torque_delta`, pieces
 of an added piecewise-linear torque on the `forward.Input`), adds a generalised force
 (``"force"``: nonlinear; the closed form integrates it when ``linear_force``, else the
@@ -28,7 +28,7 @@ Hooks (all pure JAX, traced):
   (`flighttrain.forward.linear_pitch_forced`) instead of switching to diffrax.
 
 ``p`` is a dict of the effect's parameter values by their base names; ``ctx`` an
-`flighttrain.fit.EffectContext` (the run's times, its scenario, the torque factor).
+`EffectContext` (the run's times, its scenario, the torque factor).
 
 The library (`LIBRARY`, by name) holds the candidates that `flighttrain.diagnose` tries.
 Every candidate also has an *off* value of its parameters (`Effect.off`) at which it
@@ -43,7 +43,7 @@ switched on and off by step logic for 0.5 s, Listing A.3; Rayleigh resistance on
 
 from __future__ import annotations
 
-from .base import STAGES, Effect
+from .base import STAGES, Effect, EffectContext
 from .compose import ENGINES, Chain, chain
 from .delta import TorqueDelta, add_torque
 from .dissipation import CoulombFriction, QuadraticDrag
@@ -60,7 +60,7 @@ from .drive import (
     ramp_edge_cdf,
 )
 from .library import LIBRARY, make_effect
-from .recorder import GyroDrift, ManifestLowpass, Offset, SensorLowpass
+from .recorder import GyroDrift, ManifestLowpass, Offset, SensorLowpass, recorder_lowpass
 
 __all__ = [
     "add_torque",
@@ -70,6 +70,7 @@ __all__ = [
     "ComShift",
     "CoulombFriction",
     "Effect",
+    "EffectContext",
     "ENGINES",
     "G",
     "GradualStop",
@@ -81,6 +82,7 @@ __all__ = [
     "QuadraticDrag",
     "RAMP_BINS",
     "ramp_edge_cdf",
+    "recorder_lowpass",
     "RAMP_LAG_SPAN",
     "SensorLowpass",
     "STAGES",

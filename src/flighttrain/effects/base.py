@@ -6,21 +6,37 @@ how effects compose.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from .delta import TorqueDelta, add_torque
+
+if TYPE_CHECKING:  # the calibration imports this package: no cycle at import
+    from ..calibrate.batch import RunInputs
+    from ..torque import Scenario
 
 #: the stages of a chain, in the order it applies them (``"none"``: the identity)
 STAGES = ("drive", "force", "output")
 
 
 def _spec(*args, **kw):
-    from ..fit import ParamSpec  # fit imports this module's users lazily: no cycle at import
+    from ..calibrate.params import ParamSpec  # the calibration imports this package
 
     return ParamSpec(*args, **kw)
+
+
+class EffectContext(eqx.Module):
+    """What an effect may read about the run it modifies: the run's inputs (times,
+    nominal motor times, manifest), its scenario (the shifted pulses), the torque
+    factor, the suspension."""
+
+    run: RunInputs
+    scenario: Scenario
+    torque_factor: jax.Array
+    suspension: str = eqx.field(static=True)
 
 
 class Effect(eqx.Module):

@@ -11,9 +11,10 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import jax
 import jax.numpy as jnp
 
-from ..filters import second_order_gain, second_order_lowpass
+from ..filters import butterworth2_recurrence, second_order_gain, second_order_lowpass
 from .base import Effect, _spec
 
 
@@ -103,8 +104,6 @@ class ManifestLowpass(Effect):
     summary: ClassVar[str] = "the recorder's low-pass named in the manifest (base model)"
 
     def modify_output(self, out, p, ctx):
-        from ..fit import recorder_lowpass  # fit imports this package lazily: no cycle
-
         run = ctx.run
         cutoff = jnp.where(run.lowpass_hz > 0, run.lowpass_hz, 1.0)
         return jnp.where(run.lowpass_hz > 0, recorder_lowpass(out, run.dt, cutoff), out)
@@ -125,3 +124,22 @@ class Offset(Effect):
 
     def modify_output(self, out, p, ctx):
         return out + p["offset_deg"]
+
+
+def recorder_lowpass(y, dt, cutoff_hz):
+    """The recorder's low-pass on model pitch (deg), ``y`` (N,), ``dt`` s, ``cutoff_hz``:
+    the recurrence of `flighttrain.filters.butterworth2` (its coefficients, transposed
+    direct form II, steady state at ``y[0]``) as a sequential `jax.lax.scan`.
+
+    Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
+    ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
+    fit compiles it into every program it runs; the sequential scan compiles in a
+    fraction of a second and runs in milliseconds.
+    """
+    b0, mat, vec_x, state = butterworth2_recurrence(y[0], dt, cutoff_hz)
+
+    def step(s, x):
+        return mat @ s + vec_x * x, b0 * x + s[0]
+
+    _, out = jax.lax.scan(step, state, y, unroll=8)
+    return out
