@@ -37,11 +37,7 @@ class ParameterBooks:
         }
         self.effect_globals = {e.name: self._globals_of(e) for e in self.effects}
         self.effect_runparams = {e.name: list(e.run_param_names()) for e in self.effects}
-        self.base_globals = [
-            n
-            for n in lay.global_names
-            if n.startswith("rayleigh_k") or n.startswith("torque_factor")
-        ]
+        self.base_globals = [str(k) for k in lay.global_keys if k.base in BASE_PARAMS]
         self.n_samples = int(sum(np.sum(b.mask) for b in batches.values()))
         # the globals each suspension's model reads
         self.reads = {
@@ -54,18 +50,10 @@ class ParameterBooks:
         }
 
     def _globals_of(self, e: Effect) -> list[str]:
-        """The global names of effect ``e``: its parameters, shared or per suspension."""
-        lay = self.layout
-        return [
-            n
-            for n in lay.global_names
-            if any(
-                n == sp.name
-                or n.startswith(sp.name + "_")
-                and n[len(sp.name) + 1 :] in lay.suspensions
-                for sp in e.param_specs()
-            )
-        ]
+        """The global names of effect ``e``: its parameters, shared or per suspension
+        (`flighttrain.calibrate.params.ParamKey`)."""
+        bases = {sp.name for sp in e.param_specs()}
+        return [str(k) for k in self.layout.global_keys if k.base in bases]
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -213,7 +213,7 @@ def _start_points(model: _PPModel, active: Sequence[str], base_values: dict) -> 
             for n in ws.effect_globals[e]:
                 spec = ws.layout.global_specs[ws.gidx[n]]
                 if frac is None:
-                    d[n] = offs[spec.name] if spec.name in offs else offs[n.rsplit("_", 1)[0]]
+                    d[n] = offs[ws.layout.global_keys[ws.gidx[n]].base]
                 elif spec.transform == "log":
                     d[n] = math.exp(
                         math.log(spec.lower) + frac * (math.log(spec.upper) - math.log(spec.lower))

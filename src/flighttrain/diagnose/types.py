@@ -185,6 +185,7 @@ def refitted_calibration(effect: str, parameters: Mapping, suspension: str, fall
     error of ``fallback`` (a `Calibrated`; zero without one)."""
     import numpy as np
 
+    from ..calibrate.params import ParamKey
     from ..transfer import Calibrated
 
     if not isinstance(parameters, Mapping):
@@ -194,7 +195,7 @@ def refitted_calibration(effect: str, parameters: Mapping, suspension: str, fall
         rel = (fallback.stderr[0] / fallback.k, fallback.stderr[1] / fallback.f)
 
     def get(base, rel_fallback):
-        for key in (f"{base}_{suspension}", base):
+        for key in (str(ParamKey(base, suspension)), base):
             p = parameters.get(key)
             if isinstance(p, Mapping) and p.get("value") is not None:
                 v = float(p["value"])
