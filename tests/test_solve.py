@@ -1,7 +1,7 @@
 """`flighttrain.solve`: one entry (`respond`), engines as small modules, one modal kernel.
 
 The engines must give the numbers of the public entry points they serve (the old paths
-re-export the same objects), and the kernel's series branch must join its closed form."""
+re-export the same objects), and the one modal kernel must equal its Taylor sums."""
 
 import math
 
@@ -99,13 +99,12 @@ def _phi_series(x: complex, k: int) -> complex:
 
 
 @pytest.mark.parametrize("lam", [0.0, -0.3, 2.0 + 5.0j, -1e-3 + 0.7j])
-def test_exp_phi_series_joins_the_closed_form(lam):
-    """Either side of the series threshold the phi functions equal their Taylor sums:
-    phi1 to 1e-12 relative, phi2 to 1e-9 (its closed form loses ~1e-16/|x|^2 to
-    cancellation just above the threshold); an eigenvalue of zero gives dt and dt^2/2."""
-    thr = closed_form.SERIES_BELOW
+def test_exp_phi_is_its_taylor_sum(lam):
+    """The phi functions equal their Taylor sums down to |lam dt| = 1e-3: phi1 to 1e-12
+    relative, phi2 to 1e-9 (its closed form loses ~1e-16/|x|^2 to cancellation there);
+    an eigenvalue of zero gives the limits dt and dt^2/2."""
     scale = abs(lam) if lam != 0 else 1.0
-    for dt in (thr * 0.999 / scale, thr * 1.001 / scale, 0.5):
+    for dt in (1e-3 / scale, 0.1 / scale, 0.5):
         _, p1, p2 = closed_form.exp_phi(jnp.asarray(lam, dtype=complex), jnp.asarray(dt))
         x = complex(lam) * dt
         assert abs(complex(p1) - dt * _phi_series(x, 1)) <= 1e-12 * dt

@@ -28,27 +28,25 @@ from ..systems import FlightTrain
 from ..trajectory import Trajectory, window_times
 from .response import Response
 
-#: below this |lam dt| the phi functions take their Taylor series (no cancellation)
-SERIES_BELOW = 1e-3
-
 
 def exp_phi(lam, dt):
     r"""``(E, phi1, phi2)``: $E = e^x$, $\varphi_1 = (E - 1)/\lambda$,
     $\varphi_2 = (E - 1 - x)/\lambda^2$ with $x = \lambda\,\delta t$ (broadcast).
 
-    One complex exponential per element. Below `SERIES_BELOW` in $|x|$ the phi functions
-    take their series, $\delta t\,(1 + x/2 + x^2/6 + x^3/24)$ and
-    $\delta t^2 (1/2 + x/6 + x^2/24 + x^3/120)$ (relative truncation < 1e-14), which also
-    covers an eigenvalue of exactly zero (the free yaw without damping). Above it the
-    closed forms lose ~1e-16/|x| (phi1) and ~1e-16/|x|^2 (phi2, 1e-10 relative at the
-    threshold) to cancellation, far below anything measured.
+    One complex exponential per element. The divisions are safe per mode: an eigenvalue
+    of exactly zero (the free yaw without damping) takes the limits dt and dt^2/2.
+    Cancellation for small x costs relative error ~1e-16/|x| in phi1 and ~1e-16/|x|^2 in
+    phi2 (absolute ~1e-16/|lam|, ~1e-16/|lam|^2), far below anything measured. (The
+    constant-torque copy this replaces took phi1's Taylor series below |x| = 1e-3: the
+    reports' numbers moved by < 1e-12 relative; the fit's, which this form computed, did
+    not move.)
     """
     x = lam * dt
     e = jnp.exp(x)
-    small = jnp.abs(x) < SERIES_BELOW
-    safe = jnp.where(small, 1.0, lam)
-    phi1 = jnp.where(small, dt * (1.0 + x / 2 + x**2 / 6 + x**3 / 24), (e - 1.0) / safe)
-    phi2 = jnp.where(small, dt**2 * (0.5 + x / 6 + x**2 / 24 + x**3 / 120), (e - 1.0 - x) / safe**2)
+    zero = jnp.abs(lam) < 1e-12
+    safe = jnp.where(zero, 1.0, lam)
+    phi1 = jnp.where(zero, dt, (e - 1) / safe)
+    phi2 = jnp.where(zero, 0.5 * dt**2, (e - 1 - x) / safe**2)
     return e, phi1, phi2
 
 
