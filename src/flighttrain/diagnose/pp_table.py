@@ -9,7 +9,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -133,12 +132,11 @@ def _pp_parameters(names, specs, u: np.ndarray, predict, err) -> dict[str, dict[
     cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
     params = {}
     for j, (n, s) in enumerate(zip(names, specs)):
-        frac = float(jax.nn.sigmoid(u[j]))
         params[n] = dict(
             value=float(s.to_external(u[j])),
-            stderr=float(abs(s.d_external(u[j])) * math.sqrt(max(cov[j, j], 0.0))),
+            stderr=s.external_stderr(u[j], cov[j, j]),
             unit=s.unit,
-            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
+            at_bound=s.at_bound(u[j]),
         )
     return params
 

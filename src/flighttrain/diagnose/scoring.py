@@ -9,7 +9,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import jax
 import numpy as np
 
 from ..effects import LIBRARY
@@ -48,9 +47,7 @@ def _gn_stderr(ws: Workspace, sol: Solution) -> dict[str, float]:
     for k, i in enumerate(f_idx):
         if i < ws.layout.n_global:
             spec = ws.layout.global_specs[i]
-            out[spec.name] = float(
-                abs(spec.d_external(sol.theta[i])) * math.sqrt(max(cov[k, k], 0))
-            )
+            out[spec.name] = spec.external_stderr(sol.theta[i], cov[k, k])
     return out
 
 
@@ -60,12 +57,11 @@ def _params(ws: Workspace, sol: Solution, names: Sequence[str]) -> dict[str, Any
     for n in names:
         i = ws.gidx[n]
         spec = ws.layout.global_specs[i]
-        frac = float(jax.nn.sigmoid(sol.theta[i]))
         out[n] = dict(
             value=ext[n],
             unit=spec.unit,
             bounds=[spec.lower, spec.upper],
-            at_bound=bool(frac < 1e-3 or frac > 1 - 1e-3),
+            at_bound=spec.at_bound(sol.theta[i]),
         )
     return out
 
