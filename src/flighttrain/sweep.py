@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import re
 from collections.abc import Callable, Mapping, Sequence
 
@@ -40,13 +39,21 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .drive import (
+from .drive import (  # noqa: F401  (the telescope names are re-exported here)
+    ACCEL_REF_S,
+    GEAR_RATIO,
     SPB2_ACCEL_S,
     SPB2_ACCEL_TRIPLE,
     SPB2_CONSTANT_TRIPLE,
     SPB2_SCENARIOS,
+    TELESCOPE_MASS_KG,
+    TELESCOPE_REF_SPEED_DEG_S,
+    TELESCOPE_TRAVEL_DEG,
     Input,
     Scenario,
+    telescope_check,
+    telescope_inertia_column,
+    telescope_move,
     triple_to_body,
 )
 from .errors import FlightTrainError
@@ -243,68 +250,6 @@ def stop_phase_envelope(
         stop_pp_phase_deg=pp,
         max_abs_pitch_envelope_deg=jnp.rad2deg(jnp.max(jnp.abs(pitch))),
         phase_period_s=period,
-    )
-
-
-# ----------------------------------------------------------------------------- telescope
-
-
-#: Table 5.1's telescope: 202.74 kg, its acceleration torque at 1.8 deg/s
-TELESCOPE_MASS_KG = 202.74
-TELESCOPE_REF_SPEED_DEG_S = 1.8
-GEAR_RATIO = 100.0
-TELESCOPE_TRAVEL_DEG = 12.0
-#: the thesis's acceleration: "the motor's velocity over 1 second" (section 3.5)
-ACCEL_REF_S = 1.0
-
-
-def telescope_inertia_column() -> np.ndarray:
-    r"""The y column $(I_{xy}, I_{yy}, I_{zy})$ (kg m^2) of the 202.74 kg telescope's
-    inertia about its elevation axis, recovered from Table 5.1 by Euler's equation
-    (thesis eq. 3.10): $\tau = I\dot\omega + \omega\times I\omega$ with $\omega$ about y.
-
-    The acceleration torque (-4.22, 16.3, 0.0219) N m (body roll, pitch, yaw) is
-    $I_{:,y}\,\dot\omega$ with $\dot\omega$ = 1.8 deg/s over 1 s; the constant-velocity
-    torque (-6.91e-8, 0, -1.32e-5) N m is then reproduced, to the table's rounding and
-    with the opposite sign of $\omega\times I\omega$, at the telescope speed
-    1.8/100 deg/s (the thesis applies it so; it is 1e-6 of the acceleration torque).
-    """
-    accel = triple_to_body(SPB2_ACCEL_TRIPLE)
-    return accel / (math.radians(TELESCOPE_REF_SPEED_DEG_S) / ACCEL_REF_S)
-
-
-def telescope_move(mass, speed_deg_s, travel_deg=TELESCOPE_TRAVEL_DEG):
-    r"""Body torques (N m) and constant-velocity time (s) of one telescope move (JAX).
-
-    The telescope's inertia scales with its mass at fixed geometry, $I = (m/m_0) I_0$
-    (`telescope_inertia_column`). Acceleration torque $I_{:,y}\dot\omega$ with
-    $\dot\omega$ = motor speed over 1 s (the thesis's rule); constant-velocity torque
-    $-\omega\times I\omega$ at the telescope speed $\omega$ = motor speed / 100;
-    constant-velocity time = travel / telescope speed (12 deg at 1.8 deg/s: 666.67 s,
-    Table 5.1).
-
-    **Returns:** ``(accel_torque (3,), constant_torque (3,), constant_s)``.
-    """
-    col = jnp.asarray(telescope_inertia_column()) * (mass / TELESCOPE_MASS_KG)
-    w_motor = jnp.deg2rad(speed_deg_s)
-    w_tel = w_motor / GEAR_RATIO
-    accel = col * (w_motor / ACCEL_REF_S)
-    # -(w e_y) x (I w e_y) = -w^2 (I_zy, 0, -I_xy)
-    const = -(w_tel**2) * jnp.stack([col[2], jnp.zeros_like(col[2]), -col[0]])
-    constant_s = travel_deg / jnp.rad2deg(w_tel)
-    return accel, const, constant_s
-
-
-def telescope_check() -> dict:
-    """Table 5.1 against `telescope_move` at 202.74 kg, 1.8 deg/s (body axes, N m, s)."""
-    accel, const, c_s = telescope_move(TELESCOPE_MASS_KG, TELESCOPE_REF_SPEED_DEG_S)
-    return dict(
-        accel=np.asarray(accel),
-        accel_table=triple_to_body(SPB2_ACCEL_TRIPLE),
-        constant=np.asarray(const),
-        constant_table=triple_to_body(SPB2_CONSTANT_TRIPLE),
-        constant_s=float(c_s),
-        constant_s_table=SPB2_SCENARIOS["pm6"],
     )
 
 
