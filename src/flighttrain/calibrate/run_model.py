@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..drive import Input
 from ..effects import (
     Chain,
     EffectContext,
@@ -21,7 +22,6 @@ from ..effects import (
     Offset,
     recorder_lowpass,  # noqa: F401  (re-exported: calibrate, fit)
 )
-from ..forward import Input
 from ..linear import linearise, undamped_modes
 from ..simulate import SolverConfig
 from ..systems import FlightTrain
@@ -134,7 +134,7 @@ class Model(eqx.Module):
             ctx,
             engine,
             coords=self.coords,
-            solver=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
+            config=SolverConfig(rtol=rec.rtol, atol=rec.atol, max_steps=200_000),
         )
 
 

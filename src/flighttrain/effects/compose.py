@@ -17,13 +17,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..forward import Input, diffrax_pitch, linear_pitch, linear_pitch_forced
-from ..simulate import SolverConfig
+from ..drive import Input
+from ..solve import ODE, ClosedForm, Forced, SolverConfig, respond
 from .base import STAGES, Effect
 from .delta import add_torque
 
-#: the engines a chain may need: the closed form (no forces), the closed form with the
-#: forces integrated (`flighttrain.forward.linear_pitch_forced`), the nonlinear solve
+#: the engines a chain may need (`flighttrain.solve`): the closed form (no forces,
+#: `ClosedForm`), the closed form with the forces integrated (`Forced`), the nonlinear
+#: solve (`ODE`)
 ENGINES = ("linear", "forced", "ode")
 
 
@@ -169,33 +170,32 @@ class Chain(eqx.Module):
             out = self._select(on, eff.modify_output(out, p, ctx), out)
         return out
 
-    def respond(
+    def solver(
         self,
         system,
-        inp: Input,
-        y0,
         params: Sequence[dict],
-        ctx,
         engine: str,
         *,
         coords: tuple[int, ...] | None = None,
-        solver: SolverConfig = SolverConfig(),
+        config: SolverConfig = SolverConfig(),
     ):
-        """The recorded pitch (deg) at ``ctx.run.t`` of ``system`` driven by the nominal
-        input ``inp`` from ``y0 = (q0, qdot0)``, through the chain's three stages, on the
-        engine `engine_for` picks for ``engine`` (``"linear"`` or ``"diffrax"``;
-        ``coords`` for the closed forms, ``solver`` for the nonlinear solve)."""
-        inp = self.drive(inp, params, ctx)
-        ts = ctx.run.t
+        """The `flighttrain.solve` engine that `engine_for` picks for ``engine``
+        (``"linear"`` or ``"diffrax"``), holding the chain's active forces: `ClosedForm`
+        (pitch only, on ``coords``), `Forced` (on ``coords``) or `ODE` (``config``)."""
         which = self.engine_for(engine)
         if which == "linear":
-            pitch = linear_pitch(system, inp, ts, y0, coords=coords)
-        elif which == "forced":
-            gen_force = self.generalised_force(system, params)
-            pitch = linear_pitch_forced(system, inp, ts, y0, gen_force, coords=coords)
-        else:
-            force_fn = self.force(params)
-            pitch, _ = diffrax_pitch(system, inp, ts, y0, force_fn=force_fn, config=solver)
+            return ClosedForm(pitch_only=True, coords=coords)
+        if which == "forced":
+            return Forced(self.generalised_force(system, params), coords=coords)
+        return ODE(config=config, force_fn=self.force(params))
+
+    def respond(self, system, inp: Input, y0, params: Sequence[dict], ctx, engine: str, **kw):
+        """The recorded pitch (deg) at ``ctx.run.t`` of ``system`` driven by the nominal
+        input ``inp`` from ``y0 = (q0, qdot0)``, through the chain's three stages on the
+        engine of `solver` (``engine``, and ``coords`` / ``config`` as there)."""
+        inp = self.drive(inp, params, ctx)
+        solver = self.solver(system, params, engine, **kw)
+        pitch = respond(system, inp, ctx.run.t, solver, y0).pitch
         return self.output(jnp.rad2deg(pitch), params, ctx)
 
 

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..forward import Input
+from ..drive import Input
 
 
 class TorqueDelta(NamedTuple):
