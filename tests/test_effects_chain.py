@@ -91,6 +91,9 @@ def case():
         nu_e=nu_e,
         g_b=g_e[: lay_b.n_global],
         nu_b=nu_e[:n_nu_b],
+        th_e=jnp.asarray(th_e),
+        nus_b=lay_b.split(jnp.asarray(th_b))[1]["single"],
+        inputs=prob_e.inputs["single"],
     )
 
 
@@ -112,6 +115,25 @@ def test_inactive_effects_contribute_exactly_nothing(case):
     assert model.chain.engine == "forced"
     got = predict_jit(model, case["g_e"], case["nu_e"], case["run"], "linear")
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_inactive_in_a_batch_of_runs(case):
+    """The fit's batched programs (vmap over the suspension's nine runs): all eight
+    inactive leave the base model's prediction to 1e-16 deg (the drive candidates'
+    zero-length segments change the batched closed form's rounding: measured 2.5e-17 deg,
+    where one run at a time is bitwise)."""
+    g_e, nus_e = case["lay_e"].split(case["th_e"])
+    n_b = case["g_b"].shape[0]
+    nus = nus_e["single"].at[:, : case["nu_b"].shape[0]].set(case["nus_b"])
+    g = g_e.at[:n_b].set(case["g_b"])
+
+    @eqx.filter_jit
+    def batch(model, g, nus, inputs):
+        return jax.vmap(lambda nu, run: model.predict(g, nu, run, "linear"))(nus, inputs)
+
+    want = batch(case["model_b"], case["g_b"], case["nus_b"], case["inputs"])
+    got = batch(case["model_e"].with_active([]), g, nus, case["inputs"])
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0, atol=1e-16)
 
 
 def test_off_values_leave_a_bias_that_the_mask_does_not(case):
