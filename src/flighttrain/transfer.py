@@ -53,7 +53,7 @@ amplitude) that works on arrays (JAX), so the uncertainty propagation
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -72,52 +72,15 @@ DEFAULT_RULE = "same_k"
 
 @dataclasses.dataclass(frozen=True)
 class Rule:
-    """A named damping transfer rule: its formula and the physical assumption behind it."""
+    """A named damping transfer rule: its formula, the physical assumption behind it and
+    its k function ``k(k_rig, rig, target, amplitude_rad)`` -> the target's Rayleigh
+    constant (N m s; ``k_rig`` a JAX array, ``rig``/``target`` `PitchMode`s,
+    ``amplitude_rad`` the predicted pitch amplitude or None)."""
 
     name: str
     formula: str
     assumption: str
-
-
-RULES: dict[str, Rule] = {
-    "same_k": Rule(
-        "same_k",
-        "k_SPB2 = k_rig",
-        "the Rayleigh constant (dissipation torque per unit joint rate) is a property of the "
-        "hardware that does not change with scale; what the thesis did (k = 9 on rig and SPB2)",
-    ),
-    "same_zeta": Rule(
-        "same_zeta",
-        "zeta_SPB2(k_SPB2) = zeta_rig(k_rig) for the dominant pitch mode "
-        "(first order: k_SPB2 = k_rig J_SPB2 w_SPB2 / (J_rig w_rig))",
-        "the same fraction of the pitch mode's energy is lost per cycle (a loss factor of the "
-        "suspension's material, as for hysteretic damping in ropes and cables)",
-    ),
-    "inertia_scaled": Rule(
-        "inertia_scaled",
-        "k_SPB2 = k_rig J_SPB2 / J_rig (J: pitch-mode inertia)",
-        "the dissipation grows in proportion to the inertia it damps (pivot and cable friction "
-        "proportional to the load carried): the pitch mode decays with the same time constant",
-    ),
-    "float_air": Rule(
-        "float_air",
-        "zeta_SPB2(k_SPB2) = zeta_air = 4/(3 pi) H sum_strips int 1/2 rho Cd w |u(s)|^3 ds, "
-        "H = Theta / |phi_pitch| (quadratic drag of gondola, ladder and stowed parachute at "
-        "float density, linearised at the predicted pitch amplitude Theta; inputs in "
-        "transfer.FLOAT_AIR)",
-        "nothing of the rig's damping (sea-level air, rope and pulley friction) carries over; "
-        "at float (~33 km, ~0.9 % of sea-level density) only aerodynamic drag damps the pitch "
-        "mode (drag coefficients from high Reynolds number: at the mm/s pitch velocities "
-        "Re ~ 1-100 and the true drag is larger, so this rule can understate the damping)",
-    ),
-    "zero_damping": Rule(
-        "zero_damping",
-        "k_SPB2 = 1e-8 N m s (k -> 0; decay time of the pitch mode > 1e12 s)",
-        "no dissipation at all: the slowest case, the start's residual swing rings through "
-        "the move and adds to the stop at the worst phase",
-    ),
-}
-RULE_NAMES = tuple(RULES)
+    k: Callable[..., Any]
 
 
 #: the Rayleigh constant that stands for k -> 0 (N m s): the damped eigenvalues stay
@@ -346,30 +309,90 @@ def pitch_mode(system: FlightTrain) -> PitchMode:
     )
 
 
+# ----------------------------------------------------------------------------- rules
+
+
+def _same_k(k_rig, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    return k_rig
+
+
+def _same_zeta(k_rig, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    return target.k_for_zeta(rig.zeta(k_rig))
+
+
+def _inertia_scaled(k_rig, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    return k_rig * (target.inertia / rig.inertia)
+
+
+def _float_air(k_rig, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    if amplitude_rad is None or not np.isfinite(target.air_zeta_per_rad):
+        raise FlightTrainError(
+            f"float_air: needs the predicted amplitude and drag data for {target.system!r} "
+            f"(transfer.FLOAT_AIR has {sorted(FLOAT_AIR)})"
+        )
+    zeta = target.air_zeta_per_rad * jnp.abs(jnp.asarray(amplitude_rad, dtype=float))
+    shape = jnp.broadcast_shapes(k_rig.shape, zeta.shape)
+    return jnp.broadcast_to(target.k_for_zeta(zeta), shape)
+
+
+def _zero_damping(k_rig, rig: PitchMode, target: PitchMode, amplitude_rad=None):
+    return jnp.full_like(k_rig, ZERO_DAMPING_K)
+
+
+RULES: dict[str, Rule] = {
+    "same_k": Rule(
+        "same_k",
+        "k_SPB2 = k_rig",
+        "the Rayleigh constant (dissipation torque per unit joint rate) is a property of the "
+        "hardware that does not change with scale; what the thesis did (k = 9 on rig and SPB2)",
+        _same_k,
+    ),
+    "same_zeta": Rule(
+        "same_zeta",
+        "zeta_SPB2(k_SPB2) = zeta_rig(k_rig) for the dominant pitch mode "
+        "(first order: k_SPB2 = k_rig J_SPB2 w_SPB2 / (J_rig w_rig))",
+        "the same fraction of the pitch mode's energy is lost per cycle (a loss factor of the "
+        "suspension's material, as for hysteretic damping in ropes and cables)",
+        _same_zeta,
+    ),
+    "inertia_scaled": Rule(
+        "inertia_scaled",
+        "k_SPB2 = k_rig J_SPB2 / J_rig (J: pitch-mode inertia)",
+        "the dissipation grows in proportion to the inertia it damps (pivot and cable friction "
+        "proportional to the load carried): the pitch mode decays with the same time constant",
+        _inertia_scaled,
+    ),
+    "float_air": Rule(
+        "float_air",
+        "zeta_SPB2(k_SPB2) = zeta_air = 4/(3 pi) H sum_strips int 1/2 rho Cd w |u(s)|^3 ds, "
+        "H = Theta / |phi_pitch| (quadratic drag of gondola, ladder and stowed parachute at "
+        "float density, linearised at the predicted pitch amplitude Theta; inputs in "
+        "transfer.FLOAT_AIR)",
+        "nothing of the rig's damping (sea-level air, rope and pulley friction) carries over; "
+        "at float (~33 km, ~0.9 % of sea-level density) only aerodynamic drag damps the pitch "
+        "mode (drag coefficients from high Reynolds number: at the mm/s pitch velocities "
+        "Re ~ 1-100 and the true drag is larger, so this rule can understate the damping)",
+        _float_air,
+    ),
+    "zero_damping": Rule(
+        "zero_damping",
+        "k_SPB2 = 1e-8 N m s (k -> 0; decay time of the pitch mode > 1e12 s)",
+        "no dissipation at all: the slowest case, the start's residual swing rings through "
+        "the move and adds to the stop at the worst phase",
+        _zero_damping,
+    ),
+}
+RULE_NAMES = tuple(RULES)
+
+
 def transfer_k(k_rig, rule: str, rig: PitchMode, target: PitchMode, amplitude_rad=None):
-    """The target's Rayleigh constant (N m s) for the rig's ``k_rig`` (array OK, JAX).
+    """The target's Rayleigh constant (N m s) for the rig's ``k_rig`` (array OK, JAX):
+    the rule's own k function (`Rule.k`).
 
     ``amplitude_rad``: the predicted pitch amplitude (rad, broadcast with ``k_rig``) at
     which ``float_air`` linearises the drag; required by that rule only.
     """
-    check_rule(rule)
-    k_rig = jnp.asarray(k_rig, dtype=float)
-    if rule == "same_k":
-        return k_rig
-    if rule == "inertia_scaled":
-        return k_rig * (target.inertia / rig.inertia)
-    if rule == "zero_damping":
-        return jnp.full_like(k_rig, ZERO_DAMPING_K)
-    if rule == "float_air":
-        if amplitude_rad is None or not np.isfinite(target.air_zeta_per_rad):
-            raise FlightTrainError(
-                f"float_air: needs the predicted amplitude and drag data for {target.system!r} "
-                f"(transfer.FLOAT_AIR has {sorted(FLOAT_AIR)})"
-            )
-        zeta = target.air_zeta_per_rad * jnp.abs(jnp.asarray(amplitude_rad, dtype=float))
-        shape = jnp.broadcast_shapes(k_rig.shape, zeta.shape)
-        return jnp.broadcast_to(target.k_for_zeta(zeta), shape)
-    return target.k_for_zeta(rig.zeta(k_rig))
+    return RULES[check_rule(rule)].k(jnp.asarray(k_rig, dtype=float), rig, target, amplitude_rad)
 
 
 def float_air_inputs(target_system: FlightTrain, target: PitchMode, amplitude_rad: float) -> dict:
