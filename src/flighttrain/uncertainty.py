@@ -204,7 +204,13 @@ def profile_likelihood(
     )
     out = {}
     n_total = len(names) * n_points
-    done = 0
+    done = [0]
+
+    def tick():
+        done[0] += 1
+        if progress:
+            progress("profile", done[0], n_total)
+
     for name in names:
         i = list(sub_layout.global_names).index(name)
         spec = sub_layout.global_specs[i]
@@ -217,43 +223,57 @@ def profile_likelihood(
         )
         steps = np.linspace(-span, span, n_points)
         grid_vals = value * np.exp(steps * se / value)
-        losses = np.full(n_points, np.nan)
-        centre = int(np.argmin(np.abs(steps)))
-        free = free_all.copy()
-        free[i] = False
-        # walk outwards from the centre, each point warm-started from its neighbour
-        for order in (range(centre, n_points), range(centre - 1, -1, -1)):
-            theta = theta_best.copy()
-            for j in order:
-                theta[i] = spec.to_internal(grid_vals[j])
-                theta, loss, *_ = fitmod.levenberg_marquardt(
-                    problem, theta, engine, recipe, max_iter=lm_iter, free=free
-                )
-                losses[j] = loss
-                done += 1
-                if progress:
-                    progress("profile", done, n_total)
+        fixed = dict(problem=problem, engine=engine, recipe=recipe, lm_iter=lm_iter)
+        losses = _profile_losses(theta_best, i, spec, grid_vals, steps, tick, **fixed)
         loss_min = min(loss_best, float(np.nanmin(losses)))
-        delta = 2 * (losses - loss_min)
-        adj = delta * (se_w / se) ** 2 if se > 0 else delta
-        lo, hi, closed = _crossings(grid_vals, adj, value, CHI2_1_90)
-        lo_w, hi_w, _ = _crossings(grid_vals, delta, value, CHI2_1_90)
-        curv = _quadratic_check(np.log(grid_vals), adj)
-        out[name] = dict(
-            parameter=full_name,
-            estimate=value,
-            grid=grid_vals.tolist(),
-            delta=delta.tolist(),
-            delta_adjusted=adj.tolist(),
-            interval=[lo, hi],
-            interval_white=[lo_w, hi_w],
-            laplace_interval=list(interval(value, se)),
-            threshold=CHI2_1_90,
-            adjustment=float((se_w / se) ** 2) if se > 0 else 1.0,
-            identified=bool(closed),
-            asymmetry=curv,
-        )
+        out[name] = _profile_entry(full_name, value, se, se_w, grid_vals, losses, loss_min)
     return out
+
+
+def _profile_losses(theta_best, i, spec, grid_vals, steps, tick, *, problem, engine, recipe,
+                    lm_iter):
+    """The loss at each grid value of parameter ``i`` (held), the others re-optimised by
+    ``lm_iter`` Levenberg-Marquardt steps, walking outwards from the centre of the grid,
+    each point warm-started from its neighbour."""
+    from . import fit as fitmod
+
+    losses = np.full(len(grid_vals), np.nan)
+    centre = int(np.argmin(np.abs(steps)))
+    free = np.ones(theta_best.shape[0], bool)
+    free[i] = False
+    for order in (range(centre, len(grid_vals)), range(centre - 1, -1, -1)):
+        theta = theta_best.copy()
+        for j in order:
+            theta[i] = spec.to_internal(grid_vals[j])
+            theta, loss, *_ = fitmod.levenberg_marquardt(
+                problem, theta, engine, recipe, max_iter=lm_iter, free=free
+            )
+            losses[j] = loss
+            tick()
+    return losses
+
+
+def _profile_entry(full_name, value, se, se_w, grid_vals, losses, loss_min) -> dict:
+    """One parameter's profile: the white and adjusted $2\\Delta\\ell$, the 90 % intervals."""
+    delta = 2 * (losses - loss_min)
+    adj = delta * (se_w / se) ** 2 if se > 0 else delta
+    lo, hi, closed = _crossings(grid_vals, adj, value, CHI2_1_90)
+    lo_w, hi_w, _ = _crossings(grid_vals, delta, value, CHI2_1_90)
+    curv = _quadratic_check(np.log(grid_vals), adj)
+    return dict(
+        parameter=full_name,
+        estimate=value,
+        grid=grid_vals.tolist(),
+        delta=delta.tolist(),
+        delta_adjusted=adj.tolist(),
+        interval=[lo, hi],
+        interval_white=[lo_w, hi_w],
+        laplace_interval=list(interval(value, se)),
+        threshold=CHI2_1_90,
+        adjustment=float((se_w / se) ** 2) if se > 0 else 1.0,
+        identified=bool(closed),
+        asymmetry=curv,
+    )
 
 
 def _crossings(x, delta, centre, thr):
