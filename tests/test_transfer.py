@@ -181,3 +181,17 @@ def test_stop_phase_envelope_equals_shifted_scenarios(k):
         np.testing.assert_allclose(pp[j], want, rtol=1e-9, err_msg=f"j={j}")
     assert float(env["stop_pp_envelope_deg"]) >= pp.max()
     assert float(env["stop_pp_envelope_deg"]) <= pp.max() * 1.01
+
+
+def test_each_rule_carries_its_k_function(modes):
+    """`transfer_k` is the rule's own k function; an unknown rule is refused."""
+    ks = np.array([5.0, 50.0])
+    amp = np.deg2rad(np.array([0.005, 0.01]))
+    for name, rule in tr.RULES.items():
+        assert rule.name == name and callable(rule.k)
+        np.testing.assert_array_equal(
+            np.asarray(rule.k(ks, modes["quad"], modes["spb2"], amp)),
+            np.asarray(tr.transfer_k(ks, name, modes["quad"], modes["spb2"], amp)),
+        )
+    with pytest.raises(FlightTrainError):
+        tr.transfer_k(5.0, "no_such_rule", modes["quad"], modes["spb2"])

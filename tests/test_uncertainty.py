@@ -162,3 +162,27 @@ def test_pp_table_calibration_recovers_known_values_and_the_thesis_single_rope()
 
 
 ROOT_PP = Path(__file__).resolve().parents[1] / "data" / "thesis" / "measured_pp.csv"
+
+
+def test_structural_variants_by_key(spb2_setup):
+    """`structural` returns each variant's summary under its key, in the given order, and
+    equals `propagate`'s for the same calibration and rule; a `Variant` checks its rule
+    and mode once, when made."""
+    spb2, modes = spb2_setup
+    c = _cal()
+    scs = {"pm6": torque.spb2_scenario("pm6")}
+    variants = [un.Variant("quad_same_zeta", "calibrated (quad), same_zeta", c, "same_zeta"),
+                un.Variant(un.NOMINAL_TORQUE, "nominal", c)]
+    out = un.structural(variants, spb2, scs, {"quad": modes}, n_draws=32, seed=3)
+    assert list(out["pm6"]) == ["quad_same_zeta", un.NOMINAL_TORQUE]
+    pred = un.propagate(c, spb2, scs, modes, rules=("same_zeta",), n_draws=32, seed=3,
+                        check=False)
+    s, p = out["pm6"]["quad_same_zeta"], pred.summary["pm6"]["same_zeta"]
+    assert s["start_pp_deg"] == p["start_pp_deg"] and s["mode"] == "exact"
+    assert s["rule"] == "same_zeta"
+    with pytest.raises(un.FlightTrainError):
+        un.Variant("x", "x", c, "no_such_rule")
+    with pytest.raises(un.FlightTrainError):
+        un.Variant("x", "x", c, "same_k", "approximate")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        variants[0].key = "y"

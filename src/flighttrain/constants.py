@@ -8,6 +8,8 @@ tests/test_cli.py checks that the library's modules that keep their own copy
 
 from __future__ import annotations
 
+from typing import Literal, get_args
+
 #: EUSO-SPB2's pointing requirement on the payload's pitch (deg): the threshold of
 #: every exceedance probability (the report's ``p_exceed_0p1deg`` keys are named for
 #: it; report.json's ``meta.threshold_deg`` carries the value)
@@ -23,6 +25,8 @@ SPB2_SCENARIO_NAMES = ("p6m90", "pm6")
 #: the damping-transfer rules (`flighttrain.transfer.RULES`), in their order
 TRANSFER_RULES = ("same_k", "same_zeta", "inertia_scaled", "float_air", "zero_damping")
 #: the equations of motion: exact rigid body, or the thesis's Listing A.1
-MODES = ("exact", "thesis")
+Mode = Literal["exact", "thesis"]
+#: the values of `Mode`, in their order
+MODES: tuple[Mode, ...] = get_args(Mode)
 #: units of an IMU file's time column
 TIME_UNITS = ("s", "ms", "us")

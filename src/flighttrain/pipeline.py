@@ -277,8 +277,9 @@ class SPB2Prediction:
     `modes_by_susp` (rig pitch mode, SPB2 pitch mode) per suspension, `sources` the
     calibration sources (`report.sources`), `transfers` per rule for the answer's source,
     `by_source` the propagation per source id (`uncertainty.propagate`'s
-    `uncertainty.Prediction`), `structural` the structural variants per scenario,
-    `float_air` the air-drag inputs.
+    `uncertainty.Prediction`), `structural` the structural variants' summaries per
+    scenario by `uncertainty.Variant` key, `float_air` the air-drag inputs, `variants` the
+    structural variants by key (their labels are report.json's keys).
     """
 
     target: Any
@@ -292,6 +293,7 @@ class SPB2Prediction:
     by_source: dict
     structural: dict
     float_air: dict
+    variants: dict = dataclasses.field(default_factory=dict)
 
     @property
     def primary(self) -> dict:
@@ -460,7 +462,7 @@ def predict(data_dir: Path, prov: dict, fitted: FitOutcome, pp_frame, opts: Repo
     variants of the answer's source."""
     from . import pptable, torque, transfer, uncertainty
     from .report.serialize import SCENARIOS
-    from .report.sources import _calibration_sources, _torque_variants
+    from .report.sources import calibration_sources, torque_variants
     from .systems import load_system
 
     say("transfer to SPB2")
@@ -476,14 +478,14 @@ def predict(data_dir: Path, prov: dict, fitted: FitOutcome, pp_frame, opts: Repo
     all_susp = list(dict.fromkeys([*fitted.suspensions, *pp_cal]))
     modes_by_susp = stages.run("transfer", lambda: {
         s: (transfer.pitch_mode(load_system(s)), transfer.pitch_mode(target)) for s in all_susp})
-    sources = _calibration_sources(data_dir, prov, cals[main], opts.pp_table, pp_cal, main)
+    sources = calibration_sources(data_dir, prov, cals[main], opts.pp_table, pp_cal, main)
     primary = next(src for src in sources if src["used_for_answer"])
     p_cal = primary["calibrated"]
     transfers = {r: transfer.transfer(p_cal, target, r, modes=modes_by_susp[p_cal.suspension])
                  for r in transfer.RULES}
     rules = list(transfer.RULES)
     scenarios = {n: torque.spb2_scenario(n) for n in SCENARIOS}
-    variants = _torque_variants(cals, pp_cal, opts.n_draws, opts.seed)
+    variants = torque_variants(cals, pp_cal, opts.n_draws, opts.seed)
     by_source = {}
     for src in sources:
         cal_s = src["calibrated"]
@@ -495,16 +497,18 @@ def predict(data_dir: Path, prov: dict, fitted: FitOutcome, pp_frame, opts: Repo
     air = transfer.float_air_inputs(target, modes_by_susp[p_cal.suspension][1],
                                     p_cal.f * transfer.predicted_amplitude_rad(target))
     say("structural variants")
-    struct = stages.run("uncertainty", uncertainty.structural,
-                        _structural_variants(cals, main, rules), target, scenarios,
+    struct_variants = structural_variants(cals, main, rules)
+    struct = stages.run("uncertainty", uncertainty.structural, struct_variants, target, scenarios,
                         modes_by_susp, n_draws=opts.n_draws, seed=opts.seed)
     return SPB2Prediction(target=target, scenarios=scenarios, rules=rules, cals=cals, pp_cal=pp_cal,
                       modes_by_susp=modes_by_susp, sources=sources, transfers=transfers,
-                      by_source=by_source, structural=struct, float_air=air)
+                      by_source=by_source, structural=struct, float_air=air,
+                      variants={v.key: v for v in struct_variants})
 
 
-def _structural_variants(cals: dict, main: str, rules: list) -> dict:
-    """The structural variants: label -> (calibration, rule, mode)."""
+def structural_variants(cals: dict, main: str, rules: list) -> list:
+    """The structural variants (`uncertainty.Variant`), in report.json's order."""
+    from . import uncertainty as unc
     from .transfer import Calibrated
 
     uncal = Calibrated(suspension=main, k=THESIS_K, f=THESIS_FACTOR, cov=np.zeros((2, 2)),
@@ -512,16 +516,17 @@ def _structural_variants(cals: dict, main: str, rules: list) -> dict:
     nominal_f = Calibrated(suspension=main, k=cals[main].k, f=1.0,
                            cov=np.diag([cals[main].cov[0, 0], 0.0]),
                            source="calibrated k, nominal torque (factor 1)")
-    variants = {}
-    for s in cals:
-        if s != main:
-            for r in rules:
-                variants[f"calibrated ({s}), {r}"] = (cals[s], r, "exact")
-    variants[f"thesis model, calibrated ({main}), same_k"] = (cals[main], "same_k", "thesis")
-    variants["nominal torque (f = 1), calibrated k, same_k"] = (nominal_f, "same_k", "exact")
-    variants["uncalibrated exact model: k = 9, f = 1"] = (uncal, "same_k", "exact")
-    variants["uncalibrated thesis model: k = 9, f = 1 (Table 5.4)"] = (uncal, "same_k", "thesis")
-    return variants
+    variants = [unc.Variant(unc.suspension_key(s, r), f"calibrated ({s}), {r}", cals[s], r)
+                for s in cals if s != main for r in rules]
+    return variants + [
+        unc.Variant(unc.THESIS_CALIBRATED, f"thesis model, calibrated ({main}), same_k",
+                    cals[main], "same_k", "thesis"),
+        unc.Variant(unc.NOMINAL_TORQUE, "nominal torque (f = 1), calibrated k, same_k",
+                    nominal_f),
+        unc.Variant(unc.UNCALIBRATED_EXACT, "uncalibrated exact model: k = 9, f = 1", uncal),
+        unc.Variant(unc.UNCALIBRATED_THESIS, "uncalibrated thesis model: k = 9, f = 1 (Table 5.4)",
+                    uncal, "same_k", "thesis"),
+    ]
 
 
 def _sweeps(pred: SPB2Prediction, opts: ReportOptions, out: Path, stages: Stages, figures: dict,
@@ -570,8 +575,10 @@ def _diagnosis(job: DiagnosisJob | None, fitted: FitOutcome, pred: SPB2Predictio
     dcal, dname = diag.refit(main, pred.cals[main])
     if dcal is None:
         return diag.with_outcome_note(dname), pred
-    more = {f"diagnosed effect ({dname}) refit, same_k": (dcal, "same_k", "exact")}
-    extra = stages.run("uncertainty", uncertainty.structural, more, pred.target, pred.scenarios,
-                       pred.modes_by_susp, n_draws=opts.n_draws, seed=opts.seed)
+    more = uncertainty.Variant(uncertainty.DIAGNOSED, f"diagnosed effect ({dname}) refit, same_k",
+                               dcal)
+    extra = stages.run("uncertainty", uncertainty.structural, [more], pred.target,
+                       pred.scenarios, pred.modes_by_susp, n_draws=opts.n_draws, seed=opts.seed)
     struct = {sc: {**pred.structural[sc], **extra[sc]} for sc in SCENARIOS}
-    return diag, dataclasses.replace(pred, structural=struct)
+    return diag, dataclasses.replace(pred, structural=struct,
+                                     variants={**pred.variants, more.key: more})

@@ -166,7 +166,7 @@ class Strip:
     cd: float
     source: str
 
-    def __check_init__(self):
+    def __post_init__(self):
         if not (self.bottom_m > self.top_m >= 0 and self.width_m > 0 and self.cd > 0):
             raise FlightTrainError(
                 f"float-air strip {self.name!r}: needs 0 <= top < bottom, width and cd > 0"

@@ -50,10 +50,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .constants import MODES, Mode
 from .errors import FlightTrainError
 from .systems import FlightTrain
 from .torque import Scenario
-from .transfer import RULES, Calibrated, PitchMode, predicted_amplitude_rad, transfer_k
+from .transfer import RULES, Calibrated, check_rule, PitchMode, predicted_amplitude_rad, transfer_k
 
 LEVEL = 0.90
 Z90 = 1.6448536269514722  # standard normal quantile at 0.95
@@ -586,8 +587,43 @@ def propagate(
     return Prediction(summary=summary, draws=draws, checks=checks, wall_s=time.perf_counter() - t0)
 
 
+#: the keys of the structural variants (`Variant.key`) the findings look up
+THESIS_CALIBRATED = "thesis_calibrated_same_k"
+NOMINAL_TORQUE = "nominal_torque_same_k"
+UNCALIBRATED_EXACT = "uncalibrated_exact"
+UNCALIBRATED_THESIS = "uncalibrated_thesis"
+DIAGNOSED = "diagnosed_same_k"
+
+
+def suspension_key(suspension: str, rule: str) -> str:
+    """The key of the variant "another suspension's calibration under ``rule``"."""
+    return f"{suspension}_{rule}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """A structural variant: a calibration carried to the target by a transfer rule and
+    propagated with the equations of motion ``mode``.
+
+    ``key`` its stable name (looked up by it, e.g. ``quad_same_k``), ``label`` the text
+    report.json and the page show. The rule and the mode are checked once, here.
+    """
+
+    key: str
+    label: str
+    calibration: Calibrated
+    rule: str = "same_k"
+    mode: Mode = "exact"
+
+    def __post_init__(self):
+        check_rule(self.rule)
+        if self.mode not in MODES:
+            raise FlightTrainError(f"variant {self.key!r}: mode must be one of {MODES}, "
+                                   f"got {self.mode!r}")
+
+
 def structural(
-    variants: Mapping[str, tuple[Calibrated, str, str]],
+    variants: Sequence[Variant],
     target: FlightTrain,
     scenarios: Mapping[str, Scenario],
     modes_by_suspension: Mapping[str, tuple[PitchMode, PitchMode]],
@@ -597,37 +633,38 @@ def structural(
     batch_size: int = 512,
     devices=None,
 ) -> dict:
-    """The prediction under alternative assumptions, each with its parameter uncertainty.
+    """The prediction under alternative assumptions, each with its parameter uncertainty:
+    ``{scenario: {variant.key: summary}}`` in the order of ``variants``.
 
-    ``variants``: ``{label: (calibration, rule, mode)}`` (mode ``exact`` or ``thesis``).
     All variants of a scenario are evaluated in one batch per mode.
     """
     out = {sc: {} for sc in scenarios}
-    by_mode: dict[str, list] = {}
-    for label, (cal, rule, mode) in variants.items():
+    by_mode: dict[Mode, list] = {}
+    for v in variants:
+        cal = v.calibration
         k_rig, f = draw_calibrated(cal, n_draws, seed)
         rig_mode, target_mode = modes_by_suspension[cal.suspension]
-        amp = f * predicted_amplitude_rad(target) if rule == "float_air" else None
-        k_t = np.asarray(transfer_k(k_rig, rule, rig_mode, target_mode, amp))
-        by_mode.setdefault(mode, []).append((label, cal, rule, k_t, f))
+        amp = f * predicted_amplitude_rad(target) if v.rule == "float_air" else None
+        k_t = np.asarray(transfer_k(k_rig, v.rule, rig_mode, target_mode, amp))
+        by_mode.setdefault(v.mode, []).append((v, k_t, f))
     for mode, items in by_mode.items():
-        ks = np.concatenate([it[3] for it in items])
-        fs = np.concatenate([it[4] for it in items])
+        ks = np.concatenate([it[1] for it in items])
+        fs = np.concatenate([it[2] for it in items])
         for sc_name, sc in scenarios.items():
             res = propagate_draws(
                 target, sc, ks, fs, mode=mode, batch_size=batch_size, devices=devices
             )
-            for i, (label, cal, rule, k_t, f) in enumerate(items):
+            for i, (v, k_t, f) in enumerate(items):
                 n = len(k_t)
-                part = {m: v[i * n : (i + 1) * n] for m, v in res.items()}
+                part = {m: val[i * n : (i + 1) * n] for m, val in res.items()}
                 s = summarise_draws(part)
                 s.update(
                     rayleigh_k=quantiles(k_t),
                     torque_factor=quantiles(f),
-                    rule=rule,
+                    rule=v.rule,
                     mode=mode,
-                    suspension=cal.suspension,
-                    source=cal.source,
+                    suspension=v.calibration.suspension,
+                    source=v.calibration.source,
                 )
-                out[sc_name][label] = s
+                out[sc_name][v.key] = s
     return out

@@ -22,16 +22,18 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
 
     rules, main = pred.rules, fitted.main_suspension
     spb2_json = ser.spb2_json(pred.main.summary, rules)
-    findings._worst_phase_settle(spb2_json, pred.modes_by_susp[pred.primary["calibrated"]
+    findings.worst_phase_settle(spb2_json, pred.modes_by_susp[pred.primary["calibrated"]
                                                               .suspension][1], rules)
-    sources_json = [ser._source_json(src, pred.by_source[src["id"]], rules)
+    sources_json = [ser.source_json(src, pred.by_source[src["id"]], rules)
                     for src in pred.sources]
     for src in sources_json:  # the primary's predictions are the top-level ``spb2``
         if src["used_for_answer"]:
             src["spb2"] = {sc: {r: spb2_json[sc][r] for r in rules} for sc in ser.SCENARIOS}
     answer_json = answer_mod.build_answer(
         next(s for s in sources_json if s["used_for_answer"]), sources_json, rules)
-    struct_json = {sc: {lab: ser._clean_summary(s) for lab, s in pred.structural[sc].items()}
+    struct = {sc: {key: ser.clean_summary(s) for key, s in pred.structural[sc].items()}
+              for sc in ser.SCENARIOS}  # by `uncertainty.Variant` key; report.json by label
+    struct_json = {sc: {pred.variants[key].label: s for key, s in struct[sc].items()}
                    for sc in ser.SCENARIOS}
     if opts.run_figures:
         figures["prediction"] = stages.run("figures", figs.prediction_figure, spb2_json,
@@ -41,8 +43,8 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
         meta=_meta(data_dir, dataset, pred, opts),
         data_provenance=prov,
         calibration_sources=sources_json,
-        pp_table_calibration=ser._pp_table_json(pred.pp_cal),
-        data=ser._data_json(dataset, result),
+        pp_table_calibration=ser.pp_table_json(pred.pp_cal),
+        data=ser.data_json(dataset, result),
         calibration=dict(
             parameters=uncertainty.laplace_table(fitted.calibration["parameters"]),
             converged=result.converged,
@@ -60,16 +62,16 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
         spb2=spb2_json,
         checks=dict(nonlinear=pred.main.checks),
         structural=struct_json,
-        finding3=findings._finding3(spb2_json, struct_json, main),
+        finding3=findings.finding3(spb2_json, struct),
         sweeps=sweep_json,
         modes=dict(
             rig={s: linear.mode_table(load_system(s).replace(rayleigh_k=pred.cals[s].k))
                  for s in fitted.suspensions},
             spb2={r: linear.mode_table(t.system) for r, t in pred.transfers.items()},
         ),
-        assumptions=findings._assumptions(spb2_json, struct_json, pred.main.checks,
-                                          diag.to_json(), main, rules),
-        answer=dict(findings._answer(spb2_json, struct_json, rules), **answer_json),
+        assumptions=findings.assumptions(spb2_json, struct, pred.variants, pred.main.checks,
+                                         diag.to_json(), main, rules),
+        answer=dict(findings.answer(spb2_json, struct, rules), **answer_json),
         answer_table=answer_mod.answer_rows(sources_json, rules),
         design=designs,
     )

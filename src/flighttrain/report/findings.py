@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import uncertainty as unc
 from .serialize import SCENARIOS, SUMMARY_KEYS, THRESHOLD_DEG
 
 
-def _worst_phase_settle(spb2_json, mode, rules, threshold_deg=None) -> None:
+def worst_phase_settle(spb2_json, mode, rules, threshold_deg=None) -> None:
     r"""Add ``settle_time_worst_phase_s`` per scenario and rule: the time for a swing of
     half the stop-phase envelope to decay below 10% of the budget at the dominant pitch
     mode's rate, $t = \ln(A/\theta_\mathrm{thr}) / (\zeta\omega)$ with $\zeta$ at the
@@ -28,14 +29,15 @@ def _worst_phase_settle(spb2_json, mode, rules, threshold_deg=None) -> None:
             }
 
 
-def _finding3(spb2, struct, susp) -> dict:
-    """Thesis model against the exact model, with the calibrated uncertainty."""
+def finding3(spb2, struct) -> dict:
+    """Thesis model against the exact model, with the calibrated uncertainty (``struct``:
+    the structural summaries per scenario by `uncertainty.Variant` key)."""
     out = {}
     for sc in SCENARIOS:
         exact = spb2[sc]["same_k"]
-        thesis = struct[sc].get(f"thesis model, calibrated ({susp}), same_k")
-        un_e = struct[sc]["uncalibrated exact model: k = 9, f = 1"]
-        un_t = struct[sc]["uncalibrated thesis model: k = 9, f = 1 (Table 5.4)"]
+        thesis = struct[sc].get(unc.THESIS_CALIBRATED)
+        un_e = struct[sc][unc.UNCALIBRATED_EXACT]
+        un_t = struct[sc][unc.UNCALIBRATED_THESIS]
         out[sc] = dict(
             exact_calibrated_start_pp_deg=exact["start_pp_deg"],
             thesis_calibrated_start_pp_deg=thesis["start_pp_deg"] if thesis else None,
@@ -51,7 +53,7 @@ def _finding3(spb2, struct, susp) -> dict:
     return out
 
 
-def _answer(spb2, struct, rules) -> dict:
+def answer(spb2, struct, rules) -> dict:
     """The bottom line over rules and scenarios (the stop P-P as its phase envelope
     where computed) and over the structural variants (nominal timing)."""
     has_env = "stop_pp_envelope_deg" in spb2[SCENARIOS[0]][rules[0]]
@@ -83,18 +85,19 @@ def _answer(spb2, struct, rules) -> dict:
     )
 
 
-def _assumptions(spb2, struct, checks, diag, susp, rules) -> list[dict]:
+def assumptions(spb2, struct, variants, checks, diag, susp, rules) -> list[dict]:
     """The assumptions behind the answer and their effect on it (pm6): those of the model
-    and its transfer, then those of the method."""
-    return _model_assumptions(spb2, struct, susp, rules) + _method_assumptions(struct, checks,
-                                                                             diag)
+    and its transfer, then those of the method (``struct``: the structural summaries per
+    scenario by key, ``variants`` the `uncertainty.Variant`s by key)."""
+    return (_model_assumptions(spb2, struct, variants, susp, rules)
+            + _method_assumptions(struct, checks, diag))
 
 
 def _med(sc, key, src):
     return src[key]["median"]
 
 
-def _model_assumptions(spb2, struct, susp, rules) -> list[dict]:
+def _model_assumptions(spb2, struct, variants, susp, rules) -> list[dict]:
     """The transfer rule, the torque factor, the suspension, the exact model."""
     med = _med
     sc = "pm6"
@@ -110,7 +113,7 @@ def _model_assumptions(spb2, struct, susp, rules) -> list[dict]:
             values=stops,
         )
     )
-    nf = struct[sc]["nominal torque (f = 1), calibrated k, same_k"]
+    nf = struct[sc][unc.NOMINAL_TORQUE]
     rows.append(
         dict(
             assumption="the rig's torque factor carries over to SPB2's Euler-equation torques",
@@ -122,9 +125,9 @@ def _model_assumptions(spb2, struct, susp, rules) -> list[dict]:
             ),
         )
     )
-    others = {k: v for k, v in struct[sc].items() if k.startswith("calibrated (")}
+    others = [k for k in struct[sc] if variants[k].calibration.suspension != susp]
     if others:
-        vals = {k: v["start_pp_deg"]["median"] for k, v in others.items()}
+        vals = {variants[k].label: struct[sc][k]["start_pp_deg"]["median"] for k in others}
         rows.append(
             dict(
                 assumption=f"the {susp} rope's calibration transfers (its four ropes are the "
@@ -136,9 +139,9 @@ def _model_assumptions(spb2, struct, susp, rules) -> list[dict]:
                 values=vals,
             )
         )
-    th = struct[sc].get(f"thesis model, calibrated ({susp}), same_k")
-    un_t = struct[sc]["uncalibrated thesis model: k = 9, f = 1 (Table 5.4)"]
-    un_e = struct[sc]["uncalibrated exact model: k = 9, f = 1"]
+    th = struct[sc].get(unc.THESIS_CALIBRATED)
+    un_t = struct[sc][unc.UNCALIBRATED_THESIS]
+    un_e = struct[sc][unc.UNCALIBRATED_EXACT]
     rows.append(
         dict(
             assumption="the exact rigid-body model, torque about the payload's pitch axis (not the "
@@ -172,9 +175,8 @@ def _method_assumptions(struct, checks, diag) -> list[dict]:
             values=dict(max_rel_diff=chk),
         )
     )
-    diag_keys = [k for k in struct[sc] if k.startswith("diagnosed effect")]
-    if diag_keys:
-        d = struct[sc][diag_keys[0]]
+    if unc.DIAGNOSED in struct[sc]:
+        d = struct[sc][unc.DIAGNOSED]
         rows.append(
             dict(
                 assumption="no unmodelled effect in the calibration",

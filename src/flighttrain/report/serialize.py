@@ -24,7 +24,7 @@ def _q(d: dict) -> dict:
     return {k: d[k] for k in SUMMARY_KEYS}
 
 
-def _clean_summary(s: dict) -> dict:
+def clean_summary(s: dict) -> dict:
     """Quantile summaries cut to median/lo90/hi90, nested dicts (torque variants) too; a
     dict with an exceedance key (``p_exceed_0p1deg``, ...: named for the threshold, kept
     for compatibility) also gets ``threshold_deg``, the threshold itself."""
@@ -33,7 +33,7 @@ def _clean_summary(s: dict) -> dict:
         if isinstance(v, dict) and "median" in v:
             out[k] = _q(v)
         elif isinstance(v, dict):
-            out[k] = _clean_summary(v)
+            out[k] = clean_summary(v)
         else:
             out[k] = v
     return with_threshold(out)
@@ -47,7 +47,7 @@ def with_threshold(d: dict) -> dict:
     return d
 
 
-def _source_json(src: dict, pred, rules) -> dict:
+def source_json(src: dict, pred, rules) -> dict:
     c = src["calibrated"]
     out = {k: v for k, v in src.items() if k != "calibrated"}
     lo_k, hi_k = uncertainty_interval(c.k, c.stderr[0])
@@ -62,7 +62,7 @@ def _source_json(src: dict, pred, rules) -> dict:
         source=c.source,
     )
     out["spb2"] = {
-        sc: {r: _clean_summary(pred.summary[sc][r]) for r in rules} for sc in pred.summary
+        sc: {r: clean_summary(pred.summary[sc][r]) for r in rules} for sc in pred.summary
     }
     return out
 
@@ -73,14 +73,14 @@ def uncertainty_interval(value, stderr):
     return interval(value, stderr)
 
 
-def _pp_table_json(pp_cal: dict) -> dict:
+def pp_table_json(pp_cal: dict) -> dict:
     return {
         s: {k: v for k, v in d.items() if k not in ("calibrated", "profile")}
         for s, d in pp_cal.items()
     }
 
 
-def _data_json(dataset, result) -> dict:
+def data_json(dataset, result) -> dict:
     noise = {}
     for r in result.runs:
         noise.setdefault(r["suspension"], []).append(r["noise_deg"])
@@ -113,7 +113,7 @@ def spb2_json(summary: dict, rules) -> dict:
     """``spb2``: per scenario the summary of each rule (median/lo90/hi90) and
     ``all_rules``, the envelope over the rules (lowest lo90, highest hi90, the largest
     exceedance probability, and which rule sets the envelopes' hi90)."""
-    out = {sc: {r: _clean_summary(summary[sc][r]) for r in rules} for sc in SCENARIOS}
+    out = {sc: {r: clean_summary(summary[sc][r]) for r in rules} for sc in SCENARIOS}
     for sc in SCENARIOS:
         by_rule = out[sc]
         env = {}

@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 
-def _calibration_sources(data_dir, prov, folder_cal, pp_table, pp_cal, main_susp) -> list[dict]:
+def calibration_sources(data_dir, prov, folder_cal, pp_table, pp_cal, main_susp) -> list[dict]:
     """The calibration sources, the one the answer uses marked ``used_for_answer``.
 
     The folder's fit of ``main_susp``; with a P-P table, its calibration of the quad rope
@@ -65,7 +65,7 @@ def _calibration_sources(data_dir, prov, folder_cal, pp_table, pp_cal, main_susp
     return sources
 
 
-def _torque_variants(cals, pp_cal, n_draws, seed) -> dict:
+def torque_variants(cals, pp_cal, n_draws, seed) -> dict:
     """Torque-transfer variants: f = 1, f of each folder suspension, f of each table
     suspension (draws from each calibration's Laplace approximation)."""
     from ..uncertainty import draw_calibrated
