@@ -319,7 +319,7 @@ def _quadratic_check(logx, delta) -> float:
 
 
 @functools.lru_cache(maxsize=16)
-def _metrics_fn(mode: str, settle_deg: float, envelope: bool):
+def _metrics_fn(mode: Mode, settle_deg: float, envelope: bool):
     """One draw's metrics, ``fn(point, system, scenario)`` (one function per setting, so
     `flighttrain.sweep.evaluate` reuses its compilation across calls)."""
     from .sweep import apply_params, response_metrics
@@ -340,7 +340,7 @@ def propagate_draws(
     k: np.ndarray,
     f: np.ndarray,
     *,
-    mode: str = "exact",
+    mode: Mode = "exact",
     settle_threshold_deg: float | None = None,
     batch_size: int = 512,
     devices=None,
@@ -389,7 +389,7 @@ def nonlinear_check(
     k,
     f,
     *,
-    mode: str = "exact",
+    mode: Mode = "exact",
     linear: Mapping[str, np.ndarray] | None = None,
     free_s: float = 30.0,
     rtol: float = 1e-8,
@@ -513,7 +513,7 @@ def propagate(
     rules: Sequence[str] = tuple(RULES),
     n_draws: int = DEFAULT_DRAWS,
     seed: int = 0,
-    mode: str = "exact",
+    mode: Mode = "exact",
     check: bool = True,
     batch_size: int = 512,
     devices=None,
