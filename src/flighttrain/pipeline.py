@@ -446,13 +446,13 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
 
 def _profiles(dataset, fitted: FitOutcome, opts, stages, say, progress) -> dict:
     """Profile likelihoods of k and the torque factor of the main suspension."""
-    from . import uncertainty
+    from .calibrate.profile import profile_likelihood
 
     if not opts.profile:
         return {}
     s = fitted.main_suspension
     say(f"profile likelihoods of k and the torque factor ({s})")
-    return {s: stages.run("profile", uncertainty.profile_likelihood, dataset, fitted.result, s,
+    return {s: stages.run("profile", profile_likelihood, dataset, fitted.result, s,
                           progress=progress)}
 
 
