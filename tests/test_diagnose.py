@@ -48,8 +48,8 @@ def small_data():
     return diag.bin_dataset(dataclasses.replace(ds, runs=tuple(keep)), 4)
 
 
-def _predictions(ws, theta):
-    return ws.predictions_at(theta)
+def _predictions(ws, theta, active=()):
+    return ws.predictions_at(theta, active)
 
 
 EXACT_OFF = ("backlash", "com_shift", "gyro_drift")
@@ -75,22 +75,30 @@ BOUND_OFF = {
 
 
 def test_effects_off_reproduce_base_model(base_and_exact, small_data):
-    """Held at their `off` values, backlash (the nominal 0.5 s rectangle after a dead-zone
-    delay below 1e-8 s: 3.7e-8 deg measured), com_shift (zero offset) and gyro_drift (zero
-    drift) predict what the base model predicts to 1e-7 deg; the bound-limited ones to
-    within their stated size."""
+    """Inactive in the workspace's mask (the effects not tried), every effect leaves the
+    base model's prediction exactly as it is (bitwise; the force effects' engine to
+    roundoff). Active at their `off` values (a fit's start, `at_off`), backlash (the
+    nominal 0.5 s rectangle after a dead-zone delay below 1e-8 s: 3.7e-8 deg measured),
+    com_shift (zero offset) and gyro_drift (zero drift) predict what the base model
+    predicts to 1e-7 deg; the bound-limited ones to within their stated size."""
     base_ws, exact_ws = base_and_exact
     theta_b = base_ws.with_active(base_ws.theta0, ())
     base = _predictions(base_ws, theta_b)
-    pred = _predictions(exact_ws, exact_ws.transfer(base_ws, theta_b))
+    th = exact_ws.transfer(base_ws, theta_b)
+    pred = _predictions(exact_ws, th)
+    off = _predictions(exact_ws, exact_ws.at_off(th, EXACT_OFF), EXACT_OFF)
     for s in base:
-        np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-7)
+        np.testing.assert_array_equal(pred[s], base[s])
+        np.testing.assert_allclose(off[s], base[s], rtol=0, atol=1e-7)
     recipe = fitmod.default_recipe()
     for names, tol in BOUND_OFF.items():
         ws = diag.Workspace(small_data, [LIBRARY[n]() for n in names], recipe)
-        pred = _predictions(ws, ws.transfer(base_ws, theta_b))
+        th = ws.transfer(base_ws, theta_b)
+        pred = _predictions(ws, th)
+        off = _predictions(ws, ws.at_off(th, names), names)
         for s in base:
-            dev = float(np.max(np.abs(pred[s] - base[s])))
+            np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-12)
+            dev = float(np.max(np.abs(off[s] - base[s])))
             assert dev < tol, (names, dev)
 
 
@@ -110,8 +118,8 @@ def test_effects_compose_by_superposition(base_and_exact):
         return th
 
     base = _predictions(ws, theta(()))
-    both = _predictions(ws, theta(names))
-    singles = {n: _predictions(ws, theta((n,))) for n in names}
+    both = _predictions(ws, theta(names), names)
+    singles = {n: _predictions(ws, theta((n,)), (n,)) for n in names}
     for s in base:
         for n in names:
             assert np.max(np.abs(singles[n][s] - base[s])) > 1e-3, n
@@ -332,7 +340,8 @@ def test_workspace_jacobian_columns_match_finite_differences(base_and_exact):
     active = ("backlash",)
     theta = ws.with_active(ws.theta0, active, start=active)
     free = ws.free_mask(active)
-    _, jtj, jtr, blocks = ws.normal_equations(ws.problem, theta, free)
+    problem = ws.problem_for(None, active)
+    _, jtj, jtr, blocks = ws.normal_equations(problem, theta, free)
     full = ws.full_blocks(blocks)
     s = ws.layout.suspensions[0]
     r0, jac = full[s]
@@ -346,8 +355,8 @@ def test_workspace_jacobian_columns_match_finite_differences(base_and_exact):
             step[c] = h
         else:  # the same nuisance parameter in every run
             step[ws.nus[s][:, c - ws.layout.n_global]] = h
-        up = ws.predictions_at(theta + step)[s]
-        down = ws.predictions_at(theta - step)[s]
+        up = ws.predictions_at(theta + step, active)[s]
+        down = ws.predictions_at(theta - step, active)[s]
         fd = (up - down) / (2 * h) / ws.batches[s].sigma[:, None] * ws.batches[s].mask
         scale = max(float(np.max(np.abs(jac[:, :, c]))), 1e-6)
         assert np.max(np.abs(fd - jac[:, :, c])) < 1e-4 * scale, ws.layout.global_names[c] if (
@@ -355,6 +364,6 @@ def test_workspace_jacobian_columns_match_finite_differences(base_and_exact):
     # J^T r and J^T J assembled from the blocks (the prior's rows added)
     f = np.where(free)[0]
     assert np.all(np.isfinite(jtj[np.ix_(f, f)])) and np.all(np.diag(jtj)[f] > 0)
-    np.testing.assert_allclose(ws.loss(ws.problem, theta), 0.5 * float(np.sum(r0**2)) + 0.5 * float(
-        np.sum(np.asarray(ws.problem.prior_residuals(theta)) ** 2)), rtol=1e-12)
+    np.testing.assert_allclose(ws.loss(problem, theta), 0.5 * float(np.sum(r0**2)) + 0.5 * float(
+        np.sum(np.asarray(problem.prior_residuals(theta)) ** 2)), rtol=1e-12)
     assert ws.problem.inputs[s].t.shape[1] % 256 == 0 and r0.shape[1] == ws.batches[s].t.shape[1]

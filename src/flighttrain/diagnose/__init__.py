@@ -54,8 +54,9 @@ noise units; also as raw rms (deg) and as the start/stop P-P error (deg).
 
 Speed: the data are averaged in bins of ``bin_samples`` samples (4: 25 Hz from 100 Hz;
 the bin average and a point sample differ by 1e-3 of the fastest pitch mode), and one
-model holding every candidate (each held *off* when not tried, `Effect.off`) serves all
-fits, so one compilation serves every candidate, fold and pair. Friction and drag need
+model holding every candidate serves all fits: a candidate not tried is inactive in
+the model's traced mask (`flighttrain.effects.Chain`: it contributes exactly nothing, its
+parameters fixed), so one compilation serves every candidate, fold and pair. Friction and drag need
 the force-integrating linear engine: a second compilation, made only when they are
 tried. The library reports progress through a callback ``progress(stage, i, n)``; it
 never prints.

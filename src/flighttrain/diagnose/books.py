@@ -63,20 +63,31 @@ class ParameterBooks:
         return next(e for e in self.effects if e.name == name)
 
     def with_active(self, theta, active: Sequence[str], start: Sequence[str] = ()) -> np.ndarray:
-        """``theta`` with the effects not in ``active`` switched off, and those in
-        ``start`` moved to their start values (per-run parameters to 0)."""
+        """``theta`` with the effects in ``start`` (of ``active``) moved to their start
+        values (per-run parameters to 0). The effects not in ``active`` keep their values:
+        they are inactive in the model's mask (`Workspace.problem_for`), contributing
+        nothing whatever their parameters, which a fit holds fixed (`free_mask`)."""
+        moved = [e.name for e in self.effects if e.name in active and e.name in start]
+        return self._moved(theta, moved, lambda e, spec: spec.start)
+
+    def at_off(self, theta, names: Sequence[str]) -> np.ndarray:
+        """``theta`` with the effects ``names`` moved to their off values (`Effect.off`:
+        an active effect there predicts nearly what the model without it predicts) and
+        their per-run parameters to 0: a start from which a fit can only gain."""
+        return self._moved(theta, names, lambda e, spec: e.off()[spec.name])
+
+    def _moved(self, theta, names: Sequence[str], value) -> np.ndarray:
+        """``theta`` with the globals of the effects ``names`` at ``value(effect, spec)``
+        (external units) and their per-run parameters at 0."""
         th = np.array(theta, dtype=float)
         for e in self.effects:
-            on = e.name in active
-            offs = e.off()
-            if on and e.name not in start:
+            if e.name not in names:
                 continue
             for spec in e.param_specs():
                 for n in self.effect_globals[e.name]:
                     if n == spec.name or n.startswith(spec.name + "_"):
                         i = self.gidx[n]
-                        value = spec.start if on else offs[spec.name]
-                        th[i] = self.layout.global_specs[i].to_internal(value)
+                        th[i] = self.layout.global_specs[i].to_internal(value(e, spec))
             for s in self.layout.suspensions:
                 for j, nm in enumerate(self.layout.nuisance_names[s]):
                     if nm in self.effect_runparams[e.name]:
@@ -117,8 +128,9 @@ class ParameterBooks:
 
     def transfer(self, other: ParameterBooks, theta) -> np.ndarray:
         """``theta`` of workspace ``other`` mapped onto this one (by parameter name;
-        globals this one has and ``other`` lacks stay at this one's off values)."""
-        th = self.with_active(self.theta0, ())
+        parameters this one has and ``other`` lacks stay at this one's start, ``theta0``:
+        those of effects ``other`` lacks, inactive there)."""
+        th = np.array(self.theta0, dtype=float)
         for n, i in other.gidx.items():
             if n in self.gidx:
                 th[self.gidx[n]] = theta[i]

@@ -91,9 +91,11 @@ class _PPModel:
             th[ws.gidx[n]] = ws.layout.global_specs[ws.gidx[n]].to_internal(v)
         return th
 
-    def pp(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def pp(self, theta: np.ndarray, active: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Start and stop P-P (deg) per run at ``theta``, the effects ``active`` on."""
+        problem = self.ws.problem_for(None, active)
         res = np.asarray(
-            fitmod.residuals_jit(self.ws.problem, jnp.asarray(theta), "linear")[self.suspension]
+            fitmod.residuals_jit(problem, jnp.asarray(theta), "linear")[self.suspension]
         )[:, : self.n]
         b = self.b
         pred = res / np.where(self.w > 0, self.w, np.inf) + b.y
@@ -161,7 +163,7 @@ def _fit_pp_rows(
     def predict(u):
         th = base_th.copy()
         th[idx] = u
-        start, stop = model.pp(th)
+        start, stop = model.pp(th, active)
         return np.array([(start if p == "start" else stop)[c] for p, c in zip(peak, col)])
 
     def resid(u):

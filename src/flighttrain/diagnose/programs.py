@@ -1,5 +1,6 @@
 """The workspace's compiled programs and their compilation: directional Jacobians of one
-suspension's weighted residuals, the residuals, the motor-time shift prior, the padding
+suspension's weighted residuals, the residuals, the motor-time shift prior, the effects'
+mask of a problem's models (a traced input of those programs), the padding
 of a problem's runs to repeating shapes (see `flighttrain.diagnose.workspace`), and a
 pool of background threads that compiles them."""
 
@@ -92,6 +93,15 @@ def _prior_jac_jit(problem: fitmod.Problem, theta):
 def _residuals_jit(problem: fitmod.Problem, theta):
     """Weighted residuals per suspension, (R, N) each (the exact-linear engine)."""
     return problem.residuals(theta, "linear")
+
+
+def _masked(problem: fitmod.Problem, active) -> fitmod.Problem:
+    """``problem`` with the effects ``active`` on in every suspension's model and the
+    others inactive (`flighttrain.calibrate.run_model.Model.with_active`): the mask is
+    an array leaf, traced by the programs above, so every subset shares their
+    compilation."""
+    models = {s: m.with_active(active) for s, m in problem.models.items()}
+    return eqx.tree_at(lambda p: p.models, problem, models)
 
 
 def _pad_problem(problem: fitmod.Problem, n_pad: dict[str, int]) -> fitmod.Problem:

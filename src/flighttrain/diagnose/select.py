@@ -167,7 +167,7 @@ def _fit_candidate(ws: Workspace, name: str, active: tuple, ref: Trial) -> Solut
             if alt.chi2 < sol.chi2:
                 sol = alt
         if sol.chi2 > ref.solution.chi2:
-            sol = ws.solve(active, ws.with_active(ref.solution.theta, active), max_iter=10)
+            sol = ws.solve(active, ws.at_off(ref.solution.theta, (name,)), max_iter=10)
     return sol
 
 

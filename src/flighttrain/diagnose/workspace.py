@@ -1,9 +1,11 @@
 r"""The diagnosis's workspace: one model holding several effects, and its fast fits.
 
 A `Workspace` wraps `flighttrain.fit`'s problem for a data set and a tuple of effects;
-any subset of them is fitted by holding the others at their *off* values
-(`flighttrain.effects.Effect.off`), so one compilation serves every candidate, fold and
-pair. Its fits (`Workspace.solve`: the package's one Levenberg-Marquardt,
+any subset of them is fitted with the others inactive: the model's mask
+(`flighttrain.calibrate.run_model.Model.active`, a traced (E,) 0/1 array of the
+problem, `Workspace.problem_for`) switches them off, an inactive effect contributing
+exactly nothing (`flighttrain.effects.Chain`) while its parameters stay fixed at any
+value, and one compilation serves every candidate, fold and pair. Its fits (`Workspace.solve`: the package's one Levenberg-Marquardt,
 `flighttrain.calibrate.optimise.minimise_lm`, with the workspace's options `WORKSPACE_LM`)
 run on the exact-linear engine.
 The parameter books live in `flighttrain.diagnose.books`, the compiled programs in
@@ -52,6 +54,7 @@ from .programs import (
     PAD_SAMPLES,
     CompilePool,
     _directional_jacobians,
+    _masked,
     _pad_problem,
     _prior_jac_jit,
     _prior_jit,
@@ -89,8 +92,8 @@ class Solution:
 
 
 class Workspace(ParameterBooks):
-    """One compiled model holding several effects; any subset is fitted by holding the
-    others at their *off* values. Wraps `flighttrain.fit`'s problem (padded, ``problem``)
+    """One compiled model holding several effects; any subset is fitted with the others
+    inactive (the models' traced mask, `problem_for`). Wraps `flighttrain.fit`'s problem (padded, ``problem``)
     and keeps its parameter books (`ParameterBooks`).
     """
 
@@ -99,9 +102,12 @@ class Workspace(ParameterBooks):
         super().__init__(dataset, effects, recipe, batches, layout, theta0)
         lay = self.layout
         self.n_real = {s: self.batches[s].t.shape[1] for s in lay.suspensions}
-        self.problem = _pad_problem(
+        padded = _pad_problem(
             problem, {s: -(-n // PAD_SAMPLES) * PAD_SAMPLES for s, n in self.n_real.items()}
         )
+        #: the padded problem, every effect inactive (a mask array, not ``None``: every
+        #: subset's problem has the same structure, `problem_for`)
+        self.problem = _masked(padded, ())
         self.w = dict(self.problem.w)
         # the fixed number of global directions per suspension (the module doc)
         self.n_directions = {}
@@ -137,10 +143,12 @@ class Workspace(ParameterBooks):
 
     # -- evaluation
 
-    def problem_for(self, runs: Sequence[str] | None):
-        """The problem with only ``runs`` weighted (same structure: same compilation)."""
+    def problem_for(self, runs: Sequence[str] | None = None, active: Sequence[str] = ()):
+        """The problem with only ``runs`` weighted (all by default) and the effects
+        ``active`` on, the others inactive (same structure: same compilation)."""
+        problem = _masked(self.problem, active)
         if runs is None:
-            return self.problem
+            return problem
         keep = set(runs)
         w = {
             s: self.w[s]
@@ -149,7 +157,7 @@ class Workspace(ParameterBooks):
             ]
             for s in self.layout.suspensions
         }
-        return eqx.tree_at(lambda p: p.w, self.problem, w)
+        return eqx.tree_at(lambda p: p.w, problem, w)
 
     def loss(self, problem, theta) -> float:
         """Half the chi^2 of ``problem``'s weighted runs, shift prior included."""
@@ -159,11 +167,11 @@ class Workspace(ParameterBooks):
             np.sum(prior**2)
         )
 
-    def predictions_at(self, theta) -> dict[str, np.ndarray]:
-        """Model pitch (deg) per suspension (R, N) at ``theta`` on the samples of the
-        runs (the data on the padding)."""
+    def predictions_at(self, theta, active: Sequence[str] = ()) -> dict[str, np.ndarray]:
+        """Model pitch (deg) per suspension (R, N) at ``theta`` with the effects
+        ``active`` on, on the samples of the runs (the data on the padding)."""
         self._ready()
-        res = _residuals_jit(self.problem, jnp.asarray(theta))
+        res = _residuals_jit(self.problem_for(None, active), jnp.asarray(theta))
         return {
             s: self.batches[s].y
             + np.asarray(res[s])[:, : self.n_real[s]] * self.batches[s].sigma[:, None]
@@ -268,7 +276,7 @@ class Workspace(ParameterBooks):
         ``max_iter`` iterations.
         """
         t0 = time.perf_counter()
-        problem = self.problem_for(runs)
+        problem = self.problem_for(runs, active)
         free = self.free_mask(active, runs, globals_free)
         theta = self.with_active(theta, active)
         sol = minimise_lm(
@@ -290,13 +298,15 @@ class Workspace(ParameterBooks):
 
     def gn_covariance(self, sol: Solution) -> np.ndarray:
         """``J^T J`` at a solution over its free parameters (all runs weighted)."""
-        _, jtj, _, _ = self.normal_equations(self.problem, sol.theta, sol.free)
+        problem = self.problem_for(None, sol.active)
+        _, jtj, _, _ = self.normal_equations(problem, sol.theta, sol.free)
         f_idx = np.where(sol.free)[0]
         return jtj[np.ix_(f_idx, f_idx)]
 
     def blocks_at(self, theta) -> dict:
-        """Per-run weighted residuals and Jacobians at ``theta`` on all runs (columns of
-        the base globals and the nuisance; the effects' globals zero)."""
+        """Per-run weighted residuals and Jacobians at ``theta`` on all runs, every effect
+        inactive (columns of the base globals and the nuisance; the effects' globals
+        zero)."""
         _, _, _, blocks = self.normal_equations(self.problem, theta, self.free_mask(()))
         return self.full_blocks(blocks)
 
