@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .constants import MODES, Mode
+from .constants import MODES, THRESHOLD_DEG, Mode
 from .errors import FlightTrainError
 from .systems import FlightTrain
 from .torque import Scenario
@@ -61,7 +61,6 @@ Z90 = 1.6448536269514722  # standard normal quantile at 0.95
 CHI2_1_90 = 2.705543454095414  # chi^2 quantile, 1 dof, 0.90
 DEFAULT_DRAWS = 1000
 NONLINEAR_TOLERANCE = 0.01  # relative P-P difference allowed for the linear fast path
-THRESHOLD_DEG = 0.1  # EUSO-SPB2's pointing requirement
 
 
 def interval(value: float, stderr: float, z: float = Z90) -> tuple[float, float]:

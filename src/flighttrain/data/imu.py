@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import SUSPENSIONS
 from ..errors import FlightTrainError
 from ..screen import (
     OUTLIER_LEVEL_Z,
@@ -57,7 +58,6 @@ REQUIRED_MANIFEST_COLUMNS = (
     "motor_off_s",
 )
 OPTIONAL_MANIFEST_COLUMNS = ("lowpass_hz", "sample_rate_hz", "notes")
-SUSPENSIONS = ("quad", "single")
 DIRECTIONS = ("cw", "ccw")
 ANGLE_COLUMNS = ("roll_deg", "yaw_deg")
 GYRO_COLUMNS = ("gyro_x_dps", "gyro_y_dps", "gyro_z_dps")
