@@ -1,12 +1,12 @@
-"""Test configuration: float64 on (importing flighttrain does it), XLA on one thread
-(tests/determinism.py: reproducible bits), shared fixtures."""
+"""Test configuration: float64 on (importing flighttrain does it), shared fixtures.
 
-from tests import determinism
+(The golden test computes its case in a subprocess with XLA on one thread,
+tests/determinism.py; the suite itself keeps XLA's threads: with one thread for the whole
+suite it ran 21.5 min instead of ~13 on this machine, and once died in the persistent
+cache's executable write.)"""
 
-determinism.apply()  # before jax creates its backend
-
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 import flighttrain  # noqa: F401  (turns on jax_enable_x64)
 

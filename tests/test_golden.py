@@ -1,9 +1,9 @@
 """Golden outputs: calibration.json, diagnosis.json and report.json of a small folder
 equal the committed goldens (tests/golden/) to 1e-12 relative.
 
-The case (tests/golden/case.py) is the reduced report tests/test_report.py checks, built
-once per process and shared, and a diagnosis of a CI blind set (about 15 s, the test's
-only computation of its own). A pure refactor
+The case (tests/golden/case.py) is the reduced report tests/test_report.py checks and a
+diagnosis of a CI blind set, computed by tests/golden/regenerate.py in a subprocess with
+XLA on one thread (tests/determinism.py), so that the same code gives the same bits. A pure refactor
 leaves every number where it was; a change meant to move numbers regenerates the goldens
 (``.venv/bin/python tests/golden/regenerate.py``) and says in its commit which numbers
 moved, by how much and why. The fields that differ from run to run (wall times,
@@ -12,11 +12,12 @@ timestamps, versions, the machine's load) are listed in tests/golden/compare.py
 """
 
 import json
+import subprocess
+import sys
 
 import pytest
 
 from tests.golden import case, compare
-from tests.golden.regenerate import substitutions
 
 HOW_TO = (
     "the outputs of the golden case differ from tests/golden/ (first differences above). "
@@ -27,9 +28,16 @@ HOW_TO = (
 
 
 @pytest.fixture(scope="module")
-def outputs():
-    _, out, data = case.build()
-    return compare.load_outputs(out, substitutions(out, data), case.diagnosis())
+def outputs(tmp_path_factory):
+    """The golden case computed anew by tests/golden/regenerate.py in a subprocess, with
+    XLA on one thread (tests/determinism.py: the same bits every run; the rest of the
+    suite keeps XLA's threads), written normalised to a temporary folder."""
+    dest = tmp_path_factory.mktemp("golden")
+    run = subprocess.run([sys.executable, str(case.ROOT / "tests" / "golden" / "regenerate.py"),
+                          str(dest)], cwd=case.ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, f"regenerate.py failed:\n{run.stderr[-4000:]}"
+    return {name: json.loads((dest / name).read_text(encoding="utf-8"))
+            for name in compare.OUTPUTS}
 
 
 @pytest.mark.parametrize("name", list(compare.OUTPUTS))
