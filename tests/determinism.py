@@ -4,9 +4,10 @@ With XLA's multi-threaded CPU runtime the golden case's numbers (tests/test_gold
 differed from run to run on the 2-core machine under load, by 1e-12 to 2e-11 relative
 (covariance entries, near-zero correlations), for the same code: reductions split over
 threads sum in another order. On one thread the outputs are byte-identical run to run.
-`apply` must run before JAX creates its CPU backend (tests/conftest.py, and
-tests/golden/regenerate.py, call it before importing jax); subprocesses the tests start
-(the CLI) inherit the setting through the environment.
+`apply` must run before JAX creates its CPU backend: tests/golden/regenerate.py calls
+it before importing jax, and tests/test_golden.py runs that script in a subprocess. The
+rest of the suite keeps XLA's threads (applied to the whole suite, the clean-clone run
+took 21.5 min instead of ~13 and once died in jax's persistent-cache executable write).
 """
 
 from __future__ import annotations
