@@ -5,6 +5,8 @@ tests/determinism.py; the suite itself keeps XLA's threads: with one thread for 
 suite it ran 21.5 min instead of ~13 on this machine, and once died in the persistent
 cache's executable write.)"""
 
+from pathlib import Path
+
 import jax
 import pytest
 
@@ -24,7 +26,43 @@ def systems():
 
 # A persistent compilation cache for the session: identical computations compiled by
 # different tests (fits of the same data, the same solves) are compiled once.
-_cache = __import__("pathlib").Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"
+_cache = Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"
 _cache.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# Every compiled XLA CPU program keeps about three memory maps (code, read-only data,
+# data) while jax's caches hold it. The whole suite in one process compiles enough of
+# them to pass Linux's default limit of 65530 maps per process (vm.max_map_count), and
+# the next compilation then dies with a segmentation fault inside XLA (seen in CI and in
+# clean-clone runs; every file passed alone). So after any test that leaves the process
+# above half the limit, jax's caches are cleared: the next test compiles again (or
+# loads from the persistent cache above). Where /proc is not there, nothing is done.
+_MAPS = Path("/proc/self/maps")
+_MAPS_LIMIT = Path("/proc/sys/vm/max_map_count")
+
+
+def _count_lines(path: Path) -> int:
+    try:
+        with path.open("rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def _map_budget() -> int:
+    try:
+        return int(_MAPS_LIMIT.read_text()) // 2
+    except (OSError, ValueError):
+        return 32765
+
+
+_BUDGET = _map_budget()
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs():
+    yield
+    if _count_lines(_MAPS) > _BUDGET:
+        jax.clear_caches()
