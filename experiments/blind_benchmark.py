@@ -361,7 +361,7 @@ def run_diagnoses(
     for s in sets:
         t0 = time.perf_counter()
         ds = load_folder(s["folder"])
-        res = diagnose(ds, candidates=candidates, max_effects=max_effects, cv=cv)
+        res = diagnose(ds, candidates=candidates, max_effects=max_effects, cv=cv).to_json()
         rank = res["ranking"]
         winner, runner = (rank[0], rank[1]) if len(rank) > 1 else (rank[0], None)
         margin = res["rounds"][0]["margin"]

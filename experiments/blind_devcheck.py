@@ -67,7 +67,7 @@ def run_case(seed: int, family: str, effect: str, form: str | None, level: float
         effects=effects,
         motor_time_error_s=truth["motor_time_error_s"],
     )
-    res = diagnose(load_folder(folder), max_effects=1)
+    res = diagnose(load_folder(folder), max_effects=1).to_json()
     return dict(
         label="DEV (synthetic, dev seed; not a result)",
         seed=seed,

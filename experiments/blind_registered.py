@@ -230,7 +230,7 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         candidates=None if m["candidates"] == "all" else m["candidates"],
         max_effects=int(m["max_effects"]),
         cv=m["cv"],
-    )
+    ).to_json()
     top = res["ranking"][0]
     return dict(
         row,

@@ -95,8 +95,9 @@ def main(argv=None) -> int:
 
     truth = tomllib.loads(TRUTH.read_text(encoding="utf-8"))
     t0 = time.perf_counter()
-    result = diag.diagnose(load_folder(DATA), max_effects=args.max_effects)
+    diagnosis = diag.diagnose(load_folder(DATA), max_effects=args.max_effects)
     wall = time.perf_counter() - t0
+    result = diagnosis.to_json()
     lines, summary = verdict_lines(result, truth)
     hidden = [n for n in truth["effects"] if n not in DECLARED]
     found = [n for n in hidden if summary[n]["found"]]
@@ -153,7 +154,7 @@ def main(argv=None) -> int:
         ),
         encoding="utf-8",
     )
-    diag.figure(result, args.results / "diagnose_smallscale.png")
+    diag.figure(diagnosis, args.results / "diagnose_smallscale.png")
     print("\n".join(lines))
     print(f"wrote {args.results}/diagnose_smallscale.{{md,json,png}} ({wall:.0f} s)")
     return 0

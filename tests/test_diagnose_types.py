@@ -100,3 +100,12 @@ def test_pp_table_diagnosis_runs_and_renders():
     assert set(d["start_stop_ratio"]) == {"measured", "base", "torque_ramp"}
     md = diag.pp_markdown(pp)
     assert md.startswith("# Which effect") and "torque_ramp" in md and "gyro_drift" in md
+
+
+def test_markdown_of_the_typed_result_is_that_of_its_json(payload):
+    """`markdown` renders a `Diagnosis` (what `diagnose` returns) and the content of a
+    diagnosis.json the same way."""
+    d = Diagnosis.from_json(payload)
+    text = diag.markdown(d)
+    assert text == diag.markdown(payload)
+    assert f"`{d.verdict}`" in text

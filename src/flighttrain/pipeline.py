@@ -194,10 +194,10 @@ def fit_stage(dataset, recipe=None, *, suspension: str = "all", engine: str | No
 
 @dataclasses.dataclass(frozen=True)
 class DiagnosisOutcome:
-    """The diagnosis stage: `flighttrain.diagnose.diagnose`'s result and the content of
-    ``diagnosis.json`` (JSON-ready)."""
+    """The diagnosis stage: `flighttrain.diagnose.diagnose`'s result (with the folder
+    loader's messages) and the content of ``diagnosis.json`` (JSON-ready)."""
 
-    result: dict
+    result: Any  # flighttrain.diagnose.Diagnosis (imported where the stage runs)
     payload: dict
 
 
@@ -210,9 +210,8 @@ def diagnosis_stage(dataset, options: DiagnosisOptions, out: Path | None = None,
 
     result = diag.diagnose(dataset, candidates=options.candidates,
                            max_effects=options.max_effects, cv=options.cv, progress=progress)
-    payload = diag.to_json(result)
-    payload["load_messages"] = list(dataset.messages)
-    payload = jsonable(payload)
+    result = dataclasses.replace(result, load_messages=list(dataset.messages))
+    payload = jsonable(result.to_json())
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -107,26 +107,27 @@ def _effect_list(effects: Optional[str]) -> Optional[list[str]]:
 
 
 def _diagnosis_summary(diag, result) -> None:
-    """The ranking table, the verdict and where the gap lies, on the console."""
-    wall = result["timing"]["total_s"]
+    """The ranking table, the verdict and where the gap lies (a `Diagnosis`), on the
+    console."""
+    wall = result.timing["total_s"]
     table = Table(title=f"candidates against the base model ({wall:.0f} s)")
     for col in ("rank", "effect", "z rpm-out", "z trial-out", "dBIC", "gap before -> after",
                 "shrink", "test"):
         table.add_column(col, no_wrap=col == "effect")
-    for e in result["ranking"]:
-        ho = e["heldout"]
-        table.add_row(str(e["rank"]), e["effect"],
+    for e in result.ranking:
+        ho = e.heldout
+        table.add_row(str(e.rank), e.effect,
                       *(f"{ho[s]['z']:.1f}" if s in ho else "-" for s in diag.FOLD_SCHEMES),
-                      f"{e['delta_bic']:.0f}", f"{e['gap_before']:.3f} -> {e['gap_after']:.3f}",
-                      f"{e['shrink_fraction']:.0%}", "passes" if e["passes"] else "fails")
+                      f"{e.delta_bic:.0f}", f"{e.gap_before:.3f} -> {e.gap_after:.3f}",
+                      f"{e.shrink_fraction:.0%}", "passes" if e.passes else "fails")
     console.print(table)
-    hf = result["how_far"]
+    hf = result.how_far
     model = " + ".join(hf["model"])
-    console.print(f"verdict: [bold]{result['verdict']}[/bold] (selected: {model}); "
+    console.print(f"verdict: [bold]{result.verdict}[/bold] (selected: {model}); "
                   "held-out gap "
                   f"{hf['before']['gap']:.3f} -> {hf['after']['gap']:.3f} noise units "
                   f"(shrink {hf['shrink_fraction']:.0%})")
-    carriers = result["where"]["carriers"]
+    carriers = result.where["carriers"]
     if carriers:
         console.print("where: " + "; ".join(f"{c['suspension']} {c['kind']} {c['name']}"
                                             for c in carriers[:6]))

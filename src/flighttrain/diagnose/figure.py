@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .settings import FOLD_SCHEMES, PHASES
+from .types import Diagnosis
 
 
 def _phase_panel(ax, w: dict) -> None:
@@ -39,18 +40,18 @@ def _spectrum_panel(ax, w: dict) -> None:
     ax.legend(fontsize=8)
 
 
-def _ranking_panel(ax, result: dict) -> None:
-    rk = result["rounds"][0]["ranking"] if result["rounds"] else []
-    names = [e["effect"] for e in rk]
+def _ranking_panel(ax, diagnosis: Diagnosis) -> None:
+    rk = diagnosis.ranking
+    names = [e.effect for e in rk]
     y = np.arange(len(names))
     for k, sch in enumerate(FOLD_SCHEMES):
-        zs = [e["heldout"][sch]["z"] if sch in e["heldout"] else 0 for e in rk]
+        zs = [e.heldout[sch]["z"] if sch in e.heldout else 0 for e in rk]
         ax.barh(y + (k - 0.5) * 0.38, zs, 0.38, label=sch.replace("_", " "))
-    ax.axvline(result["test"]["z_crit"], color="k", ls="--", lw=0.8, label="z_crit")
+    ax.axvline(diagnosis.test["z_crit"], color="k", ls="--", lw=0.8, label="z_crit")
     ax.set_xscale("symlog", linthresh=3)
     ax.set_yticks(y, names)
     ax.invert_yaxis()
-    ax.set(xlabel="held-out z (vs base)", title=f"which: round 1, verdict {result['verdict']}")
+    ax.set(xlabel="held-out z (vs base)", title=f"which: round 1, verdict {diagnosis.verdict}")
     ax.legend(fontsize=8)
 
 
@@ -67,8 +68,9 @@ def _how_far_panel(ax, hf: dict) -> None:
     ax.legend(fontsize=8)
 
 
-def figure(result: dict, path) -> None:
-    """Four panels: gap per phase (base, in-sample), residual spectrum against the noise
+def figure(diagnosis: Diagnosis, path) -> None:
+    """Four panels of ``diagnosis`` (in memory: the residual spectra are not in
+    diagnosis.json): gap per phase (base, in-sample), residual spectrum against the noise
     floor, the candidates' held-out z, and the gap before/after the selected model."""
     import matplotlib
 
@@ -76,9 +78,9 @@ def figure(result: dict, path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(13, 9), constrained_layout=True)
-    _phase_panel(axes[0, 0], result["where"])
-    _spectrum_panel(axes[0, 1], result["where"])
-    _ranking_panel(axes[1, 0], result)
-    _how_far_panel(axes[1, 1], result["how_far"])
+    _phase_panel(axes[0, 0], diagnosis.where)
+    _spectrum_panel(axes[0, 1], diagnosis.where)
+    _ranking_panel(axes[1, 0], diagnosis)
+    _how_far_panel(axes[1, 1], diagnosis.how_far)
     fig.savefig(path, dpi=110)
     plt.close(fig)

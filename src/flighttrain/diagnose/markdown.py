@@ -4,9 +4,12 @@ which effect (every selection round), how far the gap shrinks."""
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 from .noise_evidence import NOISE_BAND_HI_FRACTION, NOISE_BAND_LO_HZ
 from .settings import FOLD_SCHEMES, PHASES
+from .types import Diagnosis, to_json
 
 
 def _fmt(x, spec=".3g"):
@@ -287,7 +290,8 @@ def _which_lines(result: dict) -> list[str]:
 
 
 def _how_far_lines(result: dict) -> list[str]:
-    """How far the gap shrinks per phase, the final model's parameters, the wall time."""
+    """How far the gap shrinks per phase, the final model's parameters, the wall time
+    (when the result has it: a diagnosis.json without ``timing`` has none)."""
     lines: list[str] = []
     hf = result["how_far"]
     lines += [
@@ -312,14 +316,16 @@ def _how_far_lines(result: dict) -> list[str]:
         "",
         "Final model parameters: " + ", ".join(f"{n} = {v:.4g}" for n, v in fp.items()),
         "",
-        f"Wall time {result['timing']['total_s']:.0f} s.",
-        "",
     ]
+    if result.get("timing"):
+        lines += [f"Wall time {result['timing']['total_s']:.0f} s.", ""]
     return lines
 
 
-def markdown(result: dict) -> str:
-    """The diagnosis as a readable markdown report."""
+def markdown(diagnosis: Diagnosis | Mapping[str, Any]) -> str:
+    """The diagnosis (a `Diagnosis`, or the content of a diagnosis.json) as a readable
+    markdown report, rendered from its JSON content."""
+    result = to_json(diagnosis)
     w = result["where"]
     lines = _summary_lines(result)
     lines += _gap_tables(w) + _band_feature_tables(w) + _carrier_lines(w)

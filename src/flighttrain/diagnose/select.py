@@ -35,6 +35,7 @@ from .heldout import (
 from .noise import bin_dataset, noise_autocovariance
 from .scoring import Trial, _entry, _gn_stderr, _pair_margin, _shrink
 from .settings import PHASES, Z_CRIT, diagnosis_recipe
+from .types import Diagnosis, Round
 from .where import where
 from .workspace import CompilePool, Solution, Workspace
 
@@ -394,7 +395,7 @@ def diagnose(
     z_crit: float = Z_CRIT,
     cv: str = "linear",
     progress: Progress | None = None,
-) -> dict[str, Any]:
+) -> Diagnosis:
     """Diagnose the sim-to-real gap of ``dataset`` (see `flighttrain.diagnose`).
 
     **Arguments:** `candidates` effect names (default: all of `LIBRARY`), `recipe` the
@@ -403,11 +404,11 @@ def diagnose(
     held-out test's threshold, `cv` ``linear`` (one Gauss-Newton step per fold) or
     ``exact`` (Levenberg-Marquardt refits per fold), `progress(stage, i, n)`.
 
-    **Returns:** the content of ``diagnosis.json``: ``verdict``, ``selected``,
+    **Returns:** a `flighttrain.diagnose.Diagnosis`: ``verdict``, ``selected``,
     ``ranking`` (round 1, against the base model), ``rounds``, ``where``, ``base``,
     ``test``, ``data`` and ``timing``; the residual spectra for the figure under
-    ``where.spectrum`` (`to_json` drops those arrays). `flighttrain.diagnose.Diagnosis`
-    reads it as a typed result (`Diagnosis.from_json`).
+    ``where.spectrum`` (`Diagnosis.to_json`, the content of ``diagnosis.json``, keeps
+    only their mode frequencies).
     """
     t_all = time.perf_counter()
     timing = {}
@@ -442,12 +443,11 @@ def diagnose(
     how_far = _how_far(ctx, refs.get((), "closed", base_trial), final, selected)
     fits = _fits(ws_c, base, final, selected)
     timing["total_s"] = time.perf_counter() - t_all
-    return dict(
+    return Diagnosis(
         verdict=verdict_class["label"] if verdict_class else "none",
         verdict_class=verdict_class,
         selected=selected,
-        ranking=rounds[0]["ranking"] if rounds else [],
-        rounds=rounds,
+        rounds=tuple(Round.from_json(r) for r in rounds),
         where=where_info,
         how_far=how_far,
         **fits,

@@ -1,10 +1,9 @@
 """Typed results of the diagnosis: `Diagnosis` (the whole of ``diagnosis.json``), its
 selection `Round` s and each candidate's `CandidateScore`, all frozen.
 
-`flighttrain.diagnose.diagnose` returns the result as a dict (the content of
-``diagnosis.json`` plus the residual spectra for the figure); `Diagnosis.from_json`
-reads that dict, or the JSON file's content, and `Diagnosis.to_json` gives back exactly
-what `flighttrain.diagnose.to_json` writes. The nested tables that are read only as
+`flighttrain.diagnose.diagnose` returns a `Diagnosis` (the residual spectra for the
+figure included); `Diagnosis.to_json` gives the content of ``diagnosis.json`` and
+`Diagnosis.from_json` reads it back (or the dict of an older caller). The nested tables that are read only as
 tables (``where``, ``how_far``, ``base``, ``test``, ``data``, ``timing``, a candidate's
 ``heldout`` and ``parameters``) stay dicts, as in the JSON.
 """
@@ -216,8 +215,13 @@ def refitted_calibration(effect: str, parameters: Mapping, suspension: str, fall
     )
 
 
-def to_json(result: Mapping[str, Any]) -> dict[str, Any]:
-    """``result`` (`flighttrain.diagnose.diagnose`'s) as the content of diagnosis.json:
-    read as a `Diagnosis` and written back, the spectrum arrays left out (they go to the
-    figure)."""
-    return Diagnosis.from_json(result).to_json()
+def as_diagnosis(result: Diagnosis | Mapping[str, Any]) -> Diagnosis:
+    """``result`` as a `Diagnosis` (a `Diagnosis` as it is; a dict of diagnosis.json's
+    keys read with `Diagnosis.from_json`)."""
+    return result if isinstance(result, Diagnosis) else Diagnosis.from_json(result)
+
+
+def to_json(result: Diagnosis | Mapping[str, Any]) -> dict[str, Any]:
+    """``result`` (`flighttrain.diagnose.diagnose`'s) as the content of diagnosis.json,
+    the spectrum arrays left out (they go to the figure)."""
+    return as_diagnosis(result).to_json()
