@@ -177,14 +177,14 @@ def fit_stage(dataset, recipe=None, *, suspension: str = "all", engine: str | No
               progress: Progress | None = None, stages: Stages | None = None) -> FitOutcome:
     """Fit ``dataset`` with ``recipe`` (default per-suspension k and torque factor) and
     build calibration.json's content; the wall time goes to ``stages["fit"]``."""
-    from . import fit as fitmod
+    from . import calibrate as calib
 
     stages = stages or Stages()
-    rec = recipe or fitmod.default_recipe()
-    result = stages.run("fit", fitmod.fit, dataset, rec, suspension=suspension, engine=engine,
+    rec = recipe or calib.default_recipe()
+    result = stages.run("fit", calib.fit, dataset, rec, suspension=suspension, engine=engine,
                         progress=progress)
-    cal = fitmod.calibration_dict(result, dataset)
-    pp_rows = stages.run("fit", fitmod.pp_comparison, result)
+    cal = calib.calibration_dict(result, dataset)
+    pp_rows = stages.run("fit", calib.pp_comparison, result)
     cal["pp_comparison"] = pp_rows
     return FitOutcome(result=result, calibration=cal, pp_rows=pp_rows)
 
@@ -394,15 +394,15 @@ def build_report(
 def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
                progress: Progress | None = None, status: Status | None = None) -> Report:
     """`build_report` with its options as one `ReportOptions`; returns the `Report`."""
-    from . import fit as fitmod
-    from .imu import load_folder
+    from . import calibrate as calib
+    from .data.imu import load_folder
     from .outputs import prepare_out_dir, write_json
     from .provenance import data_provenance
     from .report.designs import load_designs
 
     say = status or (lambda s: None)
     designs = load_designs(opts.designs)
-    pp_frame = fitmod.measured_table(opts.pp_table) if opts.pp_table is not None else None
+    pp_frame = calib.measured_table(opts.pp_table) if opts.pp_table is not None else None
     out = prepare_out_dir(out, inputs=(data_dir,))
     stages = Stages()
     load_start = _loadavg()

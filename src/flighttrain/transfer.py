@@ -583,7 +583,7 @@ def predicted_amplitude_rad(target: FlightTrain, scenario: str = "pm6") -> float
     """Half the start P-P pitch (rad) of ``target`` at torque factor 1 and k -> 0: the
     amplitude of the ringing that ``float_air`` linearises the drag at (times the
     torque factor; the start P-P hardly depends on k)."""
-    from .torque import spb2_scenario
+    from .drive import spb2_scenario
 
     pp = _start_pp_deg(target.replace(rayleigh_k=ZERO_DAMPING_K), spb2_scenario(scenario))
     return float(np.deg2rad(float(pp) / 2))

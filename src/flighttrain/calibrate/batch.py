@@ -11,11 +11,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..data.imu import Run
+from ..drive import SMALLSCALE_MOTORS, SMALLSCALE_RAMP_S
 from ..errors import FlightTrainError
-from ..imu import Run
 from ..linear import linearise, undamped_modes
 from ..systems import FlightTrain
-from ..torque import SMALLSCALE_MOTORS, SMALLSCALE_RAMP_S
 
 #: Table 4.3 torque per load rpm (N m / rpm): 0.286/3.65, 0.734/9.35, 1.49/18.99 agree to 0.2%
 TORQUE_PER_LOAD_RPM = float(

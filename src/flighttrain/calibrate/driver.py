@@ -9,8 +9,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..data.imu import Dataset
 from ..errors import FlightTrainError
-from ..imu import Dataset
 from .nonlinear import diffrax_final_check, length_groups
 from .optimise import levenberg_marquardt, optax_start
 from .problem import prepare

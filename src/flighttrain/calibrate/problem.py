@@ -12,9 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..constants import SUSPENSIONS
+from ..data.imu import Dataset
 from ..errors import FlightTrainError
-from ..forward import pitch_subspace
-from ..imu import Dataset
+from ..solve.closed_form import pitch_subspace
 from ..systems import load_system
 from .batch import batch_inputs, make_batch
 from .params import Layout, make_layout

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..drive import Input
+from ..drive import SMALLSCALE_RAMP_S, Input, Scenario
 from ..effects import (
     Chain,
     EffectContext,
@@ -23,9 +23,8 @@ from ..effects import (
     recorder_lowpass,  # noqa: F401  (re-exported: calibrate, fit)
 )
 from ..linear import linearise, undamped_modes
-from ..simulate import SolverConfig
+from ..solve.ode import SolverConfig
 from ..systems import FlightTrain
-from ..torque import SMALLSCALE_RAMP_S, Scenario
 from .batch import RunInputs
 from .params import Layout
 from .recipe import Recipe

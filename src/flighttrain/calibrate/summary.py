@@ -15,7 +15,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ..imu import Dataset
+from ..data.imu import Dataset
 from .covariance import (
     Identifiability,
     _acf,

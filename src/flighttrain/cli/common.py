@@ -13,7 +13,6 @@ from rich.console import Console
 from ..constants import SMALLSCALE_RPM, SPB2_SCENARIO_NAMES, TIME_UNITS
 from ..errors import FlightTrainError
 
-
 console = Console()
 
 
@@ -100,8 +99,7 @@ def compute_setup(pin: bool = False) -> None:
 
 def _progress(*, bar: bool = True):
     """A rich progress display: spinner, label, bar, count and elapsed time per stage."""
-    from rich.progress import (BarColumn, Progress, SpinnerColumn, TextColumn,
-                               TimeElapsedColumn)
+    from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     cols = [SpinnerColumn(), TextColumn("{task.description}")]
     if bar:
@@ -116,7 +114,7 @@ def _system(system: str, second_ring: bool):
 
 
 def _scenario(system, scenario: Optional[str], rpm: Optional[int], duration, decel: str):
-    from .. import torque
+    from .. import drive as torque
 
     if scenario is not None and rpm is not None:
         raise FlightTrainError("give either --scenario or --rpm, not both")
@@ -201,7 +199,7 @@ def _load_data(data_dir: Path, time_col: str, pitch_col: str, time_unit: str,
     """Load and validate the IMU folder (no JAX); runs of one suspension when asked."""
     import dataclasses
 
-    from ..imu import load_folder
+    from ..data.imu import load_folder
 
     if time_unit not in TIME_UNITS:
         raise FlightTrainError(f"--time-unit must be s, ms or us, got {time_unit!r}")

@@ -12,10 +12,26 @@ from ..constants import TRANSFER_RULES
 from ..errors import FlightTrainError, NotIdentified
 from . import common
 from .app import app
-from .common import (_allow_bounds_opt, _check_choice, _check_out, _check_system_name, _default,
-                     _load_data, _out_opt, _outliers_opt, _overwrite_opt, _pitch_col_opt,
-                     _print_notes, _progress, _progress_callback, _read_calibration,
-                     _suspension_opt, _time_col_opt, _time_unit_opt, console)
+from .common import (
+    _allow_bounds_opt,
+    _check_choice,
+    _check_out,
+    _check_system_name,
+    _default,
+    _load_data,
+    _out_opt,
+    _outliers_opt,
+    _overwrite_opt,
+    _pitch_col_opt,
+    _print_notes,
+    _progress,
+    _progress_callback,
+    _read_calibration,
+    _suspension_opt,
+    _time_col_opt,
+    _time_unit_opt,
+    console,
+)
 
 
 @app.command("fit")
@@ -47,11 +63,11 @@ def fit_command(
     final = _check_out(out or Path("out") / f"fit_{Path(data_dir).resolve().name}", overwrite,
                        inputs=(data_dir,))
     common.compute_setup()
-    from .. import fit as fitmod
+    from .. import calibrate as calib
     from ..outputs import staged_out_dir, write_json, write_text
     from ..pipeline import fit_stage
 
-    rec = fitmod.load_recipe(recipe) if recipe else fitmod.default_recipe()
+    rec = calib.load_recipe(recipe) if recipe else calib.default_recipe()
     _print_notes(dataset)
     tasks: dict = {}
     with staged_out_dir(final, inputs=(data_dir,), overwrite=overwrite, command="fit") as out:
@@ -122,9 +138,9 @@ def transfer_command(
     final = _check_out(out or Path("out") / "transfer", overwrite)
     common.compute_setup()
     from .. import transfer as tr
+    from ..drive import spb2_scenario
     from ..outputs import staged_out_dir, write_json
     from ..sweep import response_metrics
-    from ..torque import spb2_scenario
 
     rules = list(tr.RULES) if rule == "all" else [tr.check_rule(rule)]
     cal = tr.calibrated(raw, suspension, source=str(calibration))
@@ -162,18 +178,18 @@ def transfer_command(
 def _fit_pp_table(pp_table: Path, recipe, suspension: str, out, overwrite: bool) -> None:
     """`fit --pp-table`: the torque factor fitted to a published P-P table."""
     common.compute_setup()
-    from .. import fit as fitmod
+    from .. import calibrate as calib
     from ..outputs import staged_out_dir, write_json
 
-    rec = fitmod.load_recipe(recipe) if recipe else fitmod.default_recipe()
-    table = fitmod.measured_table(pp_table)
+    rec = calib.load_recipe(recipe) if recipe else calib.default_recipe()
+    table = calib.measured_table(pp_table)
     if suspension != "all":
         table = table[table["suspension"] == suspension]
     final = _check_out(out or Path("out") / f"fit_pp_{Path(pp_table).stem}", overwrite)
-    summary = fitmod.fit_pp_table(table, rec)
+    summary = calib.fit_pp_table(table, rec)
     with staged_out_dir(final, overwrite=overwrite, command="fit --pp-table") as tmp:
         write_json(tmp / "calibration.json", dict(mode="pp_table", source=str(pp_table),
-                                                  **summary, versions=fitmod.versions()))
+                                                  **summary, versions=calib.versions()))
     for name, p in summary["parameters"].items():
         console.print(f"{name} = {p['value']:.4f} ± {p['stderr']:.4f} "
                       f"(chi2 {p['chi2']:.2f} on {p['dof']} dof)")

@@ -12,11 +12,28 @@ from rich.table import Table
 from ..errors import FlightTrainError, NotIdentified
 from . import common
 from .app import app
-from .common import (_allow_bounds_opt, _check_choice, _check_out, _check_system_name, _default,
-                     _iv_text, _load_data, _out_opt, _outliers_opt, _overwrite_opt,
-                     _pitch_col_opt, _print_notes, _progress, _progress_callback,
-                     _read_calibration, _suspension_opt, _system, _time_col_opt,
-                     _time_unit_opt, console)
+from .common import (
+    _allow_bounds_opt,
+    _check_choice,
+    _check_out,
+    _check_system_name,
+    _default,
+    _iv_text,
+    _load_data,
+    _out_opt,
+    _outliers_opt,
+    _overwrite_opt,
+    _pitch_col_opt,
+    _print_notes,
+    _progress,
+    _progress_callback,
+    _read_calibration,
+    _suspension_opt,
+    _system,
+    _time_col_opt,
+    _time_unit_opt,
+    console,
+)
 
 
 @app.command("report")
@@ -56,13 +73,13 @@ def report_command(
     dataset = _load_data(data_dir, time_col, pitch_col, time_unit, outliers, suspension)
     final = _check_out(out or Path("out") / "report", overwrite, inputs=(data_dir,))
     common.compute_setup()
-    from .. import fit as fitmod
+    from .. import calibrate as calib
     from .. import pipeline
     from ..outputs import staged_out_dir
 
-    rec = fitmod.load_recipe(recipe) if recipe else None
+    rec = calib.load_recipe(recipe) if recipe else None
     if pp_table is not None:
-        fitmod.measured_table(pp_table)  # a bad table fails here, before any work
+        calib.measured_table(pp_table)  # a bad table fails here, before any work
     opts = pipeline.ReportOptions(recipe=rec, engine=engine, n_draws=draws, seed=seed,
                                   diagnose=diagnose, profile=profile, check=check,
                                   pp_table=pp_table, designs=tuple(design))

@@ -27,16 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..forward import (
-    Input,
-    LinearModelView,
-    segment_starts,
-    diffrax_pitch,
-    linear_pitch,
-    pitch_subspace,
-)
+from ..drive import Input
 from ..linear import linearise, modal_decomposition, mode_table
-from ..simulate import SolverConfig
+from ..solve.closed_form import LinearModelView, linear_pitch, pitch_subspace, segment_starts
+from ..solve.ode import SolverConfig, diffrax_pitch
 from ..systems import FlightTrain
 from ..trajectory import N_WINDOW, window_pp
 from .profile import Profile

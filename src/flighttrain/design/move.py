@@ -20,15 +20,15 @@ import math
 
 import numpy as np
 
-from ..errors import FlightTrainError
-from ..systems import FlightTrain
-from ..torque import (
+from ..drive import (
     SMALLSCALE_MOTORS,
     SMALLSCALE_RAMP_S,
     Scenario,
     smallscale_scenario,
     spb2_scenario,
 )
+from ..errors import FlightTrainError
+from ..systems import FlightTrain
 
 #: thesis trapezoid ramps (s): Tables 4.3 and 5.1
 TRAPEZOID_RAMP_S = 0.5

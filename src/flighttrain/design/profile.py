@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..drive import Input
 from ..errors import FlightTrainError
-from ..forward import Input
 from .move import TRAPEZOID_RAMP_S, Move
 
 

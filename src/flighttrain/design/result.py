@@ -17,8 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from ..drive import Input
 from ..errors import FlightTrainError
-from ..forward import Input
 from ..outputs import write_csv
 from .profile import Profile
 

@@ -8,9 +8,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .. import fit as fitmod
+from .. import calibrate as calib
+from ..data.imu import Dataset
 from ..effects import Effect
-from ..imu import Dataset
 
 BASE_PARAMS = ("rayleigh_k", "torque_factor")
 
@@ -22,7 +22,7 @@ class ParameterBooks:
     (``nus[s]``, (R, P)), run ids and locations, each effect's globals and per-run
     parameters, the base globals, and per suspension the globals its model reads."""
 
-    def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: fitmod.Recipe,
+    def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: calib.Recipe,
                  batches: dict, layout, theta0: np.ndarray):
         self.dataset = dataset
         self.effects = tuple(effects)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import fit as fitmod
+from .. import calibrate as calib
 from ..errors import FlightTrainError
 from .noise import quad_form
 from .workspace import Solution, Workspace
@@ -57,7 +57,7 @@ def shift_prior(ws: Workspace, theta, s: str, i: int) -> tuple[np.ndarray, np.nd
     the run's (globals, own nuisance) Jacobian."""
     names = ws.layout.nuisance_names[s]
     js = [j for j, n in enumerate(names) if n.startswith("shift_")]
-    c = fitmod.shift_prior_scale(ws.recipe)
+    c = calib.shift_prior_scale(ws.recipe)
     u = np.asarray([theta[ws.nus[s][i, j]] for j in js], float)
     th = np.tanh(u)
     return c * th, c * (1.0 - th**2), [ws.layout.n_global + j for j in js]

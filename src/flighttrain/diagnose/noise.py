@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 
-from ..imu import Dataset, Run
+from ..data.imu import Dataset, Run
 from .workspace import Workspace
 
 # ----------------------------------------------------------------------------- data

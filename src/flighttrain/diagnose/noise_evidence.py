@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import scipy.optimize
 
+from ..data.imu import Dataset
 from ..filters import butterworth2_gain
-from ..imu import Dataset
 
 #: one-sided LR of one fraction on [0, 1]: 1/2 chi2_0 + 1/2 chi2_1
 NULL_MEAN = 0.5

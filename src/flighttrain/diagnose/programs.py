@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import fit as fitmod
+from .. import calibrate as calib
 
 #: runs of a suspension are padded to a multiple of this many samples (see the module doc)
 PAD_SAMPLES = 256
@@ -56,7 +56,7 @@ class CompilePool:
 
 
 @eqx.filter_jit
-def _directional_jacobians(problem: fitmod.Problem, theta, tangents, susp: str):
+def _directional_jacobians(problem: calib.Problem, theta, tangents, susp: str):
     """Weighted residuals (R, N) of suspension ``susp`` and their derivatives (R, N, K + P)
     along the global directions ``tangents`` (K, G) and each run's own P nuisance
     parameters (forward mode; the globals are not batched over the runs)."""
@@ -78,24 +78,24 @@ def _directional_jacobians(problem: fitmod.Problem, theta, tangents, susp: str):
 
 
 @eqx.filter_jit
-def _prior_jit(problem: fitmod.Problem, theta):
+def _prior_jit(problem: calib.Problem, theta):
     """The motor-time shift prior's residuals (shift / sd per shift parameter)."""
     return problem.prior_residuals(theta)
 
 
 @eqx.filter_jit
-def _prior_jac_jit(problem: fitmod.Problem, theta):
+def _prior_jac_jit(problem: calib.Problem, theta):
     """The motor-time shift prior's residuals and their Jacobian (all of theta)."""
     return problem.prior_residuals(theta), jax.jacfwd(problem.prior_residuals)(theta)
 
 
 @eqx.filter_jit
-def _residuals_jit(problem: fitmod.Problem, theta):
+def _residuals_jit(problem: calib.Problem, theta):
     """Weighted residuals per suspension, (R, N) each (the exact-linear engine)."""
     return problem.residuals(theta, "linear")
 
 
-def _masked(problem: fitmod.Problem, active) -> fitmod.Problem:
+def _masked(problem: calib.Problem, active) -> calib.Problem:
     """``problem`` with the effects ``active`` on in every suspension's model and the
     others inactive (`flighttrain.calibrate.run_model.Model.with_active`): the mask is
     an array leaf, traced by the programs above, so every subset shares their
@@ -104,7 +104,7 @@ def _masked(problem: fitmod.Problem, active) -> fitmod.Problem:
     return eqx.tree_at(lambda p: p.models, problem, models)
 
 
-def _pad_problem(problem: fitmod.Problem, n_pad: dict[str, int]) -> fitmod.Problem:
+def _pad_problem(problem: calib.Problem, n_pad: dict[str, int]) -> calib.Problem:
     """``problem`` with each suspension's runs padded to ``n_pad[s]`` samples (zero weight),
     the times continued so that `linear_pitch_forced` keeps each run's grid step."""
     inputs, ys, ws = dict(problem.inputs), dict(problem.y), dict(problem.w)

@@ -16,10 +16,10 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .. import fit as fitmod
+from .. import calibrate as calib
+from ..data.imu import Dataset
 from ..effects import LIBRARY
 from ..errors import FlightTrainError
-from ..imu import Dataset
 from . import noise_evidence as noise_mod
 from . import verdict as verdict_mod
 from .gaps import Phases, gap_table, motor_shifts, phases
@@ -69,7 +69,7 @@ class Context:
     hold-out folds per scheme, the held-out refits (``cv``), ``z_crit`` and ``report``."""
 
     dataset: Dataset
-    recipe: fitmod.Recipe
+    recipe: calib.Recipe
     spaces: dict[str, Workspace]
     gam: dict[str, Any]
     ph: Phases
@@ -311,12 +311,12 @@ def _fits(ws_c: Workspace, base: Solution, final: Trial, selected: list) -> dict
     )
 
 
-def _test_record(recipe: fitmod.Recipe, z_crit: float, fold_sets: dict, cv: str) -> dict:
+def _test_record(recipe: calib.Recipe, z_crit: float, fold_sets: dict, cv: str) -> dict:
     """diagnosis.json's ``test``: the statistic, the rules and the folds, in words."""
     return dict(
         statistic="held-out chi2 gain over the reference (sum over held-out runs, their "
         "nuisance refitted; each run's chi2 includes its motor-time shift prior, sd "
-        f"{fitmod.shift_sd(recipe):g} s, so a delay the model explains is evidence), "
+        f"{calib.shift_sd(recipe):g} s, so a delay the model explains is evidence), "
         "plus the Whittle deviance of the held-out runs' pre-motor noise spectra at the "
         "filter fitted on each fold's training runs, for an effect that filters the "
         "noise (sensor_lowpass; one-sided, null mean 1/2 and variance 5/4 per fold and "
@@ -389,7 +389,7 @@ def _select(ctx: Context, base_trial: Trial, names: list, max_effects: int):
 def diagnose(
     dataset: Dataset,
     candidates: Sequence[str] | None = None,
-    recipe: fitmod.Recipe | None = None,
+    recipe: calib.Recipe | None = None,
     bin_samples: int = 4,
     max_effects: int = 2,
     z_crit: float = Z_CRIT,

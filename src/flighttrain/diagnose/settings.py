@@ -3,7 +3,7 @@ hold-out schemes and the base fit's recipe (motor-time shifts bounded and scored
 
 from __future__ import annotations
 
-from .. import fit as fitmod
+from .. import calibrate as calib
 
 PHASES = ("before_on", "acceleration", "constant", "deceleration", "free_decay")
 Z_CRIT = 3.0
@@ -14,10 +14,10 @@ SHIFT_BOUND_S = 1.5
 SHIFT_SD_S = 0.25
 
 
-def diagnosis_recipe(**changes) -> fitmod.Recipe:
+def diagnosis_recipe(**changes) -> calib.Recipe:
     """The base fit of the diagnosis: k and torque factor per suspension, motor-time
     shifts bounded at ``SHIFT_BOUND_S`` with prior sd ``SHIFT_SD_S``."""
-    return fitmod.default_recipe(
+    return calib.default_recipe(
         **{"name": "diagnose", "shift_bound_s": SHIFT_BOUND_S, "shift_sd_s": SHIFT_SD_S, **changes}
     )
 FOLD_SCHEMES = ("leave_rpm_out", "leave_trial_out")

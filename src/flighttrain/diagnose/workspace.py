@@ -45,10 +45,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .. import fit as fitmod
+from .. import calibrate as calib
 from ..calibrate.optimise import LMOptions, minimise_lm
+from ..data.imu import Dataset
 from ..effects import Effect
-from ..imu import Dataset
 from .books import BASE_PARAMS, ParameterBooks
 from .programs import (
     PAD_SAMPLES,
@@ -97,8 +97,8 @@ class Workspace(ParameterBooks):
     and keeps its parameter books (`ParameterBooks`).
     """
 
-    def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: fitmod.Recipe):
-        batches, layout, problem, theta0 = fitmod.prepare(dataset, recipe, "all", tuple(effects))
+    def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: calib.Recipe):
+        batches, layout, problem, theta0 = calib.prepare(dataset, recipe, "all", tuple(effects))
         super().__init__(dataset, effects, recipe, batches, layout, theta0)
         lay = self.layout
         self.n_real = {s: self.batches[s].t.shape[1] for s in lay.suspensions}

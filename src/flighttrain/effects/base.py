@@ -16,7 +16,7 @@ from .delta import TorqueDelta, add_torque
 
 if TYPE_CHECKING:  # the calibration imports this package: no cycle at import
     from ..calibrate.batch import RunInputs
-    from ..torque import Scenario
+    from ..drive import Scenario
 
 #: the stages of a chain, in the order it applies them (``"none"``: the identity)
 STAGES = ("drive", "force", "output")

@@ -79,7 +79,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
 
 def _meta(data_dir, dataset, pred, opts) -> dict:
     """report.json's ``meta``: title, time, data, versions, draws, thresholds, rules."""
-    from .. import fit as fitmod
+    from .. import calibrate as calib
     from .. import sweep
     from . import serialize as ser
 
@@ -89,7 +89,7 @@ def _meta(data_dir, dataset, pred, opts) -> dict:
         data_dir=str(data_dir),
         data_sha256=dataset.fingerprint(),
         pp_table=str(opts.pp_table) if opts.pp_table is not None else None,
-        versions=fitmod.versions(),
+        versions=calib.versions(),
         n_draws=opts.n_draws,
         seed=opts.seed,
         threshold_deg=ser.THRESHOLD_DEG,
