@@ -307,7 +307,7 @@ class SPB2Prediction:
 
 @dataclasses.dataclass(frozen=True)
 class Report:
-    """A built report: the content of ``report.json``, its figures (base64 PNG) and the
+    """A built report: the content of ``report.json``, its figures (PNG bytes) and the
     fit stage it rests on."""
 
     content: dict
@@ -324,16 +324,14 @@ class Report:
         """``figures/*.png``, ``report.html`` (rendered from the JSON content alone) and
         ``report.json`` (written once, with the page's time as stage ``html`` and the
         final ``total`` when ``stages`` is given)."""
-        import base64
-
         from .outputs import write_json, write_text
         from .report.html import render_html
 
         t = time.perf_counter()
         fig_dir = out / "figures"
         fig_dir.mkdir(exist_ok=True)
-        for name, b64 in self.figures.items():  # the page embeds them; copies for other uses
-            (fig_dir / f"{name}.png").write_bytes(base64.b64decode(b64))
+        for name, png in self.figures.items():  # the page embeds them; copies for other uses
+            (fig_dir / f"{name}.png").write_bytes(png)
         write_text(out / "report.html", render_html(self.to_json(), self.figures))
         if stages is not None:
             self.content["stages_s"]["html"] = time.perf_counter() - t

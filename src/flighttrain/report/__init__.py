@@ -36,7 +36,6 @@ from .serialize import SCENARIO_LABELS, SCENARIOS, SUMMARY_KEYS, THRESHOLD_DEG
 from .stages import Stages
 
 
-
 def __getattr__(name):
     """`build_report` and `DIAGNOSIS_TIMEOUT_S` live in `flighttrain.pipeline` (imported on
     first use: the pipeline imports this package)."""

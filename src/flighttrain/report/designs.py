@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 from collections.abc import Sequence
@@ -11,10 +10,10 @@ from pathlib import Path
 from ..errors import FlightTrainError
 
 
-def load_designs(folders: Sequence[str | Path]) -> tuple[list[dict], dict[str, str]]:
+def load_designs(folders: Sequence[str | Path]) -> tuple[list[dict], dict[str, bytes]]:
     """Read the results of ``flighttrain design`` runs for the page: per folder its
     absolute path and ``design.json`` (checked by `DesignResult.from_json`), and
-    ``design.png`` as a base64 figure ``design_<i>``. A folder without them raises
+    ``design.png`` as figure ``design_<i>`` (PNG bytes). A folder without them raises
     `FlightTrainError` naming it, before any other stage runs."""
     from ..design.result import DesignResult
 
@@ -30,11 +29,11 @@ def load_designs(folders: Sequence[str | Path]) -> tuple[list[dict], dict[str, s
         entries.append(dict(folder=str(folder), result=d))
         png = folder / "design.png"
         if png.is_file():
-            figs[f"design_{i}"] = base64.b64encode(png.read_bytes()).decode()
+            figs[f"design_{i}"] = png.read_bytes()
     return entries, figs
 
 
-def _design_html(designs: list[dict], figures: dict[str, str]) -> list[str]:
+def _design_html(designs: list[dict], figures: dict[str, bytes]) -> list[str]:
     """The move-design sections (`flighttrain.design.report_section`), one per run."""
     if not designs:
         return []
@@ -44,8 +43,7 @@ def _design_html(designs: list[dict], figures: dict[str, str]) -> list[str]:
     parts = []
     for i, entry in enumerate(designs):
         png = figures.get(f"design_{i}")
-        parts.append(report_section(DesignResult.from_json(entry["result"]),
-                                    base64.b64decode(png) if png else None))
+        parts.append(report_section(DesignResult.from_json(entry["result"]), png))
         parts.append(f"<p class='note'>From <code>{html.escape(entry['folder'])}</code> "
                      "(<code>flighttrain design</code>; its profile CSVs are there).</p>")
     return parts

@@ -1,8 +1,8 @@
-"""The report's figures, each returned as a base64 PNG (matplotlib, Agg)."""
+"""The report's figures, each returned as PNG bytes (matplotlib, Agg); the page alone
+encodes them (`flighttrain.report.format`)."""
 
 from __future__ import annotations
 
-import base64
 import io
 
 import numpy as np
@@ -10,13 +10,13 @@ import numpy as np
 from .serialize import SCENARIOS, THRESHOLD_DEG
 
 
-def _png(fig) -> str:
+def _png(fig) -> bytes:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+    return buf.getvalue()
 
 
 def _plt():
@@ -28,7 +28,7 @@ def _plt():
     return plt
 
 
-def data_figure(dataset) -> str:
+def data_figure(dataset) -> bytes:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
     colours = {4: "C0", 10: "C1", 20: "C2"}
@@ -49,7 +49,7 @@ def data_figure(dataset) -> str:
     return _png(fig)
 
 
-def profile_figure(profiles: dict) -> str:
+def profile_figure(profiles: dict) -> bytes:
     plt = _plt()
     items = [(s, n, p) for s, d in profiles.items() for n, p in d.items()]
     fig, axes = plt.subplots(
@@ -74,7 +74,7 @@ def profile_figure(profiles: dict) -> str:
     return _png(fig)
 
 
-def prediction_figure(spb2: dict, structural: dict, rules) -> str:
+def prediction_figure(spb2: dict, structural: dict, rules) -> bytes:
     """Start and stop P-P with 90% intervals for every rule and structural variant."""
     plt = _plt()
     fig, axes = plt.subplots(
@@ -112,7 +112,7 @@ def prediction_figure(spb2: dict, structural: dict, rules) -> str:
     return _png(fig)
 
 
-def trajectory_figure(trajs: dict, t_on: float, t_off: float, title: str) -> str:
+def trajectory_figure(trajs: dict, t_on: float, t_off: float, title: str) -> bytes:
     plt = _plt()
     fig = plt.figure(figsize=(12, 9), constrained_layout=True)
     gs = fig.add_gridspec(3, 2)
@@ -137,7 +137,7 @@ def trajectory_figure(trajs: dict, t_on: float, t_off: float, title: str) -> str
     return _png(fig)
 
 
-def draws_figure(draws: dict, rules) -> str:
+def draws_figure(draws: dict, rules) -> bytes:
     plt = _plt()
     fig, axes = plt.subplots(1, 2 * len(SCENARIOS), figsize=(16, 3.4), constrained_layout=True)
     i = 0
@@ -201,12 +201,12 @@ def section51_plot(res, trends):
     return fig
 
 
-def section51_figure(res, trends) -> str:
-    """`section51_plot` as a base64 PNG (the page's figure)."""
+def section51_figure(res, trends) -> bytes:
+    """`section51_plot` as PNG bytes (the page's figure)."""
     return _png(section51_plot(res, trends))
 
 
-def k_sweep_figure(rows: dict, rule_k: dict) -> str:
+def k_sweep_figure(rows: dict, rule_k: dict) -> bytes:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
     for ax, sc in zip(axes, SCENARIOS):
@@ -223,10 +223,6 @@ def k_sweep_figure(rows: dict, rule_k: dict) -> str:
             title=f"SPB2 {sc}: sensitivity to k (calibrated torque factor)",
         )
         ax.legend(fontsize=7)
-    return _png(fig)
-
-
-def _png_saved(fig) -> str:
     return _png(fig)
 
 
@@ -279,7 +275,7 @@ def report_figures(dataset, fitted, profiles: dict, pred, stages,
 
     result = fitted.result
     figures["data"] = stages.run("figures", data_figure, dataset)
-    figures["fit_overview"] = stages.run("figures", lambda: _png_saved(
+    figures["fit_overview"] = stages.run("figures", lambda: _png(
         fit_overview_figure(result.runs, fitted.pp_rows, result.parameters)))
     preds = result.predictions()
     for s in fitted.suspensions:
@@ -288,7 +284,7 @@ def report_figures(dataset, fitted, profiles: dict, pred, stages,
         for i, run in enumerate(b.runs):
             if run.trial != first:
                 continue
-            figures[f"fit_{run.run_id}"] = stages.run("figures", lambda: _png_saved(
+            figures[f"fit_{run.run_id}"] = stages.run("figures", lambda: _png(
                 fit_run_figure(b.t[i], b.y[i], preds[s][i], b.mask[i], run.run_id,
                                run.motor_on_s, run.motor_off_s, float(b.sigma[i]))))
     if profiles:

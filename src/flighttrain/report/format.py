@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import base64
 import html
 
 import numpy as np
-
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1180px;
@@ -58,10 +58,12 @@ def _table(header, rows, left=(0,)) -> str:
     return f"<table><tr>{h}</tr>{body}</table>"
 
 
-def _img(figures: dict, key: str, alt: str) -> str:
+def _img(figures: dict[str, bytes], key: str, alt: str) -> str:
+    """The figure ``key`` (PNG bytes) embedded in the page (base64), or nothing."""
     if key not in figures:
         return ""
-    return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{figures[key]}'>"
+    b64 = base64.b64encode(figures[key]).decode("ascii")
+    return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{b64}'>"
 
 
 SETTLE_HORIZON_S = 1e6  # a settle time beyond this is "does not settle"

@@ -8,13 +8,19 @@ import json
 from .designs import _design_html
 from .diagnosis_view import RANKING_KEYS
 from .format import CSS, _f, _img, _iv, _settle_text, _table, _trend_word
-from .html_answer import (_answer_html, _answer_table_html, _float_air_html, _pp_comparison_note,
-                          _provenance_html, _sources_html)
+from .html_answer import (
+    _answer_html,
+    _answer_table_html,
+    _float_air_html,
+    _pp_comparison_note,
+    _provenance_html,
+    _sources_html,
+)
 from .serialize import SCENARIOS
 
 
-def render_html(rep: dict, figures: dict[str, str]) -> str:
-    """The page, from the content of ``report.json`` alone (and the figures)."""
+def render_html(rep: dict, figures: dict[str, bytes]) -> str:
+    """The page, from the content of ``report.json`` alone (and the figures, PNG bytes)."""
     m = rep["meta"]
     parts = [
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
@@ -51,7 +57,7 @@ def render_html(rep: dict, figures: dict[str, str]) -> str:
 
 
 
-def _prediction_html(rep: dict, figures: dict[str, str]) -> list[str]:
+def _prediction_html(rep: dict, figures: dict[str, bytes]) -> list[str]:
     parts: list[str] = []
     m = rep["meta"]
     rules = rep["meta"]["rules"]
@@ -211,7 +217,7 @@ def _structural_html(rep: dict) -> list[str]:
     return parts
 
 
-def _data_html(rep: dict, figures: dict[str, str]) -> list[str]:
+def _data_html(rep: dict, figures: dict[str, bytes]) -> list[str]:
     parts: list[str] = []
     d = rep["data"]
     parts.append("<h2>The data</h2>")
@@ -258,7 +264,7 @@ def _data_html(rep: dict, figures: dict[str, str]) -> list[str]:
     return parts
 
 
-def _calibration_html(rep: dict, figures: dict[str, str]) -> list[str]:
+def _calibration_html(rep: dict, figures: dict[str, bytes]) -> list[str]:
     parts: list[str] = []
     c = rep["calibration"]
     parts.append("<h2>The calibration</h2>")
@@ -310,7 +316,7 @@ def _calibration_html(rep: dict, figures: dict[str, str]) -> list[str]:
     return parts
 
 
-def _profile_html(profile: dict, figures: dict[str, str]) -> list[str]:
+def _profile_html(profile: dict, figures: dict[str, bytes]) -> list[str]:
     """The profile-likelihood table and figure (or a note that they were left out)."""
     if not profile:
         return ["<p class='warn'>Profile likelihoods were left out of this run.</p>"]
@@ -484,7 +490,7 @@ def _transfer_html(rep: dict) -> list[str]:
     return parts
 
 
-def _sweeps_html(rep: dict, figures: dict[str, str]) -> list[str]:
+def _sweeps_html(rep: dict, figures: dict[str, bytes]) -> list[str]:
     parts: list[str] = []
     parts.append("<h2>Sweeps</h2>")
     sw = rep.get("sweeps") or {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+
 def pp_markdown(rows: list[dict]) -> str:
     """The P-P comparison as a markdown table (deg)."""
     lines = ["| suspension | rpm | peak | published thesis table | error | measured in this folder "

@@ -7,7 +7,6 @@ import numpy as np
 
 from ..constants import THRESHOLD_DEG
 
-
 SCENARIOS = ("pm6", "p6m90")
 
 
