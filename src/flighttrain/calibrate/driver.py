@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..data.imu import Dataset
+from ..effects import chain
 from ..errors import FlightTrainError
 from .nonlinear import diffrax_final_check, length_groups
 from .optimise import levenberg_marquardt, optax_start
@@ -47,8 +48,9 @@ def fit(
     engine = engine or recipe.engine
     if engine not in ("diffrax", "linear"):
         raise FlightTrainError(f"engine must be 'diffrax' or 'linear', got {engine!r}")
-    needs_ode = any(e.has_force for e in effects)
-    if needs_ode and engine == "linear" and not all(e.linear_force for e in effects if e.has_force):
+    needs = chain(*effects).engine  # what the effects' forces need (`Chain.engine`)
+    has_forces = needs != "linear"
+    if needs == "ode" and engine == "linear":  # forces the closed form cannot integrate
         engine = "diffrax"
     batches, layout, problem, start = prepare(dataset, recipe, suspension, effects, exclude_runs)
     theta = start if theta0 is None else np.array(theta0, dtype=float)
@@ -56,10 +58,10 @@ def fit(
         raise FlightTrainError(f"theta0 has {len(theta)} entries, the layout needs {layout.size}")
     theta, free = _held(layout, batches, theta, fixed or {}, exclude_runs)
     info = dict(adam_steps=0)
-    if (theta0 is None if robust_start is None else robust_start) and not needs_ode:
+    if (theta0 is None if robust_start is None else robust_start) and not has_forces:
         theta, info = optax_start(problem, theta, recipe, progress, free=free)
     check = None
-    if engine == "diffrax" and not needs_ode:
+    if engine == "diffrax" and not has_forces:
         # converge on the exact-linear engine first (fast), then the nonlinear solve as
         # the final check
         theta, *lin_ne, lin_info = levenberg_marquardt(

@@ -18,7 +18,7 @@ from typing import Any
 
 from .. import calibrate as calib
 from ..data.imu import Dataset
-from ..effects import LIBRARY
+from ..effects import LIBRARY, chain
 from ..errors import FlightTrainError
 from . import noise_evidence as noise_mod
 from . import verdict as verdict_mod
@@ -40,6 +40,17 @@ from .where import where
 from .workspace import CompilePool, Solution, Workspace
 
 Progress = Callable[[str, int, int], None]
+
+
+def _space(effect_names: Sequence[str]) -> str:
+    """``closed`` when the chain of ``effect_names`` runs on the closed form alone,
+    ``forced`` otherwise (`flighttrain.effects.Chain.engine`; the diagnosis's library has
+    no force the closed form cannot integrate)."""
+    needs = chain(*(LIBRARY[n] for n in effect_names)).engine
+    if needs == "ode":
+        raise FlightTrainError(f"effects {list(effect_names)}: a force the diagnosis's "
+                               "closed-form engines cannot integrate")
+    return "closed" if needs == "linear" else "forced"
 
 
 def _workspaces(data: Dataset, closed, forced, recipe, report) -> dict[str, Workspace]:
@@ -79,9 +90,10 @@ class Context:
     report: Progress
 
     def space_for(self, effect_names: Sequence[str]) -> str:
-        """The key of the workspace that fits ``effect_names`` (``forced`` for friction
-        or drag)."""
-        return "forced" if any(LIBRARY[n].has_force for n in effect_names) else "closed"
+        """The key of the workspace that fits ``effect_names``: ``closed`` when their
+        chain needs the closed form only, ``forced`` when it has forces (friction, drag;
+        `flighttrain.effects.Chain.engine`)."""
+        return _space(effect_names)
 
     def heldout(self, ws: Workspace, sol: Solution) -> dict[str, HeldOut]:
         fn = heldout_linear if self.cv == "linear" else heldout_exact
@@ -417,8 +429,8 @@ def diagnose(
     report = progress or (lambda stage, i, n: None)
     data = bin_dataset(dataset, bin_samples)
     t0 = time.perf_counter()
-    spaces = _workspaces(data, [n for n in names if not LIBRARY[n].has_force],
-                         [n for n in names if LIBRARY[n].has_force], recipe, report)
+    spaces = _workspaces(data, [n for n in names if _space([n]) == "closed"],
+                         [n for n in names if _space([n]) == "forced"], recipe, report)
     ws_c = spaces["closed"]
     timing["prepare_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()  # the calibrated base model
