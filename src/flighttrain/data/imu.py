@@ -19,11 +19,13 @@ they did.
 
 The outlier screen (`outliers=`) and the clock checks (motor times, samples in the motor
 phase, sample rate against the manifest) are those of [`flighttrain.screen`][].
+
+The manifest is read by [`flighttrain.data.manifest`][], each run file by
+[`flighttrain.data.run_file`][]; this module puts them together into a `Dataset`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -31,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..constants import SUSPENSIONS
+from ..constants import SUSPENSIONS  # noqa: F401  (re-exported by flighttrain.imu)
 from ..errors import FlightTrainError
-from ..screen import (
+from ..screen import (  # noqa: F401  (re-exported by flighttrain.imu)
     OUTLIER_LEVEL_Z,
     OUTLIER_MODES,
     OUTLIER_WINDOW,
@@ -41,29 +43,19 @@ from ..screen import (
     check_clock,
     outlier_samples,
 )
-from .table import NUMBER_RE, parse_numbers, read_bytes, read_table, row_list, short
+from .manifest import (  # noqa: F401  (re-exported by flighttrain.imu)
+    DIRECTIONS,
+    MANIFEST,
+    OPTIONAL_MANIFEST_COLUMNS,
+    REQUIRED_MANIFEST_COLUMNS,
+    _digest,
+    _posix,
+    _read_manifest,
+)
+from .run_file import _TIME_DIVISOR, ANGLE_COLUMNS, GYRO_COLUMNS, _read_run  # noqa: F401
+from .table import read_bytes
 
 __all__ = ["Dataset", "Run", "load_folder", "mask_window", "resample_uniform"]
-
-MANIFEST = "manifest.csv"
-REQUIRED_MANIFEST_COLUMNS = (
-    "run_id",
-    "file",
-    "suspension",
-    "advertised_rpm",
-    "load_rpm",
-    "direction",
-    "trial",
-    "motor_on_s",
-    "motor_off_s",
-)
-OPTIONAL_MANIFEST_COLUMNS = ("lowpass_hz", "sample_rate_hz", "notes")
-DIRECTIONS = ("cw", "ccw")
-ANGLE_COLUMNS = ("roll_deg", "yaw_deg")
-GYRO_COLUMNS = ("gyro_x_dps", "gyro_y_dps", "gyro_z_dps")
-# Divisor that turns the time column into seconds. Division (not multiplication by
-# 1e-3) keeps a millisecond clock within one rounding of the seconds value.
-_TIME_DIVISOR = {"s": 1.0, "ms": 1e3, "us": 1e6}
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,7 +237,7 @@ def load_folder(
     for row in rows:
         data = read_bytes(folder / row["file"])
         files[_posix(row["file"])] = data
-        run, notes = _read_run(
+        fields, notes = _read_run(
             row,
             data,
             label=str(folder / row["file"]),
@@ -256,7 +248,7 @@ def load_folder(
             outliers=outliers,
             manifest_row=f"{folder / MANIFEST}: row {row['lineno']}",
         )
-        runs.append(run)
+        runs.append(Run(**fields))
         messages.extend(notes)
     return Dataset(folder=folder, runs=tuple(runs), messages=tuple(messages), digest=_digest(files))
 
@@ -356,373 +348,3 @@ def mask_window(run: Run, t0: float, t1: float) -> tuple[np.ndarray, str]:
     if k == 0 and run.n_samples:
         note += f" (the run spans [{run.t[0]:.6g}, {run.t[-1]:.6g}] s)"
     return mask, note
-
-
-# ---------------------------------------------------------------------------------------
-# Internals
-
-
-def _posix(rel: str) -> str:
-    return Path(rel).as_posix()
-
-
-def _digest(files: dict[str, bytes]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(files):
-        data = files[name]
-        encoded = name.encode("utf-8")
-        h.update(len(encoded).to_bytes(8, "little"))
-        h.update(encoded)
-        h.update(len(data).to_bytes(8, "little"))
-        h.update(data)
-    return h.hexdigest()
-
-
-def _read_manifest(folder: Path, data: bytes) -> list[dict]:
-    """Validate `manifest.csv`; returns one dict of typed values per run."""
-    label = str(folder / MANIFEST)
-    header, header_row, rows, linenos = read_table(data, label)
-    missing = [c for c in REQUIRED_MANIFEST_COLUMNS if c not in header]
-    if missing:
-        raise FlightTrainError(
-            f"{label}: row {header_row}: missing required column(s) {', '.join(missing)}; "
-            f"the header has: {', '.join(header)}"
-        )
-    if not rows:
-        raise FlightTrainError(f"{label}: lists no runs (no rows after the header)")
-    index = {name: i for i, name in enumerate(header)}
-    known = set(REQUIRED_MANIFEST_COLUMNS) | set(OPTIONAL_MANIFEST_COLUMNS)
-    extra = [name for name in header if name not in known]
-    out: list[dict] = []
-    seen_ids: dict[str, int] = {}
-    for cells, lineno in zip(rows, linenos):
-        cell = _ManifestRow({name: cells[i].strip() for name, i in index.items()}, label, lineno)
-        out.append(_manifest_run(cell, folder, seen_ids, extra))
-    return out
-
-
-@dataclass(frozen=True)
-class _ManifestRow:
-    """One manifest row's cells, read as typed values with errors naming row and column."""
-
-    cell: dict[str, str]
-    label: str
-    lineno: int
-
-    def where(self, col: str) -> str:
-        return f"{self.label}: row {self.lineno}, column {col}"
-
-    def text(self, col: str) -> str:
-        value = self.cell[col]
-        if not value:
-            raise FlightTrainError(f"{self.where(col)}: empty; every run needs a {col}")
-        return value
-
-    def number(self, col: str, *, positive: bool = False, optional: bool = False):
-        value = self.cell.get(col, "")
-        if not value:
-            if optional:
-                return None
-            raise FlightTrainError(f"{self.where(col)}: empty; expected a number")
-        if not NUMBER_RE.fullmatch(value) or not math.isfinite(float(value)):
-            raise FlightTrainError(f"{self.where(col)}: {short(value)} is not a number")
-        x = float(value)
-        if positive and not x > 0:
-            raise FlightTrainError(f"{self.where(col)}: {value} must be positive")
-        return x
-
-    def choice(self, col: str, allowed: tuple[str, ...]) -> str:
-        value = self.text(col)
-        if value not in allowed:
-            raise FlightTrainError(
-                f"{self.where(col)}: {short(value)} is not one of {' or '.join(allowed)}"
-            )
-        return value
-
-    def trial(self) -> int:
-        trial_text = self.text("trial")
-        if not NUMBER_RE.fullmatch(trial_text) or not float(trial_text).is_integer():
-            raise FlightTrainError(
-                f"{self.where('trial')}: {short(trial_text)} is not an integer trial number"
-            )
-        return int(float(trial_text))
-
-    def motor_times(self) -> tuple[float, float]:
-        """``(motor_on_s, motor_off_s)``: on >= 0 and off after on."""
-        motor_on_s = self.number("motor_on_s")
-        if motor_on_s < 0:
-            raise FlightTrainError(
-                f"{self.where('motor_on_s')}: {self.cell['motor_on_s']} s is negative; motor "
-                "times are seconds on the run's own clock (>= 0), with rest samples before "
-                "motor-on"
-            )
-        motor_off_s = self.number("motor_off_s")
-        if not motor_off_s > motor_on_s:
-            raise FlightTrainError(
-                f"{self.label}: row {self.lineno}, column motor_off_s: motor_off_s = "
-                f"{motor_off_s} s is not after motor_on_s = {motor_on_s} s"
-            )
-        return motor_on_s, motor_off_s
-
-
-def _check_run_file(cell: _ManifestRow, folder: Path, rel: str) -> None:
-    """The manifest's ``file`` must name an existing file inside the folder."""
-    path = Path(rel)
-    if path.is_absolute() or os.path.normpath(rel).split(os.sep)[0] == os.pardir:
-        raise FlightTrainError(
-            f"{cell.where('file')}: {rel!r} is outside the data folder; give the run file's "
-            "path relative to the folder that holds manifest.csv"
-        )
-    target = folder / path
-    try:
-        is_file, exists = target.is_file(), target.exists()
-    except (OSError, ValueError) as e:  # a name too long, a NUL byte ...
-        raise FlightTrainError(
-            f"{cell.where('file')}: run file {short(rel)} cannot be looked up "
-            f"({getattr(e, 'strerror', None) or e})"
-        ) from None
-    if not is_file:
-        what = "is not a file" if exists else "does not exist"
-        raise FlightTrainError(
-            f"{cell.where('file')}: run file {rel!r} {what} (looked for {target})"
-        )
-
-
-def _manifest_run(cell: _ManifestRow, folder: Path, seen_ids: dict, extra: list) -> dict:
-    """The typed values of one manifest row (in the order the checks run)."""
-    run_id = cell.text("run_id")
-    if run_id in seen_ids:
-        raise FlightTrainError(
-            f"{cell.where('run_id')}: duplicate run_id {run_id!r} (also on row "
-            f"{seen_ids[run_id]}); every run needs its own run_id"
-        )
-    seen_ids[run_id] = cell.lineno
-    rel = cell.text("file")
-    suspension = cell.choice("suspension", SUSPENSIONS)
-    advertised_rpm = cell.number("advertised_rpm", positive=True)
-    load_rpm = cell.number("load_rpm", positive=True)
-    direction = cell.choice("direction", DIRECTIONS)
-    trial = cell.trial()
-    motor_on_s, motor_off_s = cell.motor_times()
-    lowpass_hz = cell.number("lowpass_hz", positive=True, optional=True)
-    sample_rate_hz = cell.number("sample_rate_hz", positive=True, optional=True)
-    _check_run_file(cell, folder, rel)
-    return dict(
-        run_id=run_id,
-        file=rel,
-        suspension=suspension,
-        advertised_rpm=advertised_rpm,
-        load_rpm=load_rpm,
-        direction=direction,
-        trial=trial,
-        motor_on_s=motor_on_s,
-        motor_off_s=motor_off_s,
-        lowpass_hz=lowpass_hz,
-        sample_rate_hz=sample_rate_hz,
-        notes=cell.cell.get("notes", ""),
-        metadata={name: cell.cell[name] for name in extra},
-        lineno=cell.lineno,
-    )
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
-def _read_run(
-    row: dict,
-    data: bytes,
-    *,
-    label: str,
-    time_col: str,
-    pitch_col: str,
-    time_unit: str,
-    nan: str,
-    outliers: str = "refuse",
-    manifest_row: str = "manifest.csv",
-) -> tuple[Run, list[str]]:
-    """Parse and validate one run file; returns the run and the loader's notes on it.
-
-    `manifest_row` names the run's manifest row (``"FOLDER/manifest.csv: row N"``) for
-    the clock errors that concern its columns.
-    """
-    row = {k: v for k, v in row.items() if k != "lineno"}
-    rel = row["file"]
-    header, header_row, rows, linenos = read_table(data, label)
-    _check_header(header, header_row, label, time_col, pitch_col)
-    if not rows:
-        raise FlightTrainError(f"{label}: empty run: no data rows after the header")
-    index = {name: i for i, name in enumerate(header)}
-
-    def column(name: str) -> np.ndarray:
-        i = index[name]
-        return parse_numbers([r[i] for r in rows], linenos, label, name)
-
-    s = _Samples(column(time_col) / _TIME_DIVISOR[time_unit], column(pitch_col), linenos)
-    notes: list[str] = []
-    n_dropped = _drop_nan(s, label, rel, time_col, pitch_col, nan, notes)
-    n_masked = _mask_outliers(s, label, rel, pitch_col, outliers, notes)
-    _check_times(s, row, label, manifest_row, time_col, notes)
-    optional, gyro = _optional_columns(index, column, s, rel, time_col, pitch_col, notes)
-    used = {time_col, pitch_col, *ANGLE_COLUMNS, *GYRO_COLUMNS}
-    ignored = [h for h in header if h not in used]
-    if ignored:
-        notes.append(f"{rel}: ignored column(s) {', '.join(repr(h) for h in ignored)}")
-
-    run = Run(
-        **row,
-        t=_readonly(np.ascontiguousarray(s.t, dtype=np.float64)),
-        pitch_deg=_readonly(np.ascontiguousarray(s.pitch)),
-        roll_deg=None if optional["roll_deg"] is None else _readonly(optional["roll_deg"]),
-        yaw_deg=None if optional["yaw_deg"] is None else _readonly(optional["yaw_deg"]),
-        gyro_dps=None if gyro is None else _readonly(gyro),
-        n_dropped_nan=n_dropped,
-        n_outliers_masked=n_masked,
-    )
-    if run.sample_rate_hz is not None and run.n_samples > 1:
-        measured = 1.0 / run.median_dt_s
-        if abs(measured - run.sample_rate_hz) > 0.05 * run.sample_rate_hz:
-            notes.append(
-                f"{rel}: median sample rate {measured:.4g} Hz differs from sample_rate_hz = "
-                f"{run.sample_rate_hz:g} in the manifest"
-            )
-    return run, notes
-
-
-def _check_header(header, header_row: int, label: str, time_col: str, pitch_col: str) -> None:
-    for col, flag in ((time_col, "--time-col"), (pitch_col, "--pitch-col")):
-        if col not in header:
-            raise FlightTrainError(
-                f"{label}: row {header_row}: no column {col!r}; the columns are "
-                f"{', '.join(repr(h) for h in header)}. If the file names it differently, "
-                f"pass {flag} (and --time-unit for a ms or us clock)"
-            )
-
-
-@dataclass
-class _Samples:
-    """A run's kept samples while it is read: time (s), pitch (deg), their file line
-    numbers, and ``keep`` (which of the file's data rows they are)."""
-
-    t: np.ndarray
-    pitch: np.ndarray
-    linenos: list[int]
-    keep: np.ndarray = field(init=False)
-
-    def __post_init__(self):
-        self.keep = np.ones(self.t.size, bool)
-
-    def select(self, sel: np.ndarray) -> None:
-        """Keep only the samples ``sel`` (a boolean array over the kept samples)."""
-        self.t, self.pitch = self.t[sel], self.pitch[sel]
-        self.linenos = [n for n, k in zip(self.linenos, sel) if k]
-        keep_idx = np.flatnonzero(self.keep)[sel]
-        self.keep = np.zeros(self.keep.size, bool)
-        self.keep[keep_idx] = True
-
-
-def _drop_nan(s: _Samples, label, rel, time_col, pitch_col, nan: str, notes) -> int:
-    """Drop the rows with NaN time or pitch (or refuse them, ``nan="error"``)."""
-    nan_t, nan_p = np.isnan(s.t), np.isnan(s.pitch)
-    bad = nan_t | nan_p
-    n_dropped = int(np.count_nonzero(bad))
-    if not n_dropped:
-        return 0
-    what = " or ".join(c for c, m in ((time_col, nan_t), (pitch_col, nan_p)) if m.any())
-    bad_rows = [s.linenos[i] for i in np.flatnonzero(bad)]
-    if nan == "error":
-        raise FlightTrainError(
-            f"{label}: row {bad_rows[0]}: NaN {what} ({n_dropped} such row(s): "
-            f"{row_list(bad_rows)}); fix or remove those rows, or load with nan='drop' "
-            "to drop them"
-        )
-    if n_dropped == s.t.size:
-        raise FlightTrainError(f"{label}: empty run: all {n_dropped} data rows have NaN {what}")
-    notes.append(f"{rel}: dropped {n_dropped} rows with NaN {what} ({row_list(bad_rows)})")
-    s.select(~bad)
-    return n_dropped
-
-
-def _mask_outliers(s: _Samples, label, rel, pitch_col, outliers: str, notes) -> int:
-    """Refuse (``"refuse"``) or drop (``"mask"``) the samples the outlier screen flags
-    (none screened with ``"keep"``); returns how many it dropped."""
-    if outliers == "keep":
-        return 0
-    flagged, z = outlier_samples(s.pitch)
-    if not flagged.size:
-        return 0
-    bad_rows = [s.linenos[i] for i in flagged]
-    rule = (
-        f"more than {OUTLIER_Z:g} robust units from the median of its "
-        f"{OUTLIER_WINDOW} neighbours or {OUTLIER_LEVEL_Z:g} from the run's level"
-    )
-    if outliers == "refuse":
-        i = int(flagged[np.argmax(z[flagged])])
-        raise FlightTrainError(
-            f"{label}: row {s.linenos[i]}, column {pitch_col}: {s.pitch[i]:.6g} deg is an "
-            f"outlier ({z[i]:.3g} robust units; {rule}); {flagged.size} such row(s): "
-            f"{row_list(bad_rows)}; fix or remove them, or pass --outliers mask to "
-            "drop them"
-        )
-    keep_o = np.ones(s.t.size, bool)
-    keep_o[flagged] = False
-    notes.append(
-        f"{rel}: masked {int(flagged.size)} outlier sample(s) of {pitch_col} "
-        f"({row_list(bad_rows)}; {rule})"
-    )
-    s.select(keep_o)
-    return int(flagged.size)
-
-
-def _check_times(s: _Samples, row: dict, label, manifest_row, time_col, notes) -> None:
-    """Strictly increasing time covering the motor stop, and the clock checks."""
-    t, linenos = s.t, s.linenos
-    # Strictly increasing time: the loader never sorts or deduplicates.
-    step = np.diff(t)
-    if step.size and not (step > 0).all():
-        i = int(np.argmax(~(step > 0))) + 1
-        raise FlightTrainError(
-            f"{label}: row {linenos[i]}, column {time_col}: time {t[i]:.9g} s is not after "
-            f"{t[i - 1]:.9g} s on row {linenos[i - 1]}; times must be strictly increasing "
-            "(the loader does not sort or deduplicate)"
-        )
-    if t[-1] < row["motor_off_s"]:
-        raise FlightTrainError(
-            f"{label}: row {linenos[-1]}: the run ends at {t[-1]:.9g} s, before motor_off_s = "
-            f"{row['motor_off_s']} s in the manifest; the recording must cover the motor stop "
-            "(check motor_off_s and --time-unit)"
-        )
-    check_clock(row, t, label, manifest_row, time_col)
-    if t[0] > row["motor_on_s"]:
-        notes.append(
-            f"{row['file']}: starts at {t[0]:.9g} s, after motor_on_s = {row['motor_on_s']} s "
-            "(no rest before the motor start)"
-        )
-
-
-def _optional_columns(index, column, s: _Samples, rel, time_col, pitch_col, notes):
-    """``(optional, gyro)``: the angle and gyro columns present (at the kept samples; None
-    where absent) and the (N, 3) gyro when all three axes are there."""
-    optional: dict[str, np.ndarray | None] = {}
-    for name in ANGLE_COLUMNS + GYRO_COLUMNS:
-        if name not in index or name in (time_col, pitch_col):
-            optional[name] = None
-            continue
-        values = column(name)[s.keep]
-        n_nan = int(np.count_nonzero(np.isnan(values)))
-        if n_nan:
-            rows_nan = [s.linenos[i] for i in np.flatnonzero(np.isnan(values))]
-            notes.append(f"{rel}: {name} has {n_nan} NaN values, kept ({row_list(rows_nan)})")
-        optional[name] = values
-    gyro_present = [g for g in GYRO_COLUMNS if optional[g] is not None]
-    gyro = None
-    if len(gyro_present) == 3:
-        gyro = np.stack([optional[g] for g in GYRO_COLUMNS], axis=1)
-    elif gyro_present:
-        absent = [g for g in GYRO_COLUMNS if g not in gyro_present]
-        notes.append(
-            f"{rel}: has {', '.join(gyro_present)} but not {', '.join(absent)}; gyro_dps left "
-            "as None"
-        )
-    return optional, gyro
