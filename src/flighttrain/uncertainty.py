@@ -389,39 +389,74 @@ def propagate(
             target, sc, ks, fs, mode=mode, batch_size=batch_size, devices=devices, progress=cb,
             phase_envelope=phase_envelope,
         )
-        summary[sc_name], draws[sc_name] = {}, {}
-        for i, r in enumerate(rules):
-            part = {m: v[i * n_draws : (i + 1) * n_draws] for m, v in res.items()}
-            draws[sc_name][r] = part
-            s = summarise_draws(part)
-            s["rayleigh_k"] = quantiles(k_t[r])
-            s["k_spb2"] = s["rayleigh_k"]
-            s["torque_factor"] = quantiles(f)
-            if phase_envelope:
-                s["torque_variants"] = {
-                    name: torque_variant_summary(part, f, fv) for name, fv in variants.items()
-                }
-            summary[sc_name][r] = s
+        summary[sc_name], draws[sc_name] = _rule_summaries(
+            res, rules, k_t, f, variants, phase_envelope
+        )
         if check:
-            order = np.argsort(k_rig)
-            pick = order[
-                [int(0.05 * (n_draws - 1)), int(0.5 * (n_draws - 1)), int(0.95 * (n_draws - 1))]
-            ]
-            lo_rule = min(rules, key=lambda r: float(np.median(k_t[r])))
-            hi_rule = max(rules, key=lambda r: float(np.median(k_t[r])))
-            idx = np.concatenate(
-                [list(rules).index(r) * n_draws + pick for r in (lo_rule, hi_rule)]
+            checks[sc_name] = _check_linear_path(
+                target, sc_name, sc, res, ks, fs, k_rig, k_t, rules, mode
             )
-            lin = {m: res[m][idx] for m in ("start_pp_deg", "stop_pp_deg")}
-            chk = nonlinear_check(target, sc, ks[idx], fs[idx], mode=mode, linear=lin)
-            chk["rules"] = [lo_rule] * 3 + [hi_rule] * 3
-            checks[sc_name] = chk
-            if not chk["ok"]:
-                raise FlightTrainError(
-                    f"{sc_name}: the linear fast path differs from the nonlinear solve by "
-                    f"{chk['max_rel_diff']:.2%} (> 1%); propagate with the nonlinear solve"
-                )
     return Prediction(summary=summary, draws=draws, checks=checks, wall_s=time.perf_counter() - t0)
+
+
+def _rule_summaries(
+    res: Mapping[str, np.ndarray],
+    rules: Sequence[str],
+    k_t: Mapping[str, np.ndarray],
+    f: np.ndarray,
+    variants: Mapping[str, np.ndarray | float],
+    phase_envelope: bool,
+) -> tuple[dict, dict]:
+    """``(summary, draws)`` of one scenario per rule: ``res`` holds the rules' draws one
+    after the other (``len(f)`` each, in the order of ``rules``)."""
+    n_draws = len(f)
+    summary, draws = {}, {}
+    for i, r in enumerate(rules):
+        part = {m: v[i * n_draws : (i + 1) * n_draws] for m, v in res.items()}
+        draws[r] = part
+        s = summarise_draws(part)
+        s["rayleigh_k"] = quantiles(k_t[r])
+        s["k_spb2"] = s["rayleigh_k"]
+        s["torque_factor"] = quantiles(f)
+        if phase_envelope:
+            s["torque_variants"] = {
+                name: torque_variant_summary(part, f, fv) for name, fv in variants.items()
+            }
+        summary[r] = s
+    return summary, draws
+
+
+def _check_linear_path(
+    target: FlightTrain,
+    sc_name: str,
+    sc: Scenario,
+    res: Mapping[str, np.ndarray],
+    ks: np.ndarray,
+    fs: np.ndarray,
+    k_rig: np.ndarray,
+    k_t: Mapping[str, np.ndarray],
+    rules: Sequence[str],
+    mode: Mode,
+) -> dict:
+    """`nonlinear_check` of one scenario's linear draws ``res`` (at ``ks``, ``fs``, the
+    rules one after the other): the draws at the 5th, 50th and 95th percentile of the
+    rig's k under the rules with the smallest and the largest median k; raises when the
+    linear fast path is off by 1% or more."""
+    n_draws = len(k_rig)
+    order = np.argsort(k_rig)
+    pick = order[[int(0.05 * (n_draws - 1)), int(0.5 * (n_draws - 1)), int(0.95 * (n_draws - 1))]]
+    lo_rule = min(rules, key=lambda r: float(np.median(k_t[r])))
+    hi_rule = max(rules, key=lambda r: float(np.median(k_t[r])))
+    idx = np.concatenate([list(rules).index(r) * n_draws + pick for r in (lo_rule, hi_rule)])
+    lin = {m: res[m][idx] for m in ("start_pp_deg", "stop_pp_deg")}
+    chk = nonlinear_check(target, sc, ks[idx], fs[idx], mode=mode, linear=lin)
+    chk["rules"] = [lo_rule] * 3 + [hi_rule] * 3
+    if not chk["ok"]:
+        raise FlightTrainError(
+            f"{sc_name}: the linear fast path differs from the nonlinear solve by "
+            f"{chk['max_rel_diff']:.2%} (> 1%); propagate with the nonlinear solve"
+        )
+    return chk
 
 
 #: the keys of the structural variants (`Variant.key`) the findings look up
