@@ -570,20 +570,44 @@ def record_run(
     physical pitch through the recorder's low-pass, without drift, noise or
     quantisation), and ``info`` (true motor times, initial state, P-P values, ...).
     """
-    effects = make_effects(effects)
-    if lowpass_hz is not None:
-        if "sensor_lowpass" in effects and effects["sensor_lowpass"].cutoff_hz != lowpass_hz:
-            raise ValueError("lowpass_hz and effects['sensor_lowpass'] disagree")
-        effects["sensor_lowpass"] = SensorLowpass(cutoff_hz=float(lowpass_hz))
+    effects = _with_lowpass(make_effects(effects), lowpass_hz)
     t_off = MOTOR_OFF_S[rpm] if t_off is None else float(t_off)
     system = system.replace(rayleigh_k=float(rayleigh_k))
     draw = draw_run(system, rpm, seed, t_on=t_on, t_off=t_off, after_off_s=after_off_s,
                     noise_rms_deg=noise_rms_deg, motor_time_error_s=motor_time_error_s)
-    rng, t = draw["rng"], draw["t"]
-    offset, on_true, off_true = draw["offset"], draw["on_true"], draw["off_true"]
-    amp_deg, phase, q0, qd0 = draw["amp_deg"], draw["phase"], draw["q0"], draw["qd0"]
+    physical, traj = _truth_pitch_deg(system, rpm, trial, torque_factor, effects, draw)
+    rec = _record(physical, draw["t"], draw["rng"], effects, noise_rms_deg, noise_after_filter)
+    info = dict(
+        suspension=system.name,
+        rpm=rpm,
+        trial=trial,
+        seed=int(seed),
+        rayleigh_k=float(rayleigh_k),
+        torque_factor=float(torque_factor),
+        **_run_info(system, rpm, torque_factor, t_on, t_off, effects, draw, rec, noise_rms_deg),
+        solver_steps=int(traj.num_steps),
+        n_samples=int(draw["t"].size),
+    )
+    return draw["t"], rec["recorded"], rec["noise_free"], info
 
-    # 4. the rigid-body response
+
+def _with_lowpass(effects: dict, lowpass_hz: float | None) -> dict:
+    """``effects`` with the recorder's low-pass ``lowpass_hz`` (Hz) as ``sensor_lowpass``
+    (which, if given too, must agree)."""
+    if lowpass_hz is not None:
+        if "sensor_lowpass" in effects and effects["sensor_lowpass"].cutoff_hz != lowpass_hz:
+            raise ValueError("lowpass_hz and effects['sensor_lowpass'] disagree")
+        effects["sensor_lowpass"] = SensorLowpass(cutoff_hz=float(lowpass_hz))
+    return effects
+
+
+def _truth_pitch_deg(system, rpm: int, trial: int, torque_factor: float, effects: dict,
+                     draw: dict):
+    """``(pitch_deg, traj)``: the rigid-body response (step 4 of `record_run`) at the
+    sample times ``draw["t"]``, from the drawn initial state, driven at the true motor
+    times; ``pitch_deg`` is the physical pitch (deg) at those times."""
+    t = draw["t"]
+    on_true, off_true = draw["on_true"], draw["off_true"]
     scenario = smallscale_scenario(
         rpm, torque_factor=torque_factor, t_on=on_true, t_off=off_true,
         after_off_s=float(t[-1] - off_true) + 0.05,
@@ -600,12 +624,20 @@ def record_run(
     # times are legal and do not change the solution)
     n_pad = max(PAD_SAMPLES, -(-t.size // 1000) * 1000)
     ts = np.concatenate([t, np.full(n_pad - t.size, t[-1])])
-    y0 = (jnp.asarray(q0), jnp.asarray(qd0))
+    y0 = (jnp.asarray(draw["q0"]), jnp.asarray(draw["qd0"]))
     traj = _solver(effects)(system, scenario, jnp.asarray(ts), y0, extra)
     check_result(traj, f"truth solve {system.name} {rpm} rpm trial {trial}")
-    physical = np.rad2deg(np.asarray(traj.q[: t.size, system.pitch_index]))
+    return np.rad2deg(np.asarray(traj.q[: t.size, system.pitch_index])), traj
 
-    # 5. the recorder
+
+def _record(physical: np.ndarray, t: np.ndarray, rng: np.random.Generator, effects: dict,
+            noise_rms_deg: float, noise_after_filter: bool) -> dict:
+    """The recorder (step 5 of `record_run`) on the physical pitch (deg): drift, white
+    noise, the low-pass, quantisation; drift then noise are drawn from ``rng``.
+
+    **Returns:** ``recorded`` (deg, quantised), ``noise_free`` (deg: through the
+    low-pass only), ``drift`` (deg) and ``noise_pre`` (the white-noise rms before the
+    low-pass, deg)."""
     lp = effects.get("sensor_lowpass")
     drift = effects["gyro_drift"].sample(t, rng) if "gyro_drift" in effects else np.zeros_like(t)
     noise_pre = noise_rms_deg / (lp.noise_gain() if lp is not None else 1.0)
@@ -628,23 +660,26 @@ def record_run(
         noise = rng.standard_normal(t.size) * noise_pre
         noise_free = physical
         recorded_analog = physical + drift + noise
-    recorded = quantise(recorded_analog)
+    return dict(recorded=quantise(recorded_analog), noise_free=noise_free, drift=drift,
+                noise_pre=noise_pre)
 
+
+def _run_info(system, rpm: int, torque_factor: float, t_on: float, t_off: float,
+              effects: dict, draw: dict, rec: dict, noise_rms_deg: float) -> dict:
+    """The part of `record_run`'s ``info`` that describes the drive, the draws, the
+    recorder and the P-P values (noted ``t_on``/``t_off``, s)."""
+    t, noise_free, recorded = draw["t"], rec["noise_free"], rec["recorded"]
+    on_true, off_true = draw["on_true"], draw["off_true"]
     period = float(_period_jit(system))
     impulse = torque_factor * TABLE_TORQUE_NM[rpm] * NOMINAL_PULSE_S
     omega_m = 2 * math.pi * LOAD_RPM[rpm] / 60.0
     bl, gs = effects.get("backlash"), effects.get("gradual_stop")
-    info = dict(
-        suspension=system.name,
-        rpm=rpm,
-        trial=trial,
-        seed=int(seed),
-        rayleigh_k=float(rayleigh_k),
-        torque_factor=float(torque_factor),
+    lp = effects.get("sensor_lowpass")
+    return dict(
         torque_nm=float(torque_factor * TABLE_TORQUE_NM[rpm]),
         motor_on_noted_s=float(t_on),
         motor_off_noted_s=float(t_off),
-        motor_clock_offset_s=offset,
+        motor_clock_offset_s=draw["offset"],
         motor_on_true_s=on_true,
         motor_off_true_s=off_true,
         drive_impulse_nms=float(impulse),
@@ -653,12 +688,12 @@ def record_run(
             None if bl is None else math.pi * math.sqrt(impulse / omega_m / bl.contact_stiffness)
         ),
         stop_rundown_s=None if gs is None else gs.duration(impulse),
-        init_pitch_amp_deg=amp_deg,
-        init_phase_rad=phase,
-        init_q_rad=[float(v) for v in q0],
-        init_qdot_rad_s=[float(v) for v in qd0],
+        init_pitch_amp_deg=draw["amp_deg"],
+        init_phase_rad=draw["phase"],
+        init_q_rad=[float(v) for v in draw["q0"]],
+        init_qdot_rad_s=[float(v) for v in draw["qd0"]],
         noise_rms_deg=float(noise_rms_deg),
-        noise_rms_prefilter_deg=float(noise_pre),
+        noise_rms_prefilter_deg=float(rec["noise_pre"]),
         lowpass_hz=None if lp is None else float(lp.cutoff_hz),
         pp_window_s=period,
         start_pp_deg=window_pp(t, noise_free, t_on, period),
@@ -668,11 +703,8 @@ def record_run(
         start_pp_recorded_deg=window_pp(t, recorded, t_on, period),
         stop_pp_recorded_deg=window_pp(t, recorded, t_off, period),
         end_offset_deg=float(np.mean(noise_free[t >= t[-1] - 10.0])),
-        drift_end_deg=float(drift[-1]),
-        solver_steps=int(traj.num_steps),
-        n_samples=int(t.size),
+        drift_end_deg=float(rec["drift"][-1]),
     )
-    return t, recorded, noise_free, info
 
 
 # --------------------------------------------------------------------------- writing
