@@ -441,7 +441,6 @@ def summarise(results: list[dict], kinds: list[str]) -> dict:
 
 
 def markdown(sets, results, summ, wall_s, args) -> str:
-    kinds = list(summ["confusion"])
     verdicts = list(next(iter(summ["confusion"].values())))
     lines = [
         "# Blind benchmark of `flighttrain diagnose`",
@@ -459,6 +458,42 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         "",
         "## Summary",
         "",
+        *_summary_lines(summ),
+        "",
+        "## Confusion matrix (rows: hidden effect, columns: verdict)",
+        "",
+        "| hidden \\ verdict | " + " | ".join(verdicts) + " |",
+        "|---|" + "---|" * len(verdicts),
+    ]
+    for t in summ["confusion"]:
+        lines.append(
+            f"| {t} | " + " | ".join(str(summ["confusion"][t][v]) or "" for v in verdicts) + " |"
+        )
+    lines += [
+        "",
+        "## Per set",
+        "",
+        "| set | hidden | magnitude | scaled by | max change (deg) | verdict | top (z) | "
+        "runner-up (z) | margin (held-out chi2, z by scheme) | shrink | truth's rank | "
+        "time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [_set_row(s, r) for s, r in zip(sets, results)]
+    lines += [
+        "",
+        "z: the held-out test statistic (the smaller of the two schemes); a verdict needs "
+        "z > 3 in both schemes and delta BIC < 0. Margin: the winner's mean held-out chi2 gain "
+        "minus the runner-up's, and per scheme its z against the noise. Scaled by: the factor "
+        "a draw below the threshold (3 noise rms of the single rope) was scaled up by (1: "
+        "as drawn).",
+        "",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _summary_lines(summ: dict) -> list[str]:
+    """The bullets of the markdown's summary: accuracies, false effects, shrink."""
+    return [
         f"- top-1 accuracy (verdict = truth, all sets): **{summ['top1_accuracy']:.0%}**",
         f"- top-1 accuracy on the effect sets: {summ['top1_accuracy_effect_sets']:.0%} "
         f"(top-ranked candidate = truth: {summ['top_ranked_accuracy_effect_sets']:.0%})"
@@ -472,60 +507,35 @@ def markdown(sets, results, summ, wall_s, args) -> str:
         f"{summ['median_shrink_correct']:.0%}"
         if summ["median_shrink_correct"] is not None
         else "",
-        "",
-        "## Confusion matrix (rows: hidden effect, columns: verdict)",
-        "",
-        "| hidden \\ verdict | " + " | ".join(verdicts) + " |",
-        "|---|" + "---|" * len(verdicts),
     ]
-    for t in kinds:
-        lines.append(
-            f"| {t} | " + " | ".join(str(summ["confusion"][t][v]) or "" for v in verdicts) + " |"
+
+
+def _set_row(s: dict, r: dict) -> str:
+    """One set's row of the markdown's per-set table (``s``: the set, ``r``: its result)."""
+    mag = ", ".join(
+        f"{k}={v:.3g}"
+        for k, v in s["effect_params"].items()
+        if k
+        not in ("n_impacts", "rate_scale", "offset_perp_m", "elevation0_deg", "telescope_mass")
+    )
+    m = r["margin"]
+    mtxt = (
+        (
+            f"{m['score_difference']:.0f} ("
+            + ", ".join(f"{v['z']:.1f}" for v in m["by_scheme"].values())
+            + ")"
         )
-    lines += [
-        "",
-        "## Per set",
-        "",
-        "| set | hidden | magnitude | scaled by | max change (deg) | verdict | top (z) | "
-        "runner-up (z) | margin (held-out chi2, z by scheme) | shrink | truth's rank | "
-        "time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for s, r in zip(sets, results):
-        mag = ", ".join(
-            f"{k}={v:.3g}"
-            for k, v in s["effect_params"].items()
-            if k
-            not in ("n_impacts", "rate_scale", "offset_perp_m", "elevation0_deg", "telescope_mass")
-        )
-        m = r["margin"]
-        mtxt = (
-            (
-                f"{m['score_difference']:.0f} ("
-                + ", ".join(f"{v['z']:.1f}" for v in m["by_scheme"].values())
-                + ")"
-            )
-            if m
-            else "-"
-        )
-        shrink = f"{r['shrink_fraction']:.0%}" if r["shrink_fraction"] is not None else "-"
-        lines.append(
-            f"| {r['set_id']} | {r['truth']} | {mag or '-'} | "
-            f"{s.get('magnitude_scaled_by', 1.0):.3g} | {s['effect_max_change_deg']:.4f} | "
-            f"**{r['verdict']}** | {r['top']} ({r['z_top']:.1f}) | {r['runner_up']} "
-            f"({r['z_runner_up']:.1f}) | {mtxt} | {shrink} | {r['truth_rank']} | "
-            f"{r['wall_s']:.0f} |"
-        )
-    lines += [
-        "",
-        "z: the held-out test statistic (the smaller of the two schemes); a verdict needs "
-        "z > 3 in both schemes and delta BIC < 0. Margin: the winner's mean held-out chi2 gain "
-        "minus the runner-up's, and per scheme its z against the noise. Scaled by: the factor "
-        "a draw below the threshold (3 noise rms of the single rope) was scaled up by (1: "
-        "as drawn).",
-        "",
-    ]
-    return "\n".join(lines) + "\n"
+        if m
+        else "-"
+    )
+    shrink = f"{r['shrink_fraction']:.0%}" if r["shrink_fraction"] is not None else "-"
+    return (
+        f"| {r['set_id']} | {r['truth']} | {mag or '-'} | "
+        f"{s.get('magnitude_scaled_by', 1.0):.3g} | {s['effect_max_change_deg']:.4f} | "
+        f"**{r['verdict']}** | {r['top']} ({r['z_top']:.1f}) | {r['runner_up']} "
+        f"({r['z_runner_up']:.1f}) | {mtxt} | {shrink} | {r['truth_rank']} | "
+        f"{r['wall_s']:.0f} |"
+    )
 
 
 def figure(summ, results, path: Path) -> None:
@@ -579,6 +589,36 @@ def main(argv=None) -> int:
         from experiments import blind_registered
 
         return blind_registered.main(argv)
+    args = _parser().parse_args(argv)
+    kinds = args.effects.split(",")
+    if args.render:
+        return _render(args, kinds)
+    t0 = time.perf_counter()
+    data_dir = args.write_only or args.data_dir
+    sets = generate(
+        data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed,
+        args.noise_after_filter, args.threshold_noise_rms,
+    )
+    truth_file = data_dir.parent / f"{data_dir.name}_truth.json"
+    truth_file.write_text(
+        json.dumps(dict(layout=args.layout, seed=args.seed, sets=sets), indent=1) + "\n"
+    )
+    if args.write_only:
+        print(f"wrote {len(sets)} sets to {data_dir} and the truth to {truth_file}")
+        return 0
+    cands = args.candidates.split(",") if args.candidates else None
+    labels = [k for k in ("none",) + EFFECTS if k in kinds]
+    args.results.mkdir(parents=True, exist_ok=True)
+
+    def write(results, final=False):
+        return _write_results(args, sets, labels, t0, results, final)
+
+    results = run_diagnoses(sets, cands, after_each=write)
+    print(write(results, final=True))
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--layout", choices=sorted(LAYOUTS), default="full")
     ap.add_argument("--effects", default=",".join(("none",) + EFFECTS))
@@ -612,69 +652,55 @@ def main(argv=None) -> int:
         action="store_true",
         help="only rewrite blind_benchmark.{md,png} from the results' blind_benchmark.json",
     )
-    args = ap.parse_args(argv)
-    kinds = args.effects.split(",")
-    if args.render:
-        saved = json.loads((args.results / "blind_benchmark.json").read_text())
-        labels = [k for k in ("none",) + EFFECTS if k in kinds]
-        summ = summarise(saved["results"], labels)
-        md = markdown(saved["sets"], saved["results"], summ, saved["wall_s"], args)
-        if not saved["complete"]:
-            md = md.replace("## Summary", "**PARTIAL.**\n\n## Summary", 1)
-        (args.results / "blind_benchmark.md").write_text(md)
-        figure(summ, saved["results"], args.results / "blind_benchmark.png")
-        print(md)
-        return 0
-    t0 = time.perf_counter()
-    data_dir = args.write_only or args.data_dir
-    sets = generate(
-        data_dir, kinds, args.per_effect, args.n_none, args.layout, args.seed,
-        args.noise_after_filter, args.threshold_noise_rms,
-    )
-    truth_file = data_dir.parent / f"{data_dir.name}_truth.json"
-    truth_file.write_text(
-        json.dumps(dict(layout=args.layout, seed=args.seed, sets=sets), indent=1) + "\n"
-    )
-    if args.write_only:
-        print(f"wrote {len(sets)} sets to {data_dir} and the truth to {truth_file}")
-        return 0
-    cands = args.candidates.split(",") if args.candidates else None
+    return ap
+
+
+def _render(args, kinds: list[str]) -> int:
+    """``--render``: rewrite blind_benchmark.{md,png} from the saved results."""
+    saved = json.loads((args.results / "blind_benchmark.json").read_text())
     labels = [k for k in ("none",) + EFFECTS if k in kinds]
-    args.results.mkdir(parents=True, exist_ok=True)
-
-    def write(results, final=False):
-        done = sets[: len(results)]
-        summ = summarise(results, labels)
-        wall = time.perf_counter() - t0
-        (args.results / "blind_benchmark.json").write_text(
-            json.dumps(
-                dict(
-                    summary=summ,
-                    sets=done,
-                    results=results,
-                    wall_s=wall,
-                    complete=final,
-                    n_sets_planned=len(sets),
-                ),
-                indent=1,
-                default=float,
-            )
-            + "\n"
-        )
-        md = markdown(done, results, summ, wall, args)
-        if not final:
-            md = md.replace(
-                "## Summary",
-                f"**PARTIAL: {len(results)} of {len(sets)} sets done.**\n\n## Summary",
-                1,
-            )
-        (args.results / "blind_benchmark.md").write_text(md)
-        figure(summ, results, args.results / "blind_benchmark.png")
-        return md
-
-    results = run_diagnoses(sets, cands, after_each=write)
-    print(write(results, final=True))
+    summ = summarise(saved["results"], labels)
+    md = markdown(saved["sets"], saved["results"], summ, saved["wall_s"], args)
+    if not saved["complete"]:
+        md = md.replace("## Summary", "**PARTIAL.**\n\n## Summary", 1)
+    (args.results / "blind_benchmark.md").write_text(md)
+    figure(summ, saved["results"], args.results / "blind_benchmark.png")
+    print(md)
     return 0
+
+
+def _write_results(args, sets: list[dict], labels: list[str], t0: float, results: list[dict],
+                   final: bool = False) -> str:
+    """Write blind_benchmark.{json,md,png} of the ``results`` so far (the first
+    ``len(results)`` of ``sets``; PARTIAL unless ``final``); returns the markdown."""
+    done = sets[: len(results)]
+    summ = summarise(results, labels)
+    wall = time.perf_counter() - t0
+    (args.results / "blind_benchmark.json").write_text(
+        json.dumps(
+            dict(
+                summary=summ,
+                sets=done,
+                results=results,
+                wall_s=wall,
+                complete=final,
+                n_sets_planned=len(sets),
+            ),
+            indent=1,
+            default=float,
+        )
+        + "\n"
+    )
+    md = markdown(done, results, summ, wall, args)
+    if not final:
+        md = md.replace(
+            "## Summary",
+            f"**PARTIAL: {len(results)} of {len(sets)} sets done.**\n\n## Summary",
+            1,
+        )
+    (args.results / "blind_benchmark.md").write_text(md)
+    figure(summ, results, args.results / "blind_benchmark.png")
+    return md
 
 
 if __name__ == "__main__":
