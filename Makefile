@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python tests/run_suite.py
 
 # Everything from scratch on the small-scale data (SYNTHETIC) and the published thesis
 # P-P table (real, Tables 4.6/4.8): fit, diagnosis, transfer, uncertainty, sweeps; the

@@ -2,9 +2,10 @@
 
 (The golden test computes its case in a subprocess with XLA on one thread,
 tests/determinism.py; the suite itself keeps XLA's threads: with one thread for the whole
-suite it ran 21.5 min instead of ~13 on this machine, and once died in the persistent
-cache's executable write.)"""
+suite it ran 21.5 min instead of ~13 on this machine. `make test` runs the suite in
+parallel processes, tests/run_suite.py; ``python -m pytest`` in one.)"""
 
+import os
 from pathlib import Path
 
 import jax
@@ -19,14 +20,39 @@ MODES = ("exact", "thesis")
 
 
 @pytest.fixture(scope="session")
+def golden_run(tmp_path_factory):
+    """The golden case (tests/golden/case.py) computed once per process by
+    tests/golden/regenerate.py in a subprocess, with XLA on one thread
+    (tests/determinism.py: the same bits every run): ``(normalised, raw)``, the folder of
+    the three normalised outputs tests/test_golden.py compares and the report's own
+    output folder tests/test_report.py checks (tests/run_suite.py keeps the two files in
+    one process)."""
+    import subprocess
+    import sys
+
+    from tests.golden import case
+
+    dest = tmp_path_factory.mktemp("golden")
+    raw = dest / "report"
+    run = subprocess.run([sys.executable, str(case.ROOT / "tests" / "golden" / "regenerate.py"),
+                          str(dest), str(raw)], cwd=case.ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, f"regenerate.py failed:\n{run.stderr[-4000:]}"
+    return dest, raw
+
+
+@pytest.fixture(scope="session")
 def systems():
     from flighttrain import load_system
 
     return {name: load_system(name) for name in SYSTEMS}
 
 # A persistent compilation cache for the session: identical computations compiled by
-# different tests (fits of the same data, the same solves) are compiled once.
-_cache = Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax"
+# different tests (fits of the same data, the same solves) are compiled once. Each
+# process of tests/run_suite.py has its own (FLIGHTTRAIN_TEST_SHARD): two processes never
+# write the same cache file.
+_shard = os.environ.get("FLIGHTTRAIN_TEST_SHARD")
+_cache = Path(__file__).resolve().parents[1] / ".pytest_cache"
+_cache = _cache / (f"jax-{_shard}" if _shard else "jax")
 _cache.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

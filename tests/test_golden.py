@@ -12,8 +12,6 @@ timestamps, versions, the machine's load) are listed in tests/golden/compare.py
 """
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -28,14 +26,10 @@ HOW_TO = (
 
 
 @pytest.fixture(scope="module")
-def outputs(tmp_path_factory):
-    """The golden case computed anew by tests/golden/regenerate.py in a subprocess, with
-    XLA on one thread (tests/determinism.py: the same bits every run; the rest of the
-    suite keeps XLA's threads), written normalised to a temporary folder."""
-    dest = tmp_path_factory.mktemp("golden")
-    run = subprocess.run([sys.executable, str(case.ROOT / "tests" / "golden" / "regenerate.py"),
-                          str(dest)], cwd=case.ROOT, capture_output=True, text=True)
-    assert run.returncode == 0, f"regenerate.py failed:\n{run.stderr[-4000:]}"
+def outputs(golden_run):
+    """The golden case computed anew (tests/conftest.py `golden_run`: a subprocess with
+    XLA on one thread, the rest of the suite keeps XLA's threads), normalised."""
+    dest, _ = golden_run
     return {name: json.loads((dest / name).read_text(encoding="utf-8"))
             for name in compare.OUTPUTS}
 

@@ -1,9 +1,10 @@
 """The report: report.json against the library, a self-contained page, a headless render.
 
 One reduced report (six runs of the reference folder, the linear fit engine, 64 draws,
-no profile, no nonlinear check, no sweeps, no diagnosis) is built once per process
-(tests/golden/case.py, shared with tests/test_golden.py); its numbers are recomputed
-here directly from the library with the same calibration and seed.
+no profile, no nonlinear check, no sweeps, no diagnosis: tests/golden/case.py) is built
+once, in the subprocess that also computes tests/test_golden.py's outputs
+(tests/conftest.py `golden_run`); its numbers are recomputed here directly from the
+library with the same calibration and seed.
 """
 
 import json
@@ -40,9 +41,11 @@ SECTIONS = (
 
 
 @pytest.fixture(scope="module")
-def built():
-    rep, out, _ = case.build()
-    return rep, out
+def built(golden_run):
+    """``(rep, out)``: the report's content as the building process held it and its
+    output folder (the golden case's run, tests/conftest.py `golden_run`)."""
+    _, out = golden_run
+    return json.loads((out / "in_memory_report.json").read_text(encoding="utf-8")), out
 
 
 def test_report_json_has_the_required_keys(built):

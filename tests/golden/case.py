@@ -1,5 +1,6 @@
-"""The golden case: the outputs of a small folder, built once per test process and shared
-by tests/test_report.py and tests/test_golden.py.
+"""The golden case: the outputs of a small folder, built by tests/golden/regenerate.py
+(in a subprocess of the suite, tests/conftest.py `golden_run`) for tests/test_golden.py
+and tests/test_report.py.
 
 `build` is the reduced report tests/test_report.py checks: the first trial of each run
 of tests/data/imu_folder_example (three rpm per suspension, six runs), the linear fit

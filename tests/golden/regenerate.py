@@ -2,9 +2,11 @@
 
 Run from the repository root:
 
-    .venv/bin/python tests/golden/regenerate.py [FOLDER]
+    .venv/bin/python tests/golden/regenerate.py [FOLDER [RAW]]
 
-(FOLDER: write there instead, e.g. to compare two versions of the code.) It builds the golden case (tests/golden/case.py: a reduced report of six runs of
+(FOLDER: write there instead, e.g. to compare two versions of the code. RAW: also copy
+the report's own output folder there, with the report's content as the process held it
+in ``in_memory_report.json``: tests/test_report.py checks these.) It builds the golden case (tests/golden/case.py: a reduced report of six runs of
 tests/data/imu_folder_example and a diagnosis of a CI blind set; a few minutes) and writes
 ``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
 test compares them (tests/golden/compare.py: temporary folders as placeholders, the
@@ -17,6 +19,7 @@ is what tells a pure refactor from a change of results.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -33,13 +36,24 @@ from tests.golden import case, compare  # noqa: E402
 def main(argv: list[str]) -> int:
     dest = Path(argv[0]) if argv else case.GOLDEN
     dest.mkdir(parents=True, exist_ok=True)
-    _, out, data = case.build()
+    rep, out, data = case.build()
+    if len(argv) > 1:
+        keep_raw(rep, out, Path(argv[1]))
     outputs = compare.load_outputs(out, substitutions(out, data), case.diagnosis())
     for name, obj in outputs.items():
         path = dest / name
         path.write_text(json.dumps(obj, indent=1, sort_keys=True) + "\n", encoding="utf-8")
         print(f"wrote {path}")
     return 0
+
+
+def keep_raw(rep: dict, out: Path, raw: Path) -> None:
+    """The report's output folder copied to ``raw``, and its content as this process
+    held it (JSON-ready) in ``raw/in_memory_report.json``."""
+    from flighttrain.outputs import jsonable
+
+    shutil.copytree(out, raw)
+    (raw / "in_memory_report.json").write_text(json.dumps(jsonable(rep)), encoding="utf-8")
 
 
 def substitutions(out: Path, data: Path) -> dict[str, str]:
