@@ -407,7 +407,18 @@ def run_diagnoses(
         )
         if after_each is not None:
             after_each(out)
+        release_compiled()
     return out
+
+
+def release_compiled() -> None:
+    """Drop jax's compiled programs after a set. Each set's shapes compile programs of
+    their own, and every live XLA CPU program holds ~3 memory maps: a process diagnosing
+    set after set passes Linux's 65530 maps (vm.max_map_count) within a few sets, and the
+    next compilation dies with a segmentation fault (seen: 17k maps after one set)."""
+    import jax
+
+    jax.clear_caches()
 
 
 def summarise(results: list[dict], kinds: list[str]) -> dict:

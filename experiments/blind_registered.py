@@ -231,6 +231,7 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         max_effects=int(m["max_effects"]),
         cv=m["cv"],
     ).to_json()
+    bb.release_compiled()  # a worker diagnoses set after set
     top = res["ranking"][0]
     return dict(
         row,
