@@ -1,3 +1,3 @@
-"""Calibration on the published P-P table: re-exported from `flighttrain.data.pp_table`."""
+"""Calibration on the published P-P table: re-exported from `flighttrain.calibrate.pp_table`."""
 
-from .data.pp_table import PP_K_GRID, _pp_unit_rows, pp_table_calibration  # noqa: F401
+from .calibrate.pp_table import PP_K_GRID, _pp_unit_rows, pp_table_calibration  # noqa: F401

@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import fit as fitmod
+from ..calibrate.pp_table import estimates, fit_rows
+from ..data.pp_table import PPRow, pp_rows, read_pp_table
 from ..effects import LIBRARY
 from ..errors import FlightTrainError
 from ..imu import Dataset, Run
@@ -120,83 +122,40 @@ class _PPModel:
         return start, stop
 
 
-def _pp_parameters(names, specs, u: np.ndarray, predict, err) -> dict[str, dict[str, Any]]:
-    """The fitted globals (external units) with Gauss-Newton errors from the central
-    finite-difference Jacobian (step 1e-5, internal units) of ``predict(u) / err`` (the
-    rows' P-P over their errors) at the optimum ``u``."""
-    jac = np.empty((len(err), len(u)))
-    h = 1e-5
-    for j in range(len(u)):
-        up, dn = u.copy(), u.copy()
-        up[j] += h
-        dn[j] -= h
-        jac[:, j] = (predict(up) - predict(dn)) / (2 * h) / err
-    cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
-    params = {}
-    for j, (n, s) in enumerate(zip(names, specs)):
-        params[n] = dict(
-            value=float(s.to_external(u[j])),
-            stderr=s.external_stderr(u[j], cov[j, j]),
-            unit=s.unit,
-            at_bound=s.at_bound(u[j]),
-        )
-    return params
-
-
 def _fit_pp_rows(
-    model: _PPModel, active: Sequence[str], rows: list[dict], start_points: list[dict[str, float]]
+    model: _PPModel, active: Sequence[str], rows: list[PPRow], start_points: list[dict[str, float]]
 ) -> dict[str, Any]:
     """Weighted least squares of the model's P-P to ``rows`` over the base k and torque
     factor and the ``active`` effects' globals (internal, bounded coordinates), from
-    each of ``start_points``; the best fit."""
-    from scipy.optimize import least_squares
-
+    each of ``start_points`` (`flighttrain.calibrate.pp_table.fit_rows`); the best fit."""
     ws = model.ws
     names = [model.k_name, model.f_name] + [n for e in active for n in ws.effect_globals[e]]
     idx = [ws.gidx[n] for n in names]
-    meas = np.array([r["measured_deg"] for r in rows])
-    err = np.array([r["measured_err_deg"] for r in rows])
-    col = [model.rpms.index(r["rpm"]) for r in rows]
-    peak = [r["peak"] for r in rows]
-    n_eval = 0
+    col = [model.rpms.index(r.rpm) for r in rows]
+    # the start points differ only in the fitted entries ``idx``
+    base_th = model.theta(active, start_points[0])
 
     def predict(u):
         th = base_th.copy()
         th[idx] = u
         start, stop = model.pp(th, active)
-        return np.array([(start if p == "start" else stop)[c] for p, c in zip(peak, col)])
+        return np.array([(start if r.peak == "start" else stop)[c] for r, c in zip(rows, col)])
 
-    def resid(u):
-        nonlocal n_eval
-        n_eval += 1
-        return (predict(u) - meas) / err
-
-    best = None
-    for sp in start_points:
-        base_th = model.theta(active, sp)
-        u0 = base_th[idx]
-        sol = least_squares(
-            resid, u0, method="trf", diff_step=1e-4, x_scale=1.0, max_nfev=60 * len(idx)
-        )
-        chi2 = float(np.sum(sol.fun**2))
-        if best is None or chi2 < best["chi2"]:
-            best = dict(chi2=chi2, u=sol.x, th=base_th.copy())
-    base_th = best["th"]
-    fitted = predict(best["u"])
-    specs = [ws.layout.global_specs[i] for i in idx]
-    params = _pp_parameters(names, specs, best["u"], predict, err)
+    fit = fit_rows(predict, rows, [model.theta(active, sp)[idx] for sp in start_points])
+    meas = np.array([r.measured_deg for r in rows])
+    err = np.array([r.measured_err_deg for r in rows])
     n_par = len(idx)
     n_rows = len(rows)
     return dict(
         model=["base", *active],
-        parameters=params,
-        chi2=best["chi2"],
+        parameters=estimates(names, [ws.layout.global_specs[i] for i in idx], fit),
+        chi2=fit.chi2,
         n_parameters=n_par,
         dof=n_rows - n_par,
-        bic=best["chi2"] + n_par * math.log(n_rows),
-        fitted_deg=[float(v) for v in fitted],
-        z=[float(v) for v in (fitted - meas) / err],
-        n_model_evaluations=n_eval,
+        bic=fit.chi2 + n_par * math.log(n_rows),
+        fitted_deg=[float(v) for v in fit.fitted_deg],
+        z=[float(v) for v in (fit.fitted_deg - meas) / err],
+        n_model_evaluations=fit.n_evaluations,
     )
 
 
@@ -237,30 +196,12 @@ PP_CAVEAT = (
 )
 
 
-def _table_rows(table, susp: str, source: str | None) -> list[dict[str, Any]]:
-    """The rows of suspension ``susp`` (rpm, peak, measured P-P and its error, deg),
-    checked: the rig's motors only, errors > 0."""
-    from ..torque import SMALLSCALE_MOTORS
-
-    sub = table[table["suspension"] == susp]
-    if sub.empty:
-        raise FlightTrainError(f"P-P table{' ' + source if source else ''}: no {susp} rows")
-    rows = []
-    for _, r in sub.iterrows():
-        rpm = int(round(float(r["advertised_rpm"])))
-        if rpm not in SMALLSCALE_MOTORS or abs(float(r["advertised_rpm"]) - rpm) > 1e-9:
-            raise FlightTrainError(
-                f"P-P table row {susp}/{r['advertised_rpm']}: the P-P diagnosis knows the "
-                f"rig's {sorted(SMALLSCALE_MOTORS)} rpm motors only"
-            )
-        err = float(r["measured_err_deg"])
-        if not err > 0:
-            raise FlightTrainError(
-                f"P-P table row {susp}/{rpm}/{r['peak']}: "
-                f"measured_err_deg must be > 0, got {err}"
-            )
-        rows.append(dict(rpm=rpm, peak=str(r["peak"]), measured_deg=float(r["measured_deg"]),
-                         measured_err_deg=err))
+def _table_rows(table, susp: str, source: str | None) -> list[PPRow]:
+    """The rows of suspension ``susp``, checked (`flighttrain.data.pp_table.pp_rows`)."""
+    rows = pp_rows(table, susp, source)
+    if not rows:
+        raise FlightTrainError(f"{source or table.attrs.get('source') or 'P-P table'}: "
+                               f"no {susp} rows")
     return rows
 
 
@@ -283,9 +224,9 @@ def _start_stop_ratios(rows: list[dict], rpms, base: dict, entries: list[dict]) 
     )
 
 
-def _diagnose_suspension(susp: str, rows: list[dict], names: list[str], recipe, report):
+def _diagnose_suspension(susp: str, rows: list[PPRow], names: list[str], recipe, report):
     """The base fit and each candidate's fit to one suspension's rows, ranked by BIC."""
-    rpms = sorted({r["rpm"] for r in rows})
+    rpms = sorted({r.rpm for r in rows})
     effects = [LIBRARY[n]() for n in names]
     closed = [e for e in effects if not e.has_force]
     forced = [e for e in effects if e.has_force]
@@ -313,9 +254,11 @@ def _diagnose_suspension(susp: str, rows: list[dict], names: list[str], recipe, 
     entries.sort(key=lambda e: e["bic"])
     best = entries[0] if entries and entries[0]["delta_bic"] < 0 else None
     tied = [e["effect"] for e in entries[1:] if e["bic"] - best["bic"] < 2.0] if best else []
+    rows_json = [dict(rpm=r.rpm, peak=r.peak, measured_deg=r.measured_deg,
+                      measured_err_deg=r.measured_err_deg) for r in rows]
     return dict(
-        rows=rows,
-        start_stop_ratio=_start_stop_ratios(rows, rpms, base, entries),
+        rows=rows_json,
+        start_stop_ratio=_start_stop_ratios(rows_json, rpms, base, entries),
         base=base,
         ranking=entries,
         best=best["effect"] if best else "none",
@@ -339,14 +282,14 @@ def pp_table_diagnosis(
     as published); scored by chi^2 and BIC = chi^2 + n_par ln(n_rows). The best is the
     lowest BIC if it beats the base (delta BIC < 0); candidates within 2 BIC of it are
     reported as not separable by these numbers. ``table``: a path (read with
-    `flighttrain.fit.measured_table`) or that function's DataFrame.
+    `flighttrain.data.pp_table.read_pp_table`) or that function's DataFrame.
     """
     recipe = recipe or fitmod.default_recipe()
     report = progress or (lambda stage, i, n: None)
     source = None
     if not hasattr(table, "iterrows"):
         source = str(table)
-        table = fitmod.measured_table(table)
+        table = read_pp_table(table)
     names = list(LIBRARY) if candidates is None else list(candidates)
     for n in names:
         if n not in LIBRARY:
