@@ -151,36 +151,36 @@ def estimates(names: Sequence[str], specs, fit: RowsFit) -> dict[str, dict]:
 def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None = None) -> dict:
     """Summary mode: fit the torque factor to a published P-P table instead of traces.
 
-    P-P of the noise-free exact model from rest at the rows' motors (Table 4.3 times),
-    which is proportional to the torque factor, so weighted least squares is closed
-    form: ``f = sum(p m / e^2) / sum(p^2 / e^2)``, ``stderr = 1/sqrt(sum(p^2 / e^2))``
-    with ``p`` the P-P at factor 1, ``m`` measured, ``e`` its error. Stop peaks depend
-    on the phase of the motion at motor-off: state that when quoting the result.
+    P-P of the noise-free exact model from rest at the rows' motors (`unit_pp_deg`),
+    which is proportional to the torque factor, so weighted least squares (`fit_rows`)
+    reaches the closed form ``f = sum(p m / e^2) / sum(p^2 / e^2)``,
+    ``stderr = 1/sqrt(sum(p^2 / e^2))`` with ``p`` the P-P at factor 1, ``m`` measured,
+    ``e`` its error. One factor for all rows when the recipe shares it, else one per
+    suspension. Stop peaks depend on the phase of the motion at motor-off: state that
+    when quoting the result.
     """
     recipe = recipe or default_recipe()
     k = recipe.specs["rayleigh_k"].start if rayleigh_k is None else rayleigh_k
     checked = pp_rows(table)
-    unit = {}
+    unit = np.empty(len(checked))
     for s in SUSPENSIONS:
-        mine = [r for r in checked if r.suspension == s]
+        mine = [i for i, r in enumerate(checked) if r.suspension == s]
         if mine:
-            unit.update(zip((id(r) for r in mine), unit_pp_deg(s, mine, [k])[0]))
-    rows = [dict(suspension=r.suspension, rpm=r.rpm, peak=r.peak, unit_pp_deg=float(unit[id(r)]),
-                 measured_deg=r.measured_deg, measured_err_deg=r.measured_err_deg)
-            for r in checked]
-    groups = (
-        {"all": rows}
-        if recipe.share["torque_factor"] == "shared"
-        else {s: [r for r in rows if r["suspension"] == s] for s in SUSPENSIONS}
-    )
+            unit[mine] = unit_pp_deg(s, [checked[i] for i in mine], [k])[0]
+    if recipe.share["torque_factor"] == "shared":
+        groups = {None: list(range(len(checked)))}
+    else:
+        groups = {s: [i for i, r in enumerate(checked) if r.suspension == s] for s in SUSPENSIONS}
     params = {}
-    for key, grp in groups.items():
-        if not grp:
-            continue
-        name = str(ParamKey("torque_factor", None if key == "all" else key))
-        params[name] = _factor_fit(grp)
-        for r in grp:
-            r["fitted_deg"] = params[name]["value"] * r["unit_pp_deg"]
+    fitted = np.full(len(checked), np.nan)
+    for s, grp in groups.items():
+        if grp:
+            fit = _factor_fit(unit[grp], [checked[i] for i in grp])
+            params[str(ParamKey("torque_factor", s))] = fit.pop("parameter")
+            fitted[grp] = fit["fitted_deg"]
+    rows = [dict(suspension=r.suspension, rpm=r.rpm, peak=r.peak, unit_pp_deg=float(unit[i]),
+                 measured_deg=r.measured_deg, measured_err_deg=r.measured_err_deg,
+                 fitted_deg=float(fitted[i])) for i, r in enumerate(checked)]
     return dict(
         parameters=params,
         rayleigh_k_fixed=k,
@@ -191,22 +191,18 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     )
 
 
-def _factor_fit(grp: list[dict]) -> dict:
-    """Closed-form weighted least squares of the factor on rows with ``unit_pp_deg``:
-    value, stderr, stderr scaled by sqrt(chi2/dof) when above 1, chi2, dof."""
-    p = np.array([r["unit_pp_deg"] for r in grp])
-    m = np.array([r["measured_deg"] for r in grp])
-    e = np.array([r["measured_err_deg"] for r in grp])
-    f = float(np.sum(p * m / e**2) / np.sum(p**2 / e**2))
-    se = float(1 / np.sqrt(np.sum(p**2 / e**2)))
-    chi2 = float(np.sum(((f * p - m) / e) ** 2))
-    return dict(
-        value=f,
-        stderr=se,
-        stderr_scaled=se * max(1.0, np.sqrt(chi2 / max(len(grp) - 1, 1))),
-        chi2=chi2,
-        dof=len(grp) - 1,
-    )
+def _factor_fit(unit_pp: np.ndarray, rows: Sequence[PPRow]) -> dict:
+    """The torque factor f fitted to ``rows`` whose model P-P is ``f * unit_pp``
+    (`fit_rows` in log f from f = 1: the closed form above, to the optimiser's
+    tolerance): ``{"parameter": {value, stderr, stderr_scaled (by sqrt(chi2/dof) when
+    above 1), chi2, dof}, "fitted_deg": the model P-P of each row}``."""
+    fit = fit_rows(lambda u: np.exp(u[0]) * unit_pp, rows, [np.zeros(1)])
+    f = float(np.exp(fit.u[0]))
+    se = f * float(np.sqrt(fit.cov[0, 0]))  # the delta method from log f
+    dof = len(rows) - 1
+    parameter = dict(value=f, stderr=se, stderr_scaled=se * max(1.0, np.sqrt(fit.chi2 / max(dof, 1))),
+                     chi2=fit.chi2, dof=dof)
+    return dict(parameter=parameter, fitted_deg=fit.fitted_deg)
 
 
 # ----------------------------------------------------------------------------- calibration source
@@ -221,9 +217,10 @@ def pp_table_calibration(
     the noise-free exact linear P-P at factor 1 from rest (`unit_pp_deg`), $m_i$
     the table's value and $e_i$ its error. For each $k$ of `PP_K_GRID` the factor is
     closed form; the profile $\chi^2_\mathrm{p}(k)$ gives the 90% interval of $k$
-    ($\Delta\chi^2 = 2.706$; ``identified`` when it closes inside the grid) and the
-    Laplace covariance of $(\log k, \log f)$ comes from the finite-difference Hessian of
-    $\chi^2/2$ at the minimum, scaled by $\max(1, \chi^2/\mathrm{dof})$.
+    ($\Delta\chi^2 = 2.706$; ``identified`` when it closes inside the grid). The fit
+    (`fit_rows`, in $(\log k, \log f)$) starts from the profile's minimum; the Laplace
+    covariance of $(\log k, \log f)$ comes from the finite-difference Hessian of
+    $\chi^2/2$ at the fit (step two grid steps), scaled by $\max(1, \chi^2/\mathrm{dof})$.
 
     **Returns:** ``{suspension: {"calibrated": Calibrated, "k", "f", "k_interval90",
     "f_interval90", "identified", "chi2", "dof", "rows", "profile"}}``.
@@ -231,47 +228,36 @@ def pp_table_calibration(
     out = {}
     for susp in suspensions:
         rows = pp_rows(table, susp, table.attrs.get("source") or source)
-        if len(rows) < 3:
-            continue
-        p = unit_pp_deg(susp, rows, PP_K_GRID)
-        m = np.array([r.measured_deg for r in rows])
-        w = 1.0 / np.array([r.measured_err_deg for r in rows]) ** 2
-        f_k = (p * m * w).sum(1) / (p * p * w).sum(1)
-        chi2 = (((f_k[:, None] * p - m) ** 2) * w).sum(1)
-        j = int(np.argmin(chi2))
-        out[susp] = _pp_estimate(susp, rows, p, m, w, f_k, chi2, j, source)
+        if len(rows) >= 3:
+            out[susp] = _pp_estimate(susp, rows, source)
     return out
 
 
-def _pp_estimate(susp, rows, p, m, w, f_k, chi2, j, source) -> dict:
-    logk = np.log(PP_K_GRID)
+def _pp_estimate(susp: str, rows: Sequence[PPRow], source: str) -> dict:
+    """`pp_table_calibration` of one suspension's rows."""
+    m = np.array([r.measured_deg for r in rows])
+    e = np.array([r.measured_err_deg for r in rows])
+    p = unit_pp_deg(susp, rows, PP_K_GRID)
+    w = 1.0 / e**2
+    f_k = (p * m * w).sum(1) / (p * p * w).sum(1)
+    chi2 = (((f_k[:, None] * p - m) ** 2) * w).sum(1)
+    j = int(np.argmin(chi2))
     lo, hi, closed = _grid_interval(PP_K_GRID, chi2 - chi2.min(), CHI2_1_90)
-    if 0 < j < len(logk) - 1:  # parabola through the minimum in log k
-        y0, y1, y2 = chi2[j - 1 : j + 2]
-        h = logk[1] - logk[0]
-        den = y0 - 2 * y1 + y2
-        step = 0.5 * (y0 - y2) / den if den > 0 else 0.0
-        lk = logk[j] + h * float(np.clip(step, -1, 1))
-    else:
-        lk = logk[j]
-    pk = np.array([np.interp(lk, logk, p[:, i]) for i in range(p.shape[1])])
-    f = float((pk * m * w).sum() / (pk * pk * w).sum())
-    k = float(np.exp(lk))
+
+    def predict(x):  # x = (log k, log f)
+        return np.exp(x[1]) * unit_pp_deg(susp, rows, [np.exp(x[0])])[0]
+
+    fit = fit_rows(predict, rows, [np.log([PP_K_GRID[j], f_k[j]])])
+    k, f = (float(v) for v in np.exp(fit.u))
     dof = max(len(rows) - 2, 1)
-    chi2_min = float((((f * pk - m) ** 2) * w).sum())
-
-    def half_chi2(x):  # x = (log k, log f)
-        pp = np.array([np.interp(x[0], logk, p[:, i]) for i in range(p.shape[1])])
-        return 0.5 * float((((np.exp(x[1]) * pp - m) ** 2) * w).sum())
-
-    hess = _fd_hessian(half_chi2, np.array([lk, np.log(f)]), 2 * (logk[1] - logk[0]))
+    hess = _fd_hessian(lambda x: 0.5 * float((((predict(x) - m) / e) ** 2).sum()), fit.u,
+                       2 * np.log(PP_K_GRID[1] / PP_K_GRID[0]))
     try:
-        cov_log = np.linalg.inv(hess) * max(1.0, chi2_min / dof)
+        cov_log = np.linalg.inv(hess) * max(1.0, fit.chi2 / dof)
     except np.linalg.LinAlgError:
         cov_log = np.full((2, 2), np.nan)
-    v = np.array([k, f])
-    cov = cov_log * np.outer(v, v)
-    se_f = float(np.sqrt(max(cov[1, 1], 0.0)))
+    cov = cov_log * np.outer([k, f], [k, f])
+    se_k, se_f = (float(np.sqrt(max(c, 0.0))) for c in np.diag(cov))
     cal = Calibrated(
         suspension=susp, k=k, f=f, cov=cov,
         source=f"{source} ({susp} rope): published thesis table, Laplace on (log k, log f)",
@@ -280,17 +266,17 @@ def _pp_estimate(susp, rows, p, m, w, f_k, chi2, j, source) -> dict:
         calibrated=cal,
         k=k,
         f=f,
-        k_stderr=float(np.sqrt(max(cov[0, 0], 0.0))),
+        k_stderr=se_k,
         f_stderr=se_f,
         correlation=float(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1])),
         k_interval90=[lo, hi],
-        k_interval90_laplace=list(interval(k, float(np.sqrt(max(cov[0, 0], 0.0))))),
+        k_interval90_laplace=list(interval(k, se_k)),
         f_interval90=list(interval(f, se_f)),
         identified=bool(closed and np.all(np.isfinite(cov))),
-        chi2=chi2_min,
+        chi2=fit.chi2,
         dof=dof,
         rows=[dict(rpm=r.rpm, peak=r.peak, value_deg=r.measured_deg, err_deg=r.measured_err_deg,
-                   fitted_deg=float(f * pk[i])) for i, r in enumerate(rows)],
+                   fitted_deg=float(fit.fitted_deg[i])) for i, r in enumerate(rows)],
         profile=dict(k=PP_K_GRID.tolist(), chi2=chi2.tolist(), f=f_k.tolist()),
     )
 
