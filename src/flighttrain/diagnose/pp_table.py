@@ -19,6 +19,7 @@ from ..effects import LIBRARY
 from ..errors import FlightTrainError
 from ..imu import Dataset, Run
 from .gaps import period_jit
+from .select import _space
 from .workspace import Workspace
 
 #: candidates that cannot act on a peak-to-peak value, and why
@@ -227,9 +228,9 @@ def _start_stop_ratios(rows: list[dict], rpms, base: dict, entries: list[dict]) 
 def _diagnose_suspension(susp: str, rows: list[PPRow], names: list[str], recipe, report):
     """The base fit and each candidate's fit to one suspension's rows, ranked by BIC."""
     rpms = sorted({r.rpm for r in rows})
-    effects = [LIBRARY[n]() for n in names]
-    closed = [e for e in effects if not e.has_force]
-    forced = [e for e in effects if e.has_force]
+    space = {n: _space([n]) for n in names}  # the engine each effect's chain needs
+    closed = [LIBRARY[n]() for n in names if space[n] == "closed"]
+    forced = [LIBRARY[n]() for n in names if space[n] == "forced"]
     report(f"{susp}: prepare model", 0, 1)
     models = {"closed": _PPModel(susp, rpms, closed, recipe)}
     report(f"{susp}: prepare model", 1, 1)
@@ -243,9 +244,9 @@ def _diagnose_suspension(susp: str, rows: list[PPRow], names: list[str], recipe,
     entries = []
     for i, name in enumerate(names):
         report(f"{susp}: {name}", i, len(names))
-        if LIBRARY[name].has_force and "forced" not in models:
+        if space[name] == "forced" and "forced" not in models:
             models["forced"] = _PPModel(susp, rpms, closed + forced, recipe)
-        model = models["forced"] if LIBRARY[name].has_force else m0
+        model = models[space[name]]
         fit = _fit_pp_rows(model, (name,), rows, _start_points(model, (name,), base_values))
         fit.update(effect=name, delta_chi2=fit["chi2"] - base["chi2"],
                    delta_bic=fit["bic"] - base["bic"])
