@@ -45,7 +45,8 @@ def _unit_pp_at(system, k_grid, scenario):
 
     def one(k):
         ts = jnp.linspace(0.0, scenario.t_end, 8)  # the P-P windows are sampled apart
-        start, stop = start_stop_pp_deg(linear_trajectory(system.replace(rayleigh_k=k), scenario, ts))
+        traj = linear_trajectory(system.replace(rayleigh_k=k), scenario, ts)
+        start, stop = start_stop_pp_deg(traj)
         return start[0], stop[0]
 
     return jax.vmap(one)(k_grid)
@@ -175,9 +176,8 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     fitted = np.full(len(checked), np.nan)
     for s, grp in groups.items():
         if grp:
-            fit = _factor_fit(unit[grp], [checked[i] for i in grp])
-            params[str(ParamKey("torque_factor", s))] = fit.pop("parameter")
-            fitted[grp] = fit["fitted_deg"]
+            name = str(ParamKey("torque_factor", s))
+            params[name], fitted[grp] = _factor_fit(unit[grp], [checked[i] for i in grp])
     rows = [dict(suspension=r.suspension, rpm=r.rpm, peak=r.peak, unit_pp_deg=float(unit[i]),
                  measured_deg=r.measured_deg, measured_err_deg=r.measured_err_deg,
                  fitted_deg=float(fitted[i])) for i, r in enumerate(checked)]
@@ -191,18 +191,17 @@ def fit_pp_table(table, recipe: Recipe | None = None, rayleigh_k: float | None =
     )
 
 
-def _factor_fit(unit_pp: np.ndarray, rows: Sequence[PPRow]) -> dict:
+def _factor_fit(unit_pp: np.ndarray, rows: Sequence[PPRow]) -> tuple[dict, np.ndarray]:
     """The torque factor f fitted to ``rows`` whose model P-P is ``f * unit_pp``
     (`fit_rows` in log f from f = 1: the closed form above, to the optimiser's
-    tolerance): ``{"parameter": {value, stderr, stderr_scaled (by sqrt(chi2/dof) when
-    above 1), chi2, dof}, "fitted_deg": the model P-P of each row}``."""
+    tolerance): ``({value, stderr, stderr_scaled (by sqrt(chi2/dof) when above 1), chi2,
+    dof}, the model P-P of each row)``."""
     fit = fit_rows(lambda u: np.exp(u[0]) * unit_pp, rows, [np.zeros(1)])
     f = float(np.exp(fit.u[0]))
     se = f * float(np.sqrt(fit.cov[0, 0]))  # the delta method from log f
     dof = len(rows) - 1
-    parameter = dict(value=f, stderr=se, stderr_scaled=se * max(1.0, np.sqrt(fit.chi2 / max(dof, 1))),
-                     chi2=fit.chi2, dof=dof)
-    return dict(parameter=parameter, fitted_deg=fit.fitted_deg)
+    scaled = se * max(1.0, np.sqrt(fit.chi2 / max(dof, 1)))
+    return dict(value=f, stderr=se, stderr_scaled=scaled, chi2=fit.chi2, dof=dof), fit.fitted_deg
 
 
 # ----------------------------------------------------------------------------- calibration source
