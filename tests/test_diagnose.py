@@ -19,6 +19,7 @@ from flighttrain.imu import load_folder
 
 DATA = Path(__file__).parent / "data"
 BLIND = DATA / "blind_ci"
+THESIS_PP = Path(__file__).resolve().parents[1] / "data" / "thesis" / "measured_pp.csv"
 TRUTH = {
     s["set_id"]: s["effect"] for s in json.loads((DATA / "blind_ci_truth.json").read_text())["sets"]
 }
@@ -234,6 +235,37 @@ def test_cli_missing_inputs_exit_2(tmp_path, capsys):
     assert main(["diagnose", "--pp-table", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "lacks columns ['measured_err_deg']" in err and len(err.strip().splitlines()) == 1
+
+
+def test_pp_table_trailing_comments_read_the_same_rows(tmp_path):
+    """A ``#`` after a row's cells starts a comment, as pandas' ``comment="#"`` read it, but
+    not inside a quoted cell; rows keep their line numbers, and a bad row is still named by
+    file and row in one line."""
+    import pandas as pd
+
+    from flighttrain import FlightTrainError
+    from flighttrain.data.pp_table import read_pp_table
+
+    plain = read_pp_table(THESIS_PP)
+    lines = THESIS_PP.read_text(encoding="utf-8").splitlines()
+    noted = [ln if ln.startswith("#") else f"{ln}  # note, with a comma" for ln in lines]
+    noted[5] = '"quad","20",18.99,"start",0.044,0.020,0.008#"a quote"'
+    (tmp_path / "noted.csv").write_text("\n".join(noted) + "\n", encoding="utf-8")
+    got = read_pp_table(tmp_path / "noted.csv")
+    pd.testing.assert_frame_equal(got, plain)
+    assert got.attrs["lines"] == plain.attrs["lines"]
+
+    header = "suspension,advertised_rpm,peak,measured_deg,measured_err_deg,note"
+    (tmp_path / "quoted.csv").write_text(
+        f'{header}\nsingle,20,start,0.4,0.05,"no #1, kept" # cut\n', encoding="utf-8")
+    assert list(read_pp_table(tmp_path / "quoted.csv")["note"]) == ["no #1, kept"]
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text(f"{header.removesuffix(',note')}\n# a line\nsingle,20,start,0.4,0.05 # ok\n"
+                   "single,20,start,0.4,-1 # err\n", encoding="utf-8")
+    with pytest.raises(FlightTrainError) as e:
+        read_pp_table(bad)
+    assert str(e.value) == f"{bad}: row 4: measured_err_deg must be > 0, got -1.0"
 
 
 # ----------------------------------------------------------------------------- recorder noise

@@ -2,13 +2,15 @@ r"""A published start/stop peak-to-peak (P-P) table of the small-scale rig, read
 checked once.
 
 The thesis published no recordings, only its P-P table (Tables 4.6/4.8,
-``data/thesis/measured_pp.csv``): the only real data. A P-P table is a CSV file (``#``
-comment lines allowed) with the columns ``suspension`` (``quad`` or ``single``),
-``advertised_rpm`` (a rig motor, `flighttrain.drive.SMALLSCALE_MOTORS`), ``peak``
-(``start`` or ``stop``), ``measured_deg`` (the P-P, deg) and ``measured_err_deg`` (its
-error, deg, > 0); other columns (``load_rpm``, ``sim_deg``) are carried along.
-`read_pp_table` reads one into a pandas frame, `pp_rows` gives a frame's rows as
-`PPRow` records; both check every row and name the file and row of the first bad one.
+``data/thesis/measured_pp.csv``): the only real data. A P-P table is a CSV file with the
+columns ``suspension`` (``quad`` or ``single``), ``advertised_rpm`` (a rig motor,
+`flighttrain.drive.SMALLSCALE_MOTORS`), ``peak`` (``start`` or ``stop``),
+``measured_deg`` (the P-P, deg) and ``measured_err_deg`` (its error, deg, > 0); other
+columns (``load_rpm``, ``sim_deg``) are carried along. A ``#`` outside a quoted cell
+starts a comment to the end of its line, a whole line or after a row's cells (as pandas'
+``read_csv(comment="#")`` read them). `read_pp_table` reads one into a pandas frame,
+`pp_rows` gives a frame's rows as `PPRow` records; both check every row and name the file
+and row of the first bad one.
 What is fitted to a table lives in `flighttrain.calibrate.pp_table`.
 """
 
@@ -72,7 +74,7 @@ def read_pp_table(path: str | Path | None = None):
     if path is None:
         path = Path(str(resources.files("flighttrain") / "data" / "measured_pp.csv"))
     path = Path(path)
-    header, _, cells, lines = read_table(read_bytes(path), str(path))
+    header, _, cells, lines = read_table(_drop_comments(read_bytes(path)), str(path))
     missing = sorted(set(PP_COLUMNS) - set(header))
     if missing:
         raise FlightTrainError(f"{path}: P-P table lacks columns {missing}")
@@ -86,6 +88,43 @@ def read_pp_table(path: str | Path | None = None):
     table.attrs.update(source=str(path), lines=dict(enumerate(lines)))
     pp_rows(table)
     return table
+
+
+def _drop_comments(data: bytes) -> bytes:
+    """``data`` with each line's ``#`` comment cut, with the blanks before it (`_comment_at`);
+    line breaks are kept, so rows keep their line numbers. Bytes that are not UTF-8 text
+    come back as they are, for `read_table` to name."""
+    try:
+        text = data.decode("utf-8").removeprefix("\ufeff")
+    except UnicodeDecodeError:
+        return data
+    lines = text.split("\n")
+    for n, line in enumerate(lines):
+        at = _comment_at(line)
+        if at is not None:
+            lines[n] = line[:at].rstrip(" \t")
+    return "\n".join(lines).encode("utf-8")
+
+
+def _comment_at(line: str) -> int | None:
+    """Where the comment on a CSV ``line`` starts: its first ``#`` outside a quoted cell (a
+    cell quoted from its first character, ``""`` a quote inside it), else None."""
+    quoted = closed = False  # inside a quoted cell; just after its closing quote
+    cell_start = True
+    for at, ch in enumerate(line):
+        if quoted:
+            quoted = ch != '"'
+            closed = not quoted
+            continue
+        if closed and ch == '"':  # a doubled quote: still inside the cell
+            quoted, closed = True, False
+            continue
+        closed = False
+        if ch == "#":
+            return at
+        quoted = ch == '"' and cell_start
+        cell_start = ch == ","
+    return None
 
 
 def pp_rows(table, suspension: str | None = None, source: str | None = None) -> list[PPRow]:
