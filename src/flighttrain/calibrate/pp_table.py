@@ -40,7 +40,7 @@ PP_AFTER_OFF_S = 30.0
 @eqx.filter_jit
 def _unit_pp_at(system, k_grid, scenario):
     """Start and stop P-P (deg) of one move of ``scenario`` at each Rayleigh k."""
-    from ..linear import linear_trajectory
+    from ..solve.closed_form import linear_trajectory
     from ..trajectory import start_stop_pp_deg
 
     def one(k):

@@ -12,12 +12,13 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from .. import fit as fitmod
+from .. import calibrate as calib
 from ..calibrate.pp_table import estimates, fit_rows
+from ..data.imu import Dataset, Run
 from ..data.pp_table import PPRow, pp_rows, read_pp_table
+from ..drive import SMALLSCALE_MOTORS
 from ..effects import LIBRARY
 from ..errors import FlightTrainError
-from ..imu import Dataset, Run
 from .gaps import period_jit
 from .select import _space
 from .workspace import Workspace
@@ -40,8 +41,6 @@ def _pp_grid(suspension: str, rpms: Sequence[int]) -> Dataset:
     The grid's pitch column is NOT data: a fixed pseudo-random sequence (numpy
     default_rng(0), 0.01 deg rms) only so that the fit machinery's noise estimate is
     defined; every P-P computed on the grid is the model's own, noise-free."""
-    from ..torque import SMALLSCALE_MOTORS
-
     rng = np.random.default_rng(0)
     runs = []
     for rpm in rpms:
@@ -72,7 +71,7 @@ def _pp_grid(suspension: str, rpms: Sequence[int]) -> Dataset:
 class _PPModel:
     """Noise-free start/stop P-P (deg) of the base model + any subset of ``effects`` for
     one suspension's motors: the predicted recording over one damped dominant period after
-    motor-on (start) and motor-off (stop), as `flighttrain.fit.model_pp` measures it."""
+    motor-on (start) and motor-off (stop), as `flighttrain.calibrate.model_pp` measures it."""
 
     def __init__(self, suspension: str, rpms: Sequence[int], effects, recipe):
         self.suspension = suspension
@@ -98,7 +97,7 @@ class _PPModel:
         """Start and stop P-P (deg) per run at ``theta``, the effects ``active`` on."""
         problem = self.ws.problem_for(None, active)
         res = np.asarray(
-            fitmod.residuals_jit(problem, jnp.asarray(theta), "linear")[self.suspension]
+            calib.residuals_jit(problem, jnp.asarray(theta), "linear")[self.suspension]
         )[:, : self.n]
         b = self.b
         pred = res / np.where(self.w > 0, self.w, np.inf) + b.y
@@ -110,13 +109,13 @@ class _PPModel:
         period = float(period_jit(self.system.replace(rayleigh_k=k)))
         start = np.array(
             [
-                fitmod.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_on_s, period)
+                calib.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_on_s, period)
                 for i, r in enumerate(b.runs)
             ]
         )
         stop = np.array(
             [
-                fitmod.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_off_s, period)
+                calib.masked_window_pp(b.t[i], pred[i], b.mask[i], r.motor_off_s, period)
                 for i, r in enumerate(b.runs)
             ]
         )
@@ -271,7 +270,7 @@ def pp_table_diagnosis(
     table,
     candidates: Sequence[str] | None = None,
     suspensions: Sequence[str] = ("single",),
-    recipe: fitmod.Recipe | None = None,
+    recipe: calib.Recipe | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Which effect best explains a published start/stop P-P table (summary mode).
@@ -285,7 +284,7 @@ def pp_table_diagnosis(
     reported as not separable by these numbers. ``table``: a path (read with
     `flighttrain.data.pp_table.read_pp_table`) or that function's DataFrame.
     """
-    recipe = recipe or fitmod.default_recipe()
+    recipe = recipe or calib.default_recipe()
     report = progress or (lambda stage, i, n: None)
     source = None
     if not hasattr(table, "iterrows"):
