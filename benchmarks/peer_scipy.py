@@ -147,11 +147,59 @@ class PeerModel:
         return out
 
 
-def derive(system, mode: str = "exact") -> PeerModel:
-    """Derive the EOM of ``system`` (a `flighttrain.FlightTrain`) in ``mode`` with sympy."""
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class _Coordinates:
+    """The sympy symbols of one system: coordinates ``q`` (rad), rates ``qd`` (rad/s) and
+    the body torque ``tau`` (N m), with the joint layout they came from."""
+
+    names: tuple[str, ...]
+    q: tuple
+    qd: tuple
+    tau: tuple
+    joint_types: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_types)
+
+    @property
+    def spherical(self) -> bool:
+        return self.joint_types[0] == "spherical"
+
+    @property
+    def sym(self) -> dict:
+        """Coordinate name -> its angle symbol."""
+        return dict(zip(self.names, self.q))
+
+    @property
+    def symd(self) -> dict:
+        """Coordinate name -> its rate symbol."""
+        return dict(zip(self.names, self.qd))
+
+    @property
+    def psi(self):
+        """The shared yaw (0 without a spherical top joint)."""
+        return self.sym["psi1"] if self.spherical else sp.Integer(0)
+
+    @property
+    def psid(self):
+        return self.symd["psi1"] if self.spherical else sp.Integer(0)
+
+    @property
+    def qv(self) -> sp.Matrix:
+        return sp.Matrix(self.q)
+
+    @property
+    def qdv(self) -> sp.Matrix:
+        return sp.Matrix(self.qd)
+
+
+def _coordinates(system) -> _Coordinates:
+    """The symbols of ``system``'s coordinates, checked against its own coordinate order."""
     joint_types = tuple(system.joint_types)
     names = _coordinate_names(joint_types)
     if tuple(system.coordinate_names) != names:
@@ -164,96 +212,133 @@ def derive(system, mode: str = "exact") -> PeerModel:
     tau = sp.symbols("tau_x tau_y tau_z", real=True)
     q = tuple(q) if n > 1 else (q,)
     qd = tuple(qd) if n > 1 else (qd,)
-    sym = dict(zip(names, q))
-    symd = dict(zip(names, qd))
-    n_j = len(joint_types)
-    spherical = joint_types[0] == "spherical"
-    psi = sym["psi1"] if spherical else sp.Integer(0)
-    psid = symd["psi1"] if spherical else sp.Integer(0)
+    return _Coordinates(names=names, q=q, qd=qd, tau=tau, joint_types=joint_types)
 
+
+def _forward_kinematics(system, c: _Coordinates):
+    """``(R_p, bodies)``: the payload's rotation and the (mass kg, position m) of every
+    point mass and of the payload COM, joint by joint from the top."""
     lengths = _num(system.arm_lengths).reshape(-1)
     pmasses = _num(system.point_masses).reshape(-1)
     m_pay = float(_num(system.payload_mass))
-    i_com = _num(system.inertia_com)
     c_off = _num(system.com_offset)
-    r_pat = _num(system.thesis_pat_vector)
-    k = float(_num(system.rayleigh_k))
-    g = float(_num(system.g))
-
-    # Forward kinematics: (mass, position) of every point mass and the payload COM.
+    sym, n_j = c.sym, c.n_joints
     bodies = []
     p = sp.zeros(3, 1)
     for i in range(n_j - 1):
-        R_i = rotation(sym[f"phi{i + 1}"], sym[f"tht{i + 1}"], psi)
+        R_i = rotation(sym[f"phi{i + 1}"], sym[f"tht{i + 1}"], c.psi)
         p = p + R_i * sp.Matrix([0, 0, -float(lengths[i])])
         bodies.append((float(pmasses[i]), p))
-    phi_n, tht_n = sym[f"phi{n_j}"], sym[f"tht{n_j}"]
-    R_p = rotation(phi_n, tht_n, psi)
-    com = p + R_p * sp.Matrix([float(c) for c in c_off])
+    R_p = rotation(sym[f"phi{n_j}"], sym[f"tht{n_j}"], c.psi)
+    com = p + R_p * sp.Matrix([float(x) for x in c_off])
     bodies.append((m_pay, com))
+    return R_p, bodies
 
-    qv = sp.Matrix(q)
-    qdv = sp.Matrix(qd)
 
-    # Translational kinetic energy and potential energy.
+def _translational_and_potential(bodies, c: _Coordinates, g: float):
+    """``(T, V)``: translational kinetic energy ``sum 1/2 m |v|^2`` and ``V = g sum m z``."""
+    qv, qdv = c.qv, c.qdv
     T = sp.Integer(0)
     V = sp.Integer(0)
     for m, pos in bodies:
         v = pos.jacobian(qv) * qdv
         T += sp.Rational(1, 2) * m * (v.T * v)[0, 0]
         V += g * m * pos[2]
+    return T, V
 
-    # Rotational kinetic energy and the generalised torque.
-    if mode == "exact":
-        # hat(w) = R^T dR/dt = sum_k R^T (dR/dq_k) qdot_k  ->  w = J_w qdot
-        cols = []
-        for qk in q:
-            S = R_p.T * R_p.diff(qk)
-            cols.append(_vee(S).applyfunc(lambda e: sp.trigsimp(sp.expand(e))))
-        J_w = sp.Matrix.hstack(*cols)
-        w = J_w * qdv
-        I_rot = sp.Matrix(i_com.tolist())
-        T += sp.Rational(1, 2) * (w.T * I_rot * w)[0, 0]
-        Q = (sp.Matrix(tau).T * J_w).T  # Q_k = tau . dw/dqdot_k
+
+def _rotational_exact(system, c: _Coordinates, R_p):
+    """``exact`` mode: ``(1/2 w^T I_com w, Q)`` with ``hat(w) = R_p^T dR_p/dt`` and
+    ``Q_k = tau . dw/dqdot_k``."""
+    # hat(w) = R^T dR/dt = sum_k R^T (dR/dq_k) qdot_k  ->  w = J_w qdot
+    cols = []
+    for qk in c.q:
+        S = R_p.T * R_p.diff(qk)
+        cols.append(_vee(S).applyfunc(lambda e: sp.trigsimp(sp.expand(e))))
+    J_w = sp.Matrix.hstack(*cols)
+    w = J_w * c.qdv
+    I_rot = sp.Matrix(_num(system.inertia_com).tolist())
+    T_rot = sp.Rational(1, 2) * (w.T * I_rot * w)[0, 0]
+    Q = (sp.Matrix(c.tau).T * J_w).T  # Q_k = tau . dw/dqdot_k
+    return T_rot, Q
+
+
+def _rotational_thesis(system, c: _Coordinates):
+    """``thesis`` mode (Listing A.1): ``(1/2 w_a^T I_pat w_a, Q)`` with the torque put
+    straight onto ``(phi_n, tht_n, psi)`` in the system's ``thesis_torque_order``."""
+    names, symd, n_j, tau = c.names, c.symd, c.n_joints, c.tau
+    i_com = _num(system.inertia_com)
+    r_pat = _num(system.thesis_pat_vector)
+    m_pay = float(_num(system.payload_mass))
+    w_a = sp.Matrix([symd[f"phi{n_j}"], symd[f"tht{n_j}"], c.psid])
+    I_pat = i_com + m_pay * (r_pat @ r_pat * np.eye(3) - np.outer(r_pat, r_pat))
+    T_rot = sp.Rational(1, 2) * (w_a.T * sp.Matrix(I_pat.tolist()) * w_a)[0, 0]
+    Q = sp.zeros(c.n, 1)
+    order = system.thesis_torque_order
+    if order == "axis":
+        on_phi, on_tht = tau[0], tau[1]
+    elif order == "listing":
+        on_phi, on_tht = tau[1], tau[0]
     else:
-        w_a = sp.Matrix([symd[f"phi{n_j}"], symd[f"tht{n_j}"], psid])
-        I_pat = i_com + m_pay * (r_pat @ r_pat * np.eye(3) - np.outer(r_pat, r_pat))
-        T += sp.Rational(1, 2) * (w_a.T * sp.Matrix(I_pat.tolist()) * w_a)[0, 0]
-        Q = sp.zeros(n, 1)
-        order = system.thesis_torque_order
-        if order == "axis":
-            on_phi, on_tht = tau[0], tau[1]
-        elif order == "listing":
-            on_phi, on_tht = tau[1], tau[0]
-        else:
-            raise ValueError(f"unknown thesis_torque_order {order!r}")
-        Q[names.index(f"phi{n_j}")] = on_phi
-        Q[names.index(f"tht{n_j}")] = on_tht
-        if spherical:
-            Q[names.index("psi1")] = tau[2]
+        raise ValueError(f"unknown thesis_torque_order {order!r}")
+    Q[names.index(f"phi{n_j}")] = on_phi
+    Q[names.index(f"tht{n_j}")] = on_tht
+    if c.spherical:
+        Q[names.index("psi1")] = tau[2]
+    return T_rot, Q
 
-    # Lagrange's equations: M qddot = dT/dq - (dp/dq) qdot - dV/dq + Q - k qdot.
+
+def _lagrange(T, V, Q, c: _Coordinates, k: float):
+    """``(M, f)`` of Lagrange's equations ``M qddot = dT/dq - (dp/dq) qdot - dV/dq + Q -
+    k qdot`` (``k`` in N m s)."""
+    q, qd = c.q, c.qd
     p_mom = sp.Matrix([T.diff(x) for x in qd])  # dT/dqdot = M qdot
-    M = p_mom.jacobian(qdv)  # = hessian of T in qdot (T is quadratic in qdot)
+    M = p_mom.jacobian(c.qdv)  # = hessian of T in qdot (T is quadratic in qdot)
     f = []
-    for a in range(n):
-        coriolis = sum((p_mom[a].diff(q[b]) * qd[b] for b in range(n)), sp.Integer(0))
+    for a in range(c.n):
+        coriolis = sum((p_mom[a].diff(q[b]) * qd[b] for b in range(c.n)), sp.Integer(0))
         f.append(T.diff(q[a]) - coriolis - V.diff(q[a]) + Q[a] - k * qd[a])
+    return M, f
 
-    iu = np.triu_indices(n)
+
+def _compile(M, f, c: _Coordinates):
+    """``(fn, gather, n_ops)``: one lambdified function of ``(q, qdot, tau)`` returning the
+    upper triangle of ``M`` then ``f`` (cse'd), the flat gather of the full ``M`` from
+    those outputs, and the operation count after cse."""
+    iu = np.triu_indices(c.n)
     outputs = [M[i, j] for i, j in zip(*iu)] + f
     tri = {(i, j): pos for pos, (i, j) in enumerate(zip(*iu))}
-    gather = np.array([tri[min(i, j), max(i, j)] for i in range(n) for j in range(n)])
+    gather = np.array([tri[min(i, j), max(i, j)] for i in range(c.n) for j in range(c.n)])
     replacements, reduced = sp.cse(outputs, optimizations="basic")
     n_ops = sum(sp.count_ops(e) for _, e in replacements) + sum(sp.count_ops(e) for e in reduced)
-    fn = _lambdify_cse(list(q) + list(qd) + list(tau), replacements, reduced)
+    fn = _lambdify_cse(list(c.q) + list(c.qd) + list(c.tau), replacements, reduced)
+    return fn, gather, int(n_ops)
+
+
+def derive(system, mode: str = "exact") -> PeerModel:
+    """Derive the EOM of ``system`` (a `flighttrain.FlightTrain`) in ``mode`` with sympy:
+    coordinates, forward kinematics, energies, the mode's rotational term and generalised
+    torque, Lagrange's equations, then cse + lambdify (all timed as ``derive_s``)."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    t0 = time.perf_counter()
+    c = _coordinates(system)
+    R_p, bodies = _forward_kinematics(system, c)
+    T, V = _translational_and_potential(bodies, c, float(_num(system.g)))
+    if mode == "exact":
+        T_rot, Q = _rotational_exact(system, c, R_p)
+    else:
+        T_rot, Q = _rotational_thesis(system, c)
+    T += T_rot
+    M, f = _lagrange(T, V, Q, c, float(_num(system.rayleigh_k)))
+    fn, gather, n_ops = _compile(M, f, c)
     derive_s = time.perf_counter() - t0
     return PeerModel(
         name=system.name,
         mode=mode,
-        coordinate_names=names,
+        coordinate_names=c.names,
         derive_s=derive_s,
-        n_ops=int(n_ops),
+        n_ops=n_ops,
         _eval=fn,
         _iu=gather,
     )
