@@ -589,7 +589,8 @@ def _ratio_note(value, target, higher_is_better=True) -> str:
     return f"MISSED by {factor:.2f}x"
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The command line (see the module docstring); ``--worker``/``--tmp`` are internal."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worker", nargs="+")
     ap.add_argument("--tmp")
@@ -605,40 +606,32 @@ def main(argv=None) -> int:
                          "report take minutes each)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "latest.json"))
-    a = ap.parse_args(argv)
+    return ap
 
-    if a.worker:
-        kind, *rest = a.worker
-        tmp = Path(a.tmp)
-        if kind == "peer":
-            res = worker_peer(rest[0], tmp)
-        elif kind == "peer-process":
-            res = worker_peer_process(rest[0], tmp)
-        elif kind == "flighttrain":
-            res = worker_flighttrain(rest[0], tmp)
-        elif kind == "batch":
-            res = worker_batch(int(rest[0]), int(rest[1]), rest[2] == "pin", tmp)
-        elif kind == "peer-batch":
-            res = worker_peer_batch(int(rest[0]), int(rest[1]), tmp)
-        elif kind == "fit":
-            res = worker_fit(tmp)
-        else:
-            raise SystemExit(f"unknown worker {kind}")
-        print("RESULT " + json.dumps(res))
-        return 0
 
-    import numpy as np
+def _run_worker(worker: list[str], tmp: Path) -> None:
+    """Run one measurement in this (spawned) process and print its ``RESULT`` line."""
+    kind, *rest = worker
+    if kind == "peer":
+        res = worker_peer(rest[0], tmp)
+    elif kind == "peer-process":
+        res = worker_peer_process(rest[0], tmp)
+    elif kind == "flighttrain":
+        res = worker_flighttrain(rest[0], tmp)
+    elif kind == "batch":
+        res = worker_batch(int(rest[0]), int(rest[1]), rest[2] == "pin", tmp)
+    elif kind == "peer-batch":
+        res = worker_peer_batch(int(rest[0]), int(rest[1]), tmp)
+    elif kind == "fit":
+        res = worker_fit(tmp)
+    else:
+        raise SystemExit(f"unknown worker {kind}")
+    print("RESULT " + json.dumps(res))
 
-    if a.quick:
-        a.batch_n, a.peer_batch_n, a.no_fit = 100, 4, True
-    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
-    sections = {x.strip() for x in a.sections.split(",") if x.strip()}
-    t_start = time.perf_counter()
 
-    def log(text):
-        print(f"[{time.perf_counter() - t_start:6.0f} s] {text}", flush=True)
-
-    report = dict(
+def _empty_report(quick: bool) -> dict:
+    """The report's skeleton: settings, targets and machine, every section still empty."""
+    return dict(
         settings=dict(
             rtol=RTOL,
             atol=ATOL,
@@ -646,7 +639,7 @@ def main(argv=None) -> int:
             mode="exact",
             timing="wall clock, best of repeats after compilation, one core "
             "(flighttrain.runtime.pin_to_one_core) unless noted",
-            quick=a.quick,
+            quick=quick,
         ),
         targets=TARGETS,
         machine=_machine(),
@@ -657,85 +650,124 @@ def main(argv=None) -> int:
         cli={},
         pipeline={},
     )
+
+
+def _bench_case(case: str, tmp: Path, log) -> dict:
+    """One single-solve case: the peer and flighttrain workers, their ratios and the
+    agreement (deg) of their trajectories."""
+    import numpy as np
+
+    log(f"case {case}: peer ...")
+    peer = _spawn(["peer", case], tmp, timeout=600)
+    log(f"case {case}: flighttrain ...")
+    ft = _spawn(["flighttrain", case], tmp, timeout=600)
+    q_peer = np.load(tmp / f"peer_{case}.npz")["q"]
+    q_ft = np.load(tmp / f"ft_{case}.npz")["q"]
+    agree = float(np.rad2deg(np.max(np.abs(q_peer - q_ft))))
+    pinned = dict(peer=peer.pop("pinned"), diffrax=ft.pop("pinned"))
+    row = dict(system=CASES[case][0], scenario=CASES[case][1], **peer, **ft, pinned=pinned)
+    row.update(
+        peak_mem_mb=dict(peer=peer["peer_peak_mem_mb"], diffrax=ft["diffrax_peak_mem_mb"]),
+        speedup_diffrax=peer["peer_s"] / ft["diffrax_s"],
+        speedup_linear=peer["peer_s"] / ft["linear_s"],
+        agree_max_deg=agree,
+        peer_us_per_step=1e6 * peer["peer_s"] / peer["peer_steps"],
+    )
+    return row
+
+
+def _bench_batch(batch_n: int, batch_chunk: int, peer_batch_n: int, tmp: Path, log) -> dict:
+    """The quad k x torque-factor batch: the peer's loop against the vmapped solve
+    (pinned and unpinned) and the linear sweep, with their agreement (deg)."""
+    import numpy as np
+
+    log("batch: peer loop ...")
+    pb = _spawn(["peer-batch", str(batch_n), str(peer_batch_n)], tmp, timeout=900)
+    log("batch: vmapped (pinned) ...")
+    bp = _spawn(["batch", str(batch_n), str(batch_chunk), "pin"], tmp, timeout=900)
+    log("batch: vmapped (unpinned) ...")
+    bu = _spawn(["batch", str(batch_n), str(batch_chunk), "nopin"], tmp, timeout=900)
+    peer_pitch = np.load(tmp / "peer_batch.npz")
+    ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]
+    batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
+    best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
+    return dict(
+        system="quad",
+        scenario="smallscale 20 rpm",
+        grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=batch_n),
+        peer_s_per_point=pb["peer_s_per_point"],
+        peer_runs=pb["peer_runs"],
+        peer_derive_s_total=pb["peer_derive_s"],
+        vmapped_s_per_point=bp["vmapped_s_per_point"],
+        vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
+        speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
+        speedup_best=pb["peer_s_per_point"] / best,
+        chunk=batch_chunk,
+        vmapped_compile_s=bp["vmapped_compile_s"],
+        steps_min=bp["steps_min"],
+        steps_max=bp["steps_max"],
+        failed=bp["failed"],
+        agree_max_deg=batch_agree,
+        linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
+        linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
+        linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
+        peak_mem_mb=dict(
+            peer=pb["peer_peak_mem_mb"],
+            vmapped=bp["vmapped_peak_mem_mb"],
+            vmapped_unpinned=bu["vmapped_peak_mem_mb"],
+        ),
+    )
+
+
+def _bench_fit_and_pipeline(report: dict, a, sections: set, tmp: Path, log) -> None:
+    """Fill ``report``'s ``fit_s``, ``fit`` and ``pipeline``: the fit worker (cold, then
+    warm) unless skipped, then the pipeline commands as whole processes."""
+    stages = [x.strip() for x in a.pipeline.split(",") if x.strip()]
+    if a.no_fit or "pipeline" not in sections or "fit" not in stages:
+        report["fit"] = dict(note="skipped (--no-fit)")
+    else:
+        log("pipeline: fit (cold, then warm)")
+        fit = _spawn(["fit"], tmp, timeout=3600)
+        report["fit_s"] = fit.get("fit_s")
+        report["fit"] = fit
+    if "pipeline" in sections:
+        report["pipeline"] = bench_pipeline(stages, tmp, log)
+        if report["fit_s"] is not None:
+            report["pipeline"]["fit"] = dict(
+                command="flighttrain fit data/imu/smallscale", cold_s=report["fit_s"],
+                warm_s=report["fit"].get("warm_s"), runs=report["fit"].get("runs"),
+                load_before=report["fit"].get("load_before"),
+                load_after=report["fit"].get("load_after"),
+            )
+
+
+def main(argv=None) -> int:
+    """Run a worker (``--worker``) or the whole benchmark: every selected section, then
+    write the JSON report to ``--out`` and print the table."""
+    a = _parser().parse_args(argv)
+    if a.worker:
+        _run_worker(a.worker, Path(a.tmp))
+        return 0
+
+    if a.quick:
+        a.batch_n, a.peer_batch_n, a.no_fit = 100, 4, True
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    sections = {x.strip() for x in a.sections.split(",") if x.strip()}
+    t_start = time.perf_counter()
+
+    def log(text):
+        print(f"[{time.perf_counter() - t_start:6.0f} s] {text}", flush=True)
+
+    report = _empty_report(a.quick)
     with tempfile.TemporaryDirectory(prefix="ftbench_") as tmpd:
         tmp = Path(tmpd)
         for case in cases if "cases" in sections else []:
-            print(f"[{time.perf_counter() - t_start:6.0f} s] case {case}: peer ...", flush=True)
-            peer = _spawn(["peer", case], tmp, timeout=600)
-            print(
-                f"[{time.perf_counter() - t_start:6.0f} s] case {case}: flighttrain ...", flush=True
-            )
-            ft = _spawn(["flighttrain", case], tmp, timeout=600)
-            q_peer = np.load(tmp / f"peer_{case}.npz")["q"]
-            q_ft = np.load(tmp / f"ft_{case}.npz")["q"]
-            agree = float(np.rad2deg(np.max(np.abs(q_peer - q_ft))))
-            pinned = dict(peer=peer.pop("pinned"), diffrax=ft.pop("pinned"))
-            row = dict(system=CASES[case][0], scenario=CASES[case][1], **peer, **ft, pinned=pinned)
-            row.update(
-                peak_mem_mb=dict(peer=peer["peer_peak_mem_mb"], diffrax=ft["diffrax_peak_mem_mb"]),
-                speedup_diffrax=peer["peer_s"] / ft["diffrax_s"],
-                speedup_linear=peer["peer_s"] / ft["linear_s"],
-                agree_max_deg=agree,
-                peer_us_per_step=1e6 * peer["peer_s"] / peer["peer_steps"],
-            )
-            report["cases"][case] = row
-
+            report["cases"][case] = _bench_case(case, tmp, log)
         if "batch" in sections:
-            log("batch: peer loop ...")
-            pb = _spawn(["peer-batch", str(a.batch_n), str(a.peer_batch_n)], tmp, timeout=900)
-            log("batch: vmapped (pinned) ...")
-            bp = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "pin"], tmp, timeout=900)
-            log("batch: vmapped (unpinned) ...")
-            bu = _spawn(["batch", str(a.batch_n), str(a.batch_chunk), "nopin"], tmp, timeout=900)
-            peer_pitch = np.load(tmp / "peer_batch.npz")
-            ours = np.load(tmp / "batch_pitch_pin.npz")["pitch"][peer_pitch["idx"]]
-            batch_agree = float(np.rad2deg(np.max(np.abs(ours - peer_pitch["pitch"]))))
-            best = min(bp["vmapped_s_per_point"], bu["vmapped_s_per_point"])
-            report["batch"] = dict(
-                system="quad",
-                scenario="smallscale 20 rpm",
-                grid=dict(rayleigh_k=list(BATCH_K), torque_factor=list(BATCH_F), points=a.batch_n),
-                peer_s_per_point=pb["peer_s_per_point"],
-                peer_runs=pb["peer_runs"],
-                peer_derive_s_total=pb["peer_derive_s"],
-                vmapped_s_per_point=bp["vmapped_s_per_point"],
-                vmapped_unpinned_s_per_point=bu["vmapped_s_per_point"],
-                speedup=pb["peer_s_per_point"] / bp["vmapped_s_per_point"],
-                speedup_best=pb["peer_s_per_point"] / best,
-                chunk=a.batch_chunk,
-                vmapped_compile_s=bp["vmapped_compile_s"],
-                steps_min=bp["steps_min"],
-                steps_max=bp["steps_max"],
-                failed=bp["failed"],
-                agree_max_deg=batch_agree,
-                linear_sweep_s_per_point=bp["linear_sweep_s_per_point"],
-                linear_sweep_speedup=pb["peer_s_per_point"] / bp["linear_sweep_s_per_point"],
-                linear_sweep_pp_rel_err=bp["linear_sweep_pp_rel_err"],
-                peak_mem_mb=dict(
-                    peer=pb["peer_peak_mem_mb"],
-                    vmapped=bp["vmapped_peak_mem_mb"],
-                    vmapped_unpinned=bu["vmapped_peak_mem_mb"],
-                ),
-            )
+            report["batch"] = _bench_batch(a.batch_n, a.batch_chunk, a.peer_batch_n, tmp, log)
         if "cli" in sections:
             report["cli"] = bench_cli(cases, tmp, log)
-        stages = [x.strip() for x in a.pipeline.split(",") if x.strip()]
-        if a.no_fit or "pipeline" not in sections or "fit" not in stages:
-            report["fit"] = dict(note="skipped (--no-fit)")
-        else:
-            log("pipeline: fit (cold, then warm)")
-            fit = _spawn(["fit"], tmp, timeout=3600)
-            report["fit_s"] = fit.get("fit_s")
-            report["fit"] = fit
-        if "pipeline" in sections:
-            report["pipeline"] = bench_pipeline(stages, tmp, log)
-            if report["fit_s"] is not None:
-                report["pipeline"]["fit"] = dict(
-                    command="flighttrain fit data/imu/smallscale", cold_s=report["fit_s"],
-                    warm_s=report["fit"].get("warm_s"), runs=report["fit"].get("runs"),
-                    load_before=report["fit"].get("load_before"),
-                    load_after=report["fit"].get("load_after"),
-                )
+        _bench_fit_and_pipeline(report, a, sections, tmp, log)
     report["total_s"] = time.perf_counter() - t_start
     try:
         report["machine"]["load_avg_at_end"] = os.getloadavg()
