@@ -88,13 +88,19 @@ def test_propagate_equals_direct_evaluation(spb2_setup):
     for rule in ("same_k", "same_zeta"):
         kt = np.asarray(tr.transfer_k(k, rule, *modes))
         direct = un.propagate_draws(spb2, scs["pm6"], kt, f, batch_size=64)
-        s = pred.summary["pm6"][rule]
+        s = pred.summary_for("pm6", rule)
         for key in ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg"):
-            assert s[key] == un.quantiles(direct[key]), key
-        assert s["p_exceed_0p1deg"] == float(np.mean(direct["max_abs_pitch_deg"] > 0.1))
+            assert dataclasses.asdict(s.metric(key)) == un.quantiles(direct[key]), key
+        assert s.draws.p_exceed_0p1deg == float(np.mean(direct["max_abs_pitch_deg"] > 0.1))
         unit = un.propagate_draws(spb2, scs["pm6"], kt, np.ones_like(f), batch_size=64)
         np.testing.assert_allclose(direct["start_pp_deg"], f * unit["start_pp_deg"], rtol=1e-10)
-    assert pred.summary["pm6"]["same_k"]["n_draws"] == 64
+    assert pred.summary_for("pm6", "same_k").draws.n_draws == 64
+    assert pred.draws_for("pm6", "same_k")["start_pp_deg"].shape == (64,)
+    np.testing.assert_array_equal(pred.k_rig, k)
+    with pytest.raises(un.FlightTrainError):
+        pred.summary_for("p6m90", "same_k")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        pred.wall_s = 0.0
 
 
 @pytest.mark.slow
@@ -177,8 +183,9 @@ def test_structural_variants_by_key(spb2_setup):
     assert list(out["pm6"]) == ["quad_same_zeta", un.NOMINAL_TORQUE]
     pred = un.propagate(c, spb2, scs, modes, rules=("same_zeta",), n_draws=32, seed=3,
                         check=False)
-    s, p = out["pm6"]["quad_same_zeta"], pred.summary["pm6"]["same_zeta"]
-    assert s["start_pp_deg"] == p["start_pp_deg"] and s["mode"] == "exact"
+    s, p = out["pm6"]["quad_same_zeta"], pred.summary_for("pm6", "same_zeta")
+    assert s["start_pp_deg"] == dataclasses.asdict(p.metric("start_pp_deg"))
+    assert s["mode"] == "exact"
     assert s["rule"] == "same_zeta"
     with pytest.raises(un.FlightTrainError):
         un.Variant("x", "x", c, "no_such_rule")

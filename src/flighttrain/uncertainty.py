@@ -52,11 +52,20 @@ import numpy as np
 
 from .constants import MODES, THRESHOLD_DEG, Mode
 from .errors import FlightTrainError
+from .prediction import (  # noqa: F401 (PP_KEYS, Prediction: their old home)
+    LEVEL,
+    PP_KEYS,
+    DrawSummary,
+    Prediction,
+    Quantiles,
+    RuleSummary,
+    TorqueVariantSummary,
+    quantiles,
+)
 from .systems import FlightTrain
 from .torque import Scenario
 from .transfer import RULES, Calibrated, check_rule, PitchMode, predicted_amplitude_rad, transfer_k
 
-LEVEL = 0.90
 Z90 = 1.6448536269514722  # standard normal quantile at 0.95
 CHI2_1_90 = 2.705543454095414  # chi^2 quantile, 1 dof, 0.90
 DEFAULT_DRAWS = 1000
@@ -69,14 +78,6 @@ def interval(value: float, stderr: float, z: float = Z90) -> tuple[float, float]
         return (float("nan"), float("nan"))
     r = z * stderr / value
     return float(value * math.exp(-r)), float(value * math.exp(r))
-
-
-def quantiles(x, level: float = LEVEL) -> dict[str, float]:
-    """``{"median", "lo90", "hi90", "mean"}`` of samples ``x`` (central interval)."""
-    x = np.asarray(x, dtype=float)
-    a = (1 - level) / 2
-    lo, med, hi = np.quantile(x, [a, 0.5, 1 - a])
-    return dict(median=float(med), lo90=float(lo), hi90=float(hi), mean=float(np.mean(x)))
 
 
 def laplace_table(parameters: Mapping[str, Mapping[str, Any]], z: float = Z90) -> dict:
@@ -285,29 +286,9 @@ def nonlinear_check(
 def summarise_draws(
     metrics: Mapping[str, np.ndarray], threshold_deg: float = THRESHOLD_DEG, level: float = LEVEL
 ) -> dict:
-    """Median and central 90% of each metric, and the exceedance probabilities:
-    ``p_exceed_0p1deg`` = P(max |pitch| > threshold), ``p_pp_exceed_0p1deg`` =
-    P(max(start, stop P-P) > threshold) (the stricter reading of the requirement)."""
-    out = {k: quantiles(v, level) for k, v in metrics.items()}
-    out["p_exceed_0p1deg"] = float(
-        np.mean(np.asarray(metrics["max_abs_pitch_deg"]) > threshold_deg)
-    )
-    pp = np.maximum(metrics["start_pp_deg"], metrics["stop_pp_deg"])
-    out["p_pp_exceed_0p1deg"] = float(np.mean(pp > threshold_deg))
-    if "stop_pp_envelope_deg" in metrics:
-        env = np.maximum(metrics["start_pp_deg"], metrics["stop_pp_envelope_deg"])
-        out["p_pp_envelope_exceed_0p1deg"] = float(np.mean(env > threshold_deg))
-        out["p_exceed_0p1deg_envelope"] = float(
-            np.mean(np.asarray(metrics["max_abs_pitch_envelope_deg"]) > threshold_deg)
-        )
-    out["n_draws"] = int(len(pp))
-    return out
-
-
-#: the metrics that are proportional to the torque (the linear response): they carry
-#: over to another torque factor by scaling
-PP_KEYS = ("start_pp_deg", "stop_pp_deg", "stop_pp_envelope_deg", "max_abs_pitch_deg",
-           "max_abs_pitch_envelope_deg")
+    """Median and central 90% of each metric, and the exceedance probabilities, as a plain
+    dict (`flighttrain.prediction.DrawSummary.as_dict`; the structural variants' form)."""
+    return DrawSummary.of(metrics, threshold_deg, level).as_dict()
 
 
 def torque_variant_summary(
@@ -315,30 +296,11 @@ def torque_variant_summary(
     f_draws: np.ndarray,
     f_variant: np.ndarray,
     threshold_deg: float = THRESHOLD_DEG,
-) -> dict:
+) -> TorqueVariantSummary:
     """The P-P metrics of ``metrics`` (computed at torque factors ``f_draws``) carried to
-    torque factors ``f_variant`` (same length, or a scalar) by proportionality (exact
-    for the linear response), with ``p_pp_envelope_exceed_0p1deg`` and the margin
-    ``threshold / hi90(max(start, stop envelope))``."""
-    scale = np.broadcast_to(np.asarray(f_variant, float), np.shape(f_draws)) / f_draws
-    out = {k: quantiles(np.asarray(metrics[k]) * scale) for k in PP_KEYS if k in metrics}
-    worst = np.maximum(metrics["start_pp_deg"], metrics["stop_pp_envelope_deg"]) * scale
-    out["worst_pp_deg"] = quantiles(worst)
-    out["p_pp_envelope_exceed_0p1deg"] = float(np.mean(worst > threshold_deg))
-    out["margin_factor"] = float(threshold_deg / out["worst_pp_deg"]["hi90"])
-    f_v = np.broadcast_to(np.asarray(f_variant, float), np.shape(f_draws))
-    out["torque_factor"] = quantiles(f_v)
-    return out
-
-
-@dataclasses.dataclass
-class Prediction:
-    """Per scenario and rule: summaries (`summarise_draws`), the raw draws, the checks."""
-
-    summary: dict
-    draws: dict
-    checks: dict
-    wall_s: float
+    torque factors ``f_variant`` (same length, or a scalar) by proportionality
+    (`flighttrain.prediction.TorqueVariantSummary`)."""
+    return TorqueVariantSummary.of(metrics, f_draws, f_variant, threshold_deg)
 
 
 def propagate(
@@ -365,7 +327,7 @@ def propagate(
     at the amplitude ``f`` x `flighttrain.transfer.predicted_amplitude_rad`), all rules
     of a scenario evaluated in one vmapped batch, with the stop-phase envelopes when
     ``phase_envelope``. ``torque_variants``: ``{name: f draws (n_draws,) or a
-    constant}``, summarised per rule under ``summary[sc][rule]["torque_variants"]``
+    constant}``, summarised per rule in ``summary_for(sc, rule).torque_variants``
     (`torque_variant_summary`; the calibration's own f is always there as
     ``calibrated``). With ``check``, a sample of three
     draws (5th, 50th and 95th percentile of k) per scenario under the rules with the
@@ -379,7 +341,7 @@ def propagate(
     rig_mode, target_mode = modes
     amp = f * predicted_amplitude_rad(target) if "float_air" in rules else None
     k_t = {r: np.asarray(transfer_k(k_rig, r, rig_mode, target_mode, amp)) for r in rules}
-    summary, draws, checks = {}, {"k_rig": k_rig, "torque_factor": f}, {}
+    summary, draws, checks = {}, {}, {}
     variants = {"calibrated": f, **dict(torque_variants or {})}
     for sc_name, sc in scenarios.items():
         ks = np.concatenate([k_t[r] for r in rules])
@@ -396,7 +358,8 @@ def propagate(
             checks[sc_name] = _check_linear_path(
                 target, sc_name, sc, res, ks, fs, k_rig, k_t, rules, mode
             )
-    return Prediction(summary=summary, draws=draws, checks=checks, wall_s=time.perf_counter() - t0)
+    return Prediction(summary=summary, draws=draws, k_rig=k_rig, torque_factor=f, checks=checks,
+                      wall_s=time.perf_counter() - t0)
 
 
 def _rule_summaries(
@@ -406,7 +369,7 @@ def _rule_summaries(
     f: np.ndarray,
     variants: Mapping[str, np.ndarray | float],
     phase_envelope: bool,
-) -> tuple[dict, dict]:
+) -> tuple[dict[str, RuleSummary], dict[str, dict[str, np.ndarray]]]:
     """``(summary, draws)`` of one scenario per rule: ``res`` holds the rules' draws one
     after the other (``len(f)`` each, in the order of ``rules``)."""
     n_draws = len(f)
@@ -414,15 +377,10 @@ def _rule_summaries(
     for i, r in enumerate(rules):
         part = {m: v[i * n_draws : (i + 1) * n_draws] for m, v in res.items()}
         draws[r] = part
-        s = summarise_draws(part)
-        s["rayleigh_k"] = quantiles(k_t[r])
-        s["k_spb2"] = s["rayleigh_k"]
-        s["torque_factor"] = quantiles(f)
-        if phase_envelope:
-            s["torque_variants"] = {
-                name: torque_variant_summary(part, f, fv) for name, fv in variants.items()
-            }
-        summary[r] = s
+        tv = ({name: torque_variant_summary(part, f, fv) for name, fv in variants.items()}
+              if phase_envelope else {})
+        summary[r] = RuleSummary(draws=DrawSummary.of(part), rayleigh_k=Quantiles.of(k_t[r]),
+                                 torque_factor=Quantiles.of(f), torque_variants=tv)
     return summary, draws
 
 

@@ -21,7 +21,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
     from . import serialize as ser
 
     rules, main = pred.rules, fitted.main_suspension
-    spb2_json = ser.spb2_json(pred.main.summary, rules)
+    spb2_json = ser.spb2_json(pred.main, rules)
     findings.worst_phase_settle(spb2_json, pred.modes_by_susp[pred.primary["calibrated"]
                                                               .suspension][1], rules)
     sources_json = [ser.source_json(src, pred.by_source[src["id"]], rules)

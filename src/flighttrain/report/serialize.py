@@ -60,9 +60,7 @@ def source_json(src: dict, pred, rules) -> dict:
         covariance=np.asarray(c.cov).tolist(),
         source=c.source,
     )
-    out["spb2"] = {
-        sc: {r: clean_summary(pred.summary[sc][r]) for r in rules} for sc in pred.summary
-    }
+    out["spb2"] = pred.to_json(rules)
     return out
 
 
@@ -108,11 +106,12 @@ def data_json(dataset, result) -> dict:
 
 
 
-def spb2_json(summary: dict, rules) -> dict:
-    """``spb2``: per scenario the summary of each rule (median/lo90/hi90) and
-    ``all_rules``, the envelope over the rules (lowest lo90, highest hi90, the largest
-    exceedance probability, and which rule sets the envelopes' hi90)."""
-    out = {sc: {r: clean_summary(summary[sc][r]) for r in rules} for sc in SCENARIOS}
+def spb2_json(pred, rules) -> dict:
+    """``spb2`` of the `flighttrain.prediction.Prediction` ``pred``: per scenario the
+    summary of each rule (median/lo90/hi90) and ``all_rules``, the envelope over the
+    rules (lowest lo90, highest hi90, the largest exceedance probability, and which rule
+    sets the envelopes' hi90)."""
+    out = {sc: {r: pred.summary_for(sc, r).to_json() for r in rules} for sc in SCENARIOS}
     for sc in SCENARIOS:
         by_rule = out[sc]
         env = {}
