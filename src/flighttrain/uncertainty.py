@@ -1,6 +1,6 @@
 r"""How sure are we: parameter uncertainty from the fit, and its propagation to SPB2.
 
-**Parameter uncertainty.** The fit (`flighttrain.fit`) gives a Gauss-Newton covariance
+**Parameter uncertainty.** The fit (`flighttrain.calibrate`) gives a Gauss-Newton covariance
 and a Newey-West (HAC) sandwich that stays honest when the residuals are
 autocorrelated (recorder filters, unmodelled effects). Here:
 
@@ -8,19 +8,20 @@ autocorrelated (recorder filters, unmodelled effects). Here:
   parameter, log-normal (k and the torque factor are positive and fitted in log space):
   $[\hat v e^{-z\,s/\hat v},\ \hat v e^{z\,s/\hat v}]$ with $z = 1.645$, $s$ the HAC
   standard error. The HAC bandwidth follows Andrews' (1991) AR(1) plug-in rule
-  (`flighttrain.fit.andrews_bandwidth`). On synthetic data from known parameters
+  (`flighttrain.calibrate.andrews_bandwidth`). On synthetic data from known parameters
   (``experiments/coverage.py``, 50 fresh seeds) they cover the truth 88-90% of the time
   on the single rope (white noise) and 84-90% on the quad rope, whose recorder
   low-passes the noise (the earlier rule, the first lag where the residual
   autocorrelation fell below 0.05, gave only 78% there).
-- `profile_likelihood` (in `flighttrain.calibrate.profile`, read here too): the loss with one parameter held at each point of a grid and
-  everything else (the other physical parameter, every run's offset, motor-time shifts
-  and initial oscillation) re-optimised. $\Delta = 2(\ell - \ell_{\min})$ is the
-  white-noise profile; with autocorrelated residuals it is too narrow, so the interval
-  uses the *adjusted* profile $\Delta\,s_\mathrm{white}^2/s_\mathrm{HAC}^2$ (Chandler &
-  Bate 2007, a sandwich-scaled likelihood ratio) against $\chi^2_{1,0.9} = 2.706$. A
-  profile that does not reach the threshold on a side within the grid, or is far from
-  quadratic, shows a poorly identified parameter.
+- `profile_likelihood` (in `flighttrain.calibrate.profile`, read here too): the loss with
+  one parameter held at each point of a grid and everything else (the other physical
+  parameter, every run's offset, motor-time shifts and initial oscillation)
+  re-optimised. $\Delta = 2(\ell - \ell_{\min})$ is the white-noise profile; with
+  autocorrelated residuals it is too narrow, so the interval uses the *adjusted* profile
+  $\Delta\,s_\mathrm{white}^2/s_\mathrm{HAC}^2$ (Chandler & Bate 2007, a sandwich-scaled
+  likelihood ratio) against $\chi^2_{1,0.9} = 2.706$. A profile that does not reach the
+  threshold on a side within the grid, or is far from quadratic, shows a poorly
+  identified parameter.
 
 **Propagation** (`propagate`): ``n_draws`` (>= 1000) joint draws of (k, f) from the
 Laplace approximation in log space, each carried to SPB2 by a transfer rule
@@ -51,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .constants import MODES, THRESHOLD_DEG, Mode
+from .drive import Scenario
 from .errors import FlightTrainError
 from .prediction import (  # noqa: F401 (PP_KEYS, Prediction: their old home)
     LEVEL,
@@ -63,8 +65,7 @@ from .prediction import (  # noqa: F401 (PP_KEYS, Prediction: their old home)
     quantiles,
 )
 from .systems import FlightTrain
-from .torque import Scenario
-from .transfer import RULES, Calibrated, check_rule, PitchMode, predicted_amplitude_rad, transfer_k
+from .transfer import RULES, Calibrated, PitchMode, check_rule, predicted_amplitude_rad, transfer_k
 
 Z90 = 1.6448536269514722  # standard normal quantile at 0.95
 CHI2_1_90 = 2.705543454095414  # chi^2 quantile, 1 dof, 0.90
@@ -106,22 +107,22 @@ def hac_stderr(result, lag_factor: float = 3.0, engine: str | None = None) -> di
     """HAC standard errors of the global parameters of a `FitResult` with the Newey-West
     bandwidth of each suspension multiplied by ``lag_factor`` (external units).
 
-    The fit's bandwidth is Andrews' AR(1) plug-in (`flighttrain.fit.andrews_bandwidth`);
+    The fit's bandwidth is Andrews' AR(1) plug-in (`flighttrain.calibrate.andrews_bandwidth`);
     a larger ``lag_factor`` checks how sensitive the errors are to it. One Jacobian
     evaluation.
     """
-    from . import fit as fitmod
+    from . import calibrate as calib  # not at the top: calibrate (profile) imports this module
 
     eng = engine or result.engine
-    _, jtj, _, blocks = fitmod.normal_equations(result.problem, jnp.asarray(result.theta), eng)
+    _, jtj, _, blocks = calib.normal_equations(result.problem, jnp.asarray(result.theta), eng)
     free = np.ones(len(result.theta), bool) if result.free is None else np.asarray(result.free)
-    inv = fitmod.gn_inverse(jtj, free)
+    inv = calib.gn_inverse(jtj, free)
     lags = {
         s: int(min(max(round(lag_factor * max(v, 1)), 1), 2000))
         for s, v in result.identifiability["hac_lag_samples"].items()
     }
-    cov = fitmod.hac_covariance(blocks, result.layout, inv, lags)
-    est = fitmod.estimates(result.layout, result.theta, free, inv, cov)
+    cov = calib.hac_covariance(blocks, result.layout, inv, lags)
+    est = calib.estimates(result.layout, result.theta, free, inv, cov)
     return {str(key): e.stderr for key, e in est.items()}
 
 
@@ -208,7 +209,7 @@ def propagate_draws(
 
 @eqx.filter_jit
 def _nonlinear_pp(system, scenario, ks, fs, ts, config, mode):
-    from .simulate import solve
+    from .solve.ode import solve
     from .trajectory import start_stop_pp_deg
 
     def one(k, f):
@@ -242,7 +243,7 @@ def nonlinear_check(
     **Returns:** both P-P sets, their largest relative difference ``max_rel_diff`` and
     ``ok`` (below `NONLINEAR_TOLERANCE`).
     """
-    from .simulate import SolverConfig
+    from .solve.ode import SolverConfig
 
     k = np.atleast_1d(np.asarray(k, float))
     f = np.atleast_1d(np.asarray(f, float))
