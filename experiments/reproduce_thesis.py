@@ -257,13 +257,23 @@ def f4(x):
 # ----------------------------------------------------------------------------- the study
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--thesis-dir", type=Path, default=Path("/work/shared/thesis"))
-    ap.add_argument("--out", type=Path, default=OUT_MD)
-    args = ap.parse_args(argv)
-    provenance = read_thesis_tables(args.thesis_dir)
+@dataclasses.dataclass(frozen=True)
+class Systems:
+    """The study's systems (strongly typed) and scenarios: the small-scale rig's Table 4.3
+    and Listing A.3 timings per rpm, SPB2's scenarios with 60 s of free motion, and the
+    single rope's box-estimate I_yy (kg m^2)."""
 
+    quad: object
+    single: object
+    spb2: object
+    iyy0: float
+    sc_small: dict
+    sc_list: dict
+    sc_spb2: dict
+
+
+def load_systems() -> Systems:
+    """The systems and scenarios of the study."""
     quad = strong(ft.load_system("quad"))
     single = strong(ft.load_system("single"))
     spb2 = strong(ft.load_system("spb2"))
@@ -271,29 +281,57 @@ def main(argv=None):
     sc_small = {rpm: smallscale_scenario(rpm) for rpm in RPMS}
     sc_list = {rpm: smallscale_scenario(rpm, decel="listing") for rpm in RPMS}
     sc_spb2 = {n: spb2_scenario(n, free_s=60.0) for n in ("pm6", "p6m90")}
+    return Systems(quad, single, spb2, iyy0, sc_small, sc_list, sc_spb2)
 
-    stage("start-peak definitions and inertia fit")
-    # --- 1. start-peak P-P definition study (linear, closed form) ---------------------
-    def start_windows(system, sc, mode):
-        T = period(system, mode)
-        on = float(sc.t_on[0])
-        span = decel_start(sc) - on
-        ts = on + np.linspace(0.0, span, 40001)
-        p = np.asarray(_lin_pitch(system, common(sc), jnp.asarray(ts), mode))
-        rel = ts - on
-        res = {}
-        for label, w in (("1P", T), ("2P", 2 * T), ("10 s", 10.0), ("20 s", 20.0), ("to decel", span)):
-            res[label] = float(np.ptp(p[rel <= w])) if w <= span + 1e-9 else float("nan")
-        res["2\\|max\\| (1P)"] = float(2 * np.max(np.abs(p[rel <= T])))
-        return res
 
-    def start_def(system, sc, mode, label):
-        if label == "A2":
-            return lin_case(system, sc, mode)["start_A2"]
-        if label in ("1P", "2P"):
-            return lin_case(system, sc, mode)[f"start_{label}"]
-        return start_windows(system, sc, mode)[label]
+# --- 1. start-peak P-P definition study (linear, closed form) -------------------------
 
+
+def start_windows(system, sc, mode):
+    """Start P-P (*linear*) over windows of 1P, 2P, 10 s, 20 s and up to the deceleration
+    (NaN where longer than that), and 2|max| over 1P."""
+    T = period(system, mode)
+    on = float(sc.t_on[0])
+    span = decel_start(sc) - on
+    ts = on + np.linspace(0.0, span, 40001)
+    p = np.asarray(_lin_pitch(system, common(sc), jnp.asarray(ts), mode))
+    rel = ts - on
+    res = {}
+    for label, w in (("1P", T), ("2P", 2 * T), ("10 s", 10.0), ("20 s", 20.0), ("to decel", span)):
+        res[label] = float(np.ptp(p[rel <= w])) if w <= span + 1e-9 else float("nan")
+    res["2\\|max\\| (1P)"] = float(2 * np.max(np.abs(p[rel <= T])))
+    return res
+
+def start_def(system, sc, mode, label):
+    """The start P-P (*linear*) under definition ``label`` (1P, 2P, A2 or a window of
+    `start_windows`)."""
+    if label == "A2":
+        return lin_case(system, sc, mode)["start_A2"]
+    if label in ("1P", "2P"):
+        return lin_case(system, sc, mode)[f"start_{label}"]
+    return start_windows(system, sc, mode)[label]
+
+
+@dataclasses.dataclass(frozen=True)
+class InertiaFit:
+    """The single rope's I_yy (kg m^2) that reproduces the 20 rpm start peak (0.565) under
+    each P-P definition (``fits``: 1P, 2P, A2), the 2P value's rounding range
+    ``[iyy_lo, iyy_hi]`` and the single rope with the 2P value (``single_fit``)."""
+
+    fits: dict
+    iyy_lo: float
+    iyy_hi: float
+    single_fit: object
+
+    @property
+    def iyy_fit(self) -> float:
+        """The 2P definition's I_yy (the one the study uses)."""
+        return self.fits["2P"]
+
+
+def fit_inertia(sy: Systems) -> InertiaFit:
+    """The inertia fit (linear): bisection of I_yy per definition."""
+    single, sc_small = sy.single, sy.sc_small
     target = SMALL[("single", 20, "start")][0]
     fits = {}
     for label in ("1P", "2P", "A2"):  # the 10 s window gives the 2P value (table below)
@@ -304,18 +342,31 @@ def main(argv=None):
     iyy_lo = bisect(lambda i: g2(i, target + 0.0005), 10.0, 30.0)
     iyy_hi = bisect(lambda i: g2(i, target - 0.0005), 10.0, 30.0)
     single_fit = with_iyy(single, iyy_fit)
+    return InertiaFit(fits, iyy_lo, iyy_hi, single_fit)
 
+
+def definition_table(sy: Systems, fit: InertiaFit) -> list:
+    """Section 2's rows: the start P-P of each window (`start_windows`) per case."""
+    quad, single, spb2, iyy0, sc_small, sc_spb2 = (sy.quad, sy.single, sy.spb2, sy.iyy0,
+                                                   sy.sc_small, sy.sc_spb2)
+    iyy_fit, single_fit = fit.iyy_fit, fit.single_fit
     def_rows = [
         ("quad 20 rpm start (Table 4.6: 0.044)", quad, sc_small[20]),
         (f"single 20 rpm start, I_yy = {iyy0:.2f} (Table 4.8: 0.565)", single, sc_small[20]),
         (f"single 20 rpm start, I_yy = {iyy_fit:.2f} (Table 4.8: 0.565)", single_fit, sc_small[20]),
         ("SPB2 start (Table 5.4: 0.004)", spb2, sc_spb2["pm6"]),
     ]
-    def_table = [(name, start_windows(s, sc, "thesis")) for name, s, sc in def_rows]
-    stage("definition table")
+    return [(name, start_windows(s, sc, "thesis")) for name, s, sc in def_rows]
 
-    stage("nonlinear runs")
-    # --- 2. nonlinear runs for the main table -----------------------------------------
+
+# --- 2. nonlinear runs for the main table ---------------------------------------------
+
+
+def nonlinear_runs(sy: Systems, fit: InertiaFit) -> dict:
+    """The nonlinear solves of the main table: ``{(case, rpm or scenario, mode): metrics}``."""
+    quad, single, spb2, sc_small, sc_list, sc_spb2 = (sy.quad, sy.single, sy.spb2, sy.sc_small,
+                                                      sy.sc_list, sy.sc_spb2)
+    single_fit = fit.single_fit
     nl = {}
     for rpm in RPMS:
         nl["quad", rpm, "thesis"] = nl_case(quad, sc_small[rpm], "thesis")
@@ -328,52 +379,81 @@ def main(argv=None):
     for n, sc in sc_spb2.items():
         nl["spb2", n, "thesis"] = nl_case(spb2, sc, "thesis")
         nl["spb2", n, "exact"] = nl_case(spb2, sc, "exact")
+    return nl
 
-    stage("phase scans")
-    # --- 3. stop-phase scans (linear), the extremes verified nonlinear ----------------
+
+# --- 3. stop-phase scans (linear), the extremes verified nonlinear --------------------
+
+
+def phase_case(phase, key, system, sc, mode, thesis_value, listing_value=None, verify=True, extra=None):
+    """Phase scan (linear) into ``phase[key]``; the additive maximum re-solved nonlinearly
+    when ``verify``."""
+    ds, vals = scan_stop(system, sc, mode)
+    i_max, i_min = int(np.argmax(vals)), int(np.argmin(vals))
+    vmax = nl_case(system, shift_decel(sc, ds[i_max]), mode)["stop_2P"] if verify else float(vals[i_max])
+    cross = crossings(ds, vals, thesis_value) if thesis_value is not None else []
+    d_star = min(cross, key=abs) if cross else None
+    phase[key] = dict(T=period(system, mode), d_max=ds[i_max], vmax=vmax, d_min=ds[i_min],
+                      vmin=float(vals[i_min]), d_star=d_star, listing=listing_value, **(extra or {}))
+    if key[0] == "single":
+        # the single rope's second pitch mode (~4.0 s) needs a full dominant period either side
+        dw, vw = scan_stop(system, sc, mode, half_width=1.0)
+        phase[key].update(vmax_wide=float(vw.max()), d_max_wide=float(dw[np.argmax(vw)]),
+                          vmin_wide=float(vw.min()))
+
+
+def phase_scans(sy: Systems, fit: InertiaFit, nl: dict) -> dict:
+    """The stop-phase scans of every case: ``{case key: envelope and its deltas}``."""
+    quad, spb2, sc_small, sc_spb2 = sy.quad, sy.spb2, sy.sc_small, sy.sc_spb2
+    single_fit = fit.single_fit
     phase = {}
-
-    def phase_case(key, system, sc, mode, thesis_value, listing_value=None, verify=True, extra=None):
-        """Phase scan (linear); the additive maximum re-solved nonlinearly when ``verify``."""
-        ds, vals = scan_stop(system, sc, mode)
-        i_max, i_min = int(np.argmax(vals)), int(np.argmin(vals))
-        vmax = nl_case(system, shift_decel(sc, ds[i_max]), mode)["stop_2P"] if verify else float(vals[i_max])
-        cross = crossings(ds, vals, thesis_value) if thesis_value is not None else []
-        d_star = min(cross, key=abs) if cross else None
-        phase[key] = dict(T=period(system, mode), d_max=ds[i_max], vmax=vmax, d_min=ds[i_min],
-                          vmin=float(vals[i_min]), d_star=d_star, listing=listing_value, **(extra or {}))
-        if key[0] == "single":
-            # the single rope's second pitch mode (~4.0 s) needs a full dominant period either side
-            dw, vw = scan_stop(system, sc, mode, half_width=1.0)
-            phase[key].update(vmax_wide=float(vw.max()), d_max_wide=float(dw[np.argmax(vw)]),
-                              vmin_wide=float(vw.min()))
-
     for rpm in RPMS:
-        phase_case(("quad", rpm), quad, sc_small[rpm], "thesis", SMALL["quad", rpm, "stop"][0],
-                   nl["quad", rpm, "listing"]["stop_2P"])
-        phase_case(("single", rpm), single_fit, sc_small[rpm], "thesis", SMALL["single", rpm, "stop"][0],
+        phase_case(phase, ("quad", rpm), quad, sc_small[rpm], "thesis",
+                   SMALL["quad", rpm, "stop"][0], nl["quad", rpm, "listing"]["stop_2P"])
+        phase_case(phase, ("single", rpm), single_fit, sc_small[rpm], "thesis", SMALL["single", rpm, "stop"][0],
                    nl["singlefit", rpm, "listing"]["stop_2P"])
     spb2_k3 = strong(spb2.replace(rayleigh_k=3.0))
     for n, sc in sc_spb2.items():
-        phase_case(("spb2", n), spb2, sc, "thesis", SPB2[n, "stop"])
-        phase_case(("spb2exact", n), spb2, sc, "exact", None)
+        phase_case(phase, ("spb2", n), spb2, sc, "thesis", SPB2[n, "stop"])
+        phase_case(phase, ("spb2exact", n), spb2, sc, "exact", None)
         # Listing A.3's k = 3 (linear closed form only)
-        phase_case(("spb2k3", n), spb2_k3, sc, "thesis", SPB2[n, "stop"], verify=False,
+        phase_case(phase, ("spb2k3", n), spb2_k3, sc, "thesis", SPB2[n, "stop"], verify=False,
                    extra=dict(nominal=lin_case(spb2_k3, sc, "thesis")["stop_2P"]))
-        phase_case(("spb2exactk3", n), spb2_k3, sc, "exact", None, verify=False,
+        phase_case(phase, ("spb2exactk3", n), spb2_k3, sc, "exact", None, verify=False,
                    extra=dict(nominal=lin_case(spb2_k3, sc, "exact")))
         # the tables' rounded constant-velocity times (666 s, 5333 s) instead of 666.67 / 5333.33
         d_tab = {"pm6": -0.67, "p6m90": -0.33}[n]
         phase["spb2", n]["table_rounded"] = lin_case(spb2, shift_decel(sc, d_tab), "thesis")["stop_2P"]
+    return phase
 
-    # SPB2 torque-mapping decomposition: listing order -> torque on the pitch axis -> exact energy
-    spb2_axis = dataclasses.replace(spb2, thesis_torque_order="axis")
-    spb2_axis_start = lin_case(spb2_axis, sc_spb2["pm6"], "thesis")["start_1P"]  # linear
 
-    stage("report")
-    # ------------------------------------------------------------------------- report
-    L = []
-    w = L.append
+def axis_torque_start(sy: Systems) -> float:
+    """SPB2 torque-mapping decomposition: listing order -> torque on the pitch axis -> exact
+    energy; the pm6 start P-P (1P, *linear*) with the torque on the pitch axis."""
+    spb2_axis = dataclasses.replace(sy.spb2, thesis_torque_order="axis")
+    return lin_case(spb2_axis, sy.sc_spb2["pm6"], "thesis")["start_1P"]  # linear
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """Every number the report shows: the steps' results."""
+
+    provenance: str
+    sy: Systems
+    fit: InertiaFit
+    def_table: list
+    nl: dict
+    phase: dict
+    spb2_axis_start: float
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def write_intro(w, st: Study) -> None:
+    """The title, the provenance, the P-P definitions and the timings."""
+    quad, single, spb2, iyy0 = st.sy.quad, st.sy.single, st.sy.spb2, st.sy.iyy0
+    provenance, single_fit, iyy_fit = st.provenance, st.fit.single_fit, st.fit.iyy_fit
     w("# Reproducing the thesis's simulated peak-to-peak pitch (Tables 4.6, 4.8, 5.4)")
     w("")
     w("Generated by `python experiments/reproduce_thesis.py`. All values are payload pitch "
@@ -399,7 +479,11 @@ def main(argv=None):
       "**additive max** / **min** are the largest / smallest stop P-P over the scan.")
     w("")
 
-    # main table
+
+def write_main_table(w, st: Study) -> dict:
+    """Section 1, the main table; returns ``stop_rule``: per case the timing rule that
+    reproduces the thesis's stop value (None: only a fitted phase)."""
+    iyy0 = st.sy.iyy0
     w("## 1. Main table")
     w("")
     w("Thesis mode = Listing A.1's energy (payload M d^2 counted twice), small-scale torque on tht, "
@@ -411,6 +495,16 @@ def main(argv=None):
     w("| case | thesis | ours, thesis mode, default | ours, thesis mode, adjusted | adjustment | ours, exact mode | measured ± err | note |")
     w("|---|---|---|---|---|---|---|---|")
     stop_rule = {}  # case -> rule that reproduces the thesis's stop value (None: only a fitted phase)
+    write_small_rows(w, st, stop_rule)
+    write_spb2_rows(w, st, stop_rule)
+    w("")
+    return stop_rule
+
+
+def write_small_rows(w, st: Study, stop_rule: dict) -> None:
+    """The main table's small-scale rows (Tables 4.6, 4.8)."""
+    nl, phase = st.nl, st.phase
+    iyy_fit, iyy_lo, iyy_hi = st.fit.iyy_fit, st.fit.iyy_lo, st.fit.iyy_hi
     for susp in ("quad", "single"):
         for peak in ("start", "stop"):
             for rpm in RPMS:
@@ -459,6 +553,11 @@ def main(argv=None):
                             note += " (a counteracting, not additive, phase)"
                 w(f"| {susp} {rpm} rpm {peak} | {th:.3f} | {f4(dflt)} | {f4(adj)} | {how} | {f4(exact)} | "
                   f"{meas:.3f} ± {err:.3f} | {note} |")
+
+
+def write_spb2_rows(w, st: Study, stop_rule: dict) -> None:
+    """The main table's SPB2 rows (Table 5.4)."""
+    nl, phase = st.nl, st.phase
     for n in ("pm6", "p6m90"):
         for peak in ("start", "stop"):
             th = SPB2[n, peak]
@@ -485,9 +584,11 @@ def main(argv=None):
                             "the phase after 5333 s moves by 0.1 period for a 8e-5 relative change of the period (section 3)")
                 note += f"; exact-mode additive max {f4(phase['spb2exact', n]['vmax'])}"
             w(f"| SPB2 {n} {peak} | {th:.3f} | {f4(dflt)} | {f4(adj)} | {how} | {f4(exact)} | - | {note} |")
-    w("")
 
-    # definitions study
+
+def write_definitions(w, st: Study) -> None:
+    """Section 2: which P-P definition reproduces the start peaks."""
+    def_table, fits, iyy0, single_fit = st.def_table, st.fit.fits, st.sy.iyy0, st.fit.single_fit
     w("## 2. Which P-P definition: start peaks (thesis mode, *linear*)")
     w("")
     cols = list(def_table[0][1].keys())
@@ -504,7 +605,11 @@ def main(argv=None):
       "windows up to ~10 s: 20 s or more give 0.0045-0.0058 (the 17.9 s pendulum mode enters).")
     w("")
 
-    # phase table
+
+def write_phase_table(w, st: Study) -> None:
+    """Section 3: the stop peaks against the phase at the deceleration."""
+    nl, phase, iyy_fit, quad, spb2 = st.nl, st.phase, st.fit.iyy_fit, st.sy.quad, st.sy.spb2
+    sc_small, sc_spb2 = st.sy.sc_small, st.sy.sc_spb2
     w("## 3. Stop peaks and the phase at the deceleration (thesis mode)")
     w("")
     w(f"Single rope with I_yy = {iyy_fit:.2f}. Values 2P unless marked (the quad's single mode makes 1P = 2P); "
@@ -553,7 +658,10 @@ def main(argv=None):
       f"[{f4(phase['spb2k3', 'p6m90']['vmin'])}, {f4(phase['spb2k3', 'p6m90']['vmax'])}] for p6m90.")
     w("")
 
-    # SPB2 exact-mode budget
+
+def write_budget(w, st: Study) -> None:
+    """Section 4: SPB2 in exact mode against the 0.1 deg budget."""
+    nl, phase = st.nl, st.phase
     w("## 4. SPB2 in exact mode against the 0.1 deg budget")
     w("")
     w("k = 9 rows nonlinear (envelope minimum *linear*); k = 3 rows *linear*.")
@@ -569,7 +677,11 @@ def main(argv=None):
         w(f"| {n} | 3 (Listing A.3) | {f4(e3['start_1P'])} | {f4(e3['stop_2P'])} | [{f4(ph3['vmin'])}, {f4(ph3['vmax'])}] |")
     w("")
 
-    # conclusions
+
+def write_conclusions(w, st: Study, stop_rule: dict) -> None:
+    """Section 5: the conclusions."""
+    nl, phase, fits, iyy0, iyy_fit = st.nl, st.phase, st.fit.fits, st.sy.iyy0, st.fit.iyy_fit
+    spb2_axis_start = st.spb2_axis_start
     q_ratio = np.mean([nl["quad", r, "exact"]["start_1P"] / nl["quad", r, "thesis"]["start_1P"] for r in RPMS])
     s_ratio = np.mean([nl["single", r, "exact"]["start_1P"] / nl["single", r, "thesis"]["start_1P"] for r in RPMS])
     sp_th = nl["spb2", "pm6", "thesis"]["start_1P"]
@@ -626,12 +738,50 @@ def main(argv=None):
       f"{min(meas_over_th):.2f}-{max(meas_over_th):.2f} of the thesis-mode values and "
       f"{min(meas_over_ex):.2f}-{max(meas_over_ex):.2f} of the exact-mode values, i.e. both models over-predicted there.")
     w("")
+
+
+def write_checks(w) -> float:
+    """The nonlinear-solve count, the largest linear/nonlinear difference and the runtime;
+    returns the runtime (s)."""
     elapsed = time.time() - T_START
     worst = max(VERIFY)
     small_worst = max(v for v in VERIFY if not v[1].startswith("spb2"))
     w(f"*Checks*: {N_NONLINEAR[0]} nonlinear solves; largest relative difference between nonlinear and linear "
       f"P-P over them {worst[0]:.1e} ({worst[1]}; small-scale rig at most {small_worst[0]:.1e}). Runtime "
       f"{elapsed:.0f} s wall.")
+    return elapsed
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--thesis-dir", type=Path, default=Path("/work/shared/thesis"))
+    ap.add_argument("--out", type=Path, default=OUT_MD)
+    args = ap.parse_args(argv)
+    provenance = read_thesis_tables(args.thesis_dir)
+    sy = load_systems()
+
+    stage("start-peak definitions and inertia fit")
+    fit = fit_inertia(sy)
+    def_table = definition_table(sy, fit)
+    stage("definition table")
+
+    stage("nonlinear runs")
+    nl = nonlinear_runs(sy, fit)
+
+    stage("phase scans")
+    phase = phase_scans(sy, fit, nl)
+    st = Study(provenance, sy, fit, def_table, nl, phase, axis_torque_start(sy))
+
+    stage("report")
+    L = []
+    w = L.append
+    write_intro(w, st)
+    stop_rule = write_main_table(w, st)
+    write_definitions(w, st)
+    write_phase_table(w, st)
+    write_budget(w, st)
+    write_conclusions(w, st, stop_rule)
+    elapsed = write_checks(w)
     text = "\n".join(L) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
