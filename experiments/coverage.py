@@ -103,43 +103,66 @@ def synthetic_run(
             lowpass_hz=lowpass_hz,
         )
     else:
-        sys_k = system.replace(rayleigh_k=rayleigh_k)
-        draw = gen.draw_run(
-            sys_k,
-            rpm,
-            seed,
-            t_on=t_on,
-            t_off=t_off,
-            after_off_s=after_off_s,
-            noise_rms_deg=noise_rms_deg,
+        t, rec, info = _linear_record(
+            system.replace(rayleigh_k=rayleigh_k), rpm, seed, torque_factor=torque_factor,
+            noise_rms_deg=noise_rms_deg, lowpass_hz=lowpass_hz, after_off_s=after_off_s,
         )
-        rng, t = draw["rng"], draw["t"]
-        tau = torque_factor * gen.TABLE_TORQUE_NM[rpm]
-        y0 = (jnp.asarray(draw["q0"]), jnp.asarray(draw["qd0"]))
-        phys = np.rad2deg(
-            np.asarray(
-                _pitch_linear(
-                    sys_k,
-                    jnp.asarray(draw["on_true"]),
-                    jnp.asarray(draw["off_true"]),
-                    jnp.asarray(tau),
-                    y0,
-                    jnp.asarray(t),
-                )
+    return _synthetic_as_run(suspension, rpm, trial, t, rec, lowpass_hz), info
+
+
+def _linear_record(
+    sys_k, rpm: int, seed: int, *, torque_factor: float, noise_rms_deg: float,
+    lowpass_hz: float | None, after_off_s: float,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """``(t, recorded pitch (deg), info)`` of one run whose truth is the exact linear
+    response of ``sys_k`` (the draws of `generators.draw_run`, then `_record`)."""
+    draw = gen.draw_run(
+        sys_k,
+        rpm,
+        seed,
+        t_on=gen.MOTOR_ON_S[rpm],
+        t_off=gen.MOTOR_OFF_S[rpm],
+        after_off_s=after_off_s,
+        noise_rms_deg=noise_rms_deg,
+    )
+    rng, t = draw["rng"], draw["t"]
+    tau = torque_factor * gen.TABLE_TORQUE_NM[rpm]
+    y0 = (jnp.asarray(draw["q0"]), jnp.asarray(draw["qd0"]))
+    phys = np.rad2deg(
+        np.asarray(
+            _pitch_linear(
+                sys_k,
+                jnp.asarray(draw["on_true"]),
+                jnp.asarray(draw["off_true"]),
+                jnp.asarray(tau),
+                y0,
+                jnp.asarray(t),
             )
         )
-        if lowpass_hz:  # the recorder's filter, noise included (as record_run does)
-            lp = gen.SensorLowpass(cutoff_hz=float(lowpass_hz))
-            noise = (
-                rng.standard_normal(gen.FILTER_PREROLL + t.size) * noise_rms_deg / lp.noise_gain()
-            )
-            pre = np.full(gen.FILTER_PREROLL, phys[0])
-            rec = lp.apply(np.concatenate([pre, phys]) + noise)[gen.FILTER_PREROLL :]
-        else:
-            rec = phys + rng.standard_normal(t.size) * noise_rms_deg
-        rec = gen.quantise(rec)
-        info = dict(motor_clock_offset_s=draw["offset"])
-    run = Run(
+    )
+    rec = _record(phys, rng, t.size, noise_rms_deg, lowpass_hz)
+    return t, rec, dict(motor_clock_offset_s=draw["offset"])
+
+
+def _record(phys: np.ndarray, rng, n: int, noise_rms_deg: float,
+            lowpass_hz: float | None) -> np.ndarray:
+    """The recorder's output of the true pitch ``phys`` (deg, ``n`` samples): white noise
+    (through the recorder's low-pass when ``lowpass_hz``, as `generators.record_run`
+    does), then quantisation."""
+    if lowpass_hz:  # the recorder's filter, noise included (as record_run does)
+        lp = gen.SensorLowpass(cutoff_hz=float(lowpass_hz))
+        noise = rng.standard_normal(gen.FILTER_PREROLL + n) * noise_rms_deg / lp.noise_gain()
+        pre = np.full(gen.FILTER_PREROLL, phys[0])
+        rec = lp.apply(np.concatenate([pre, phys]) + noise)[gen.FILTER_PREROLL :]
+    else:
+        rec = phys + rng.standard_normal(n) * noise_rms_deg
+    return gen.quantise(rec)
+
+
+def _synthetic_as_run(suspension: str, rpm: int, trial: int, t, rec,
+                      lowpass_hz: float | None) -> Run:
+    """The in-memory `Run` of a synthetic recording (Table 4.3's motor times, cw)."""
+    return Run(
         run_id=f"{suspension}_{rpm:02d}rpm_cw_t{trial}",
         file="<synthetic>",
         suspension=suspension,
@@ -147,8 +170,8 @@ def synthetic_run(
         load_rpm=gen.LOAD_RPM[rpm],
         direction="cw",
         trial=trial,
-        motor_on_s=t_on,
-        motor_off_s=t_off,
+        motor_on_s=gen.MOTOR_ON_S[rpm],
+        motor_off_s=gen.MOTOR_OFF_S[rpm],
         lowpass_hz=lowpass_hz,
         sample_rate_hz=100.0,
         notes="synthetic",
@@ -156,7 +179,6 @@ def synthetic_run(
         t=np.asarray(t, float),
         pitch_deg=np.asarray(rec, float),
     )
-    return run, info
 
 
 def synthetic_dataset(
