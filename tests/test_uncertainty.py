@@ -184,9 +184,8 @@ def test_structural_variants_by_key(spb2_setup):
     pred = un.propagate(c, spb2, scs, modes, rules=("same_zeta",), n_draws=32, seed=3,
                         check=False)
     s, p = out["pm6"]["quad_same_zeta"], pred.summary_for("pm6", "same_zeta")
-    assert s["start_pp_deg"] == dataclasses.asdict(p.metric("start_pp_deg"))
-    assert s["mode"] == "exact"
-    assert s["rule"] == "same_zeta"
+    assert s.metric("start_pp_deg") == p.metric("start_pp_deg") and s.mode == "exact"
+    assert s.rule == "same_zeta"
     with pytest.raises(un.FlightTrainError):
         un.Variant("x", "x", c, "no_such_rule")
     with pytest.raises(un.FlightTrainError):

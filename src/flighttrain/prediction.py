@@ -8,6 +8,7 @@
   torque factor and the torque variants.
 - `Prediction`: every scenario and rule of one calibration, with the raw draws and the
   nonlinear checks; ``to_json`` is report.json's ``spb2`` of a calibration source.
+- `VariantSummary`: one scenario under a structural variant (`flighttrain.uncertainty.structural`).
 
 Each ``to_json`` gives report.json's form: quantiles cut to median/lo90/hi90 and, where
 there are exceedance probabilities (keys named for the 0.1 deg threshold, ``*_0p1deg``,
@@ -199,14 +200,47 @@ class RuleSummary:
 
     def to_json(self) -> dict:
         """report.json's form of one rule of ``spb2``."""
-        out = self.draws.to_json()
-        threshold = out.pop("threshold_deg")  # last, after this record's own fields
-        out.update(rayleigh_k=self.rayleigh_k.to_json(), k_spb2=self.k_spb2.to_json(),
-                   torque_factor=self.torque_factor.to_json())
+        more = {}
         if self.torque_variants:
-            out["torque_variants"] = {n: v.to_json() for n, v in self.torque_variants.items()}
-        out["threshold_deg"] = threshold
-        return out
+            more["torque_variants"] = {n: v.to_json() for n, v in self.torque_variants.items()}
+        return _draws_json(self.draws, rayleigh_k=self.rayleigh_k.to_json(),
+                           k_spb2=self.k_spb2.to_json(),
+                           torque_factor=self.torque_factor.to_json(), **more)
+
+
+@dataclasses.dataclass(frozen=True)
+class VariantSummary:
+    """One scenario's prediction under a structural variant (`flighttrain.uncertainty.Variant`):
+    the summary of its draws, SPB2's Rayleigh k (N m s), the torque factor, and the
+    variant's transfer rule, equations of motion (``mode``), suspension and calibration
+    source."""
+
+    draws: DrawSummary
+    rayleigh_k: Quantiles
+    torque_factor: Quantiles
+    rule: str
+    mode: str
+    suspension: str
+    source: str
+
+    def metric(self, name: str) -> Quantiles:
+        """The quantiles of metric ``name`` (`DrawSummary.metric`)."""
+        return self.draws.metric(name)
+
+    def to_json(self) -> dict:
+        """report.json's form of one variant of ``structural``."""
+        return _draws_json(self.draws, rayleigh_k=self.rayleigh_k.to_json(),
+                           torque_factor=self.torque_factor.to_json(), rule=self.rule,
+                           mode=self.mode, suspension=self.suspension, source=self.source)
+
+
+def _draws_json(draws: DrawSummary, **fields) -> dict:
+    """``draws.to_json()`` with ``fields`` after it and ``threshold_deg`` last."""
+    out = draws.to_json()
+    threshold = out.pop("threshold_deg")
+    out.update(fields)
+    out["threshold_deg"] = threshold
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -62,6 +62,7 @@ from .prediction import (  # noqa: F401 (PP_KEYS, Prediction: their old home)
     Quantiles,
     RuleSummary,
     TorqueVariantSummary,
+    VariantSummary,
     quantiles,
 )
 from .systems import FlightTrain
@@ -288,7 +289,7 @@ def summarise_draws(
     metrics: Mapping[str, np.ndarray], threshold_deg: float = THRESHOLD_DEG, level: float = LEVEL
 ) -> dict:
     """Median and central 90% of each metric, and the exceedance probabilities, as a plain
-    dict (`flighttrain.prediction.DrawSummary.as_dict`; the structural variants' form)."""
+    dict (`flighttrain.prediction.DrawSummary.as_dict`)."""
     return DrawSummary.of(metrics, threshold_deg, level).as_dict()
 
 
@@ -465,7 +466,7 @@ def structural(
     devices=None,
 ) -> dict:
     """The prediction under alternative assumptions, each with its parameter uncertainty:
-    ``{scenario: {variant.key: summary}}`` in the order of ``variants``.
+    ``{scenario: {variant.key: VariantSummary}}`` in the order of ``variants``.
 
     All variants of a scenario are evaluated in one batch per mode.
     """
@@ -488,14 +489,13 @@ def structural(
             for i, (v, k_t, f) in enumerate(items):
                 n = len(k_t)
                 part = {m: val[i * n : (i + 1) * n] for m, val in res.items()}
-                s = summarise_draws(part)
-                s.update(
-                    rayleigh_k=quantiles(k_t),
-                    torque_factor=quantiles(f),
+                out[sc_name][v.key] = VariantSummary(
+                    draws=DrawSummary.of(part),
+                    rayleigh_k=Quantiles.of(k_t),
+                    torque_factor=Quantiles.of(f),
                     rule=v.rule,
                     mode=mode,
                     suspension=v.calibration.suspension,
                     source=v.calibration.source,
                 )
-                out[sc_name][v.key] = s
     return out

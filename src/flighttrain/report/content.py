@@ -31,7 +31,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
             src["spb2"] = {sc: {r: spb2_json[sc][r] for r in rules} for sc in ser.SCENARIOS}
     answer_json = answer_mod.build_answer(
         next(s for s in sources_json if s["used_for_answer"]), sources_json, rules)
-    struct = {sc: {key: ser.clean_summary(s) for key, s in pred.structural[sc].items()}
+    struct = {sc: {key: s.to_json() for key, s in pred.structural[sc].items()}
               for sc in ser.SCENARIOS}  # by `uncertainty.Variant` key; report.json by label
     struct_json = {sc: {pred.variants[key].label: s for key, s in struct[sc].items()}
                    for sc in ser.SCENARIOS}

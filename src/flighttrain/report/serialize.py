@@ -1,5 +1,7 @@
-"""report.json's pieces: quantile summaries cut to median/lo90/hi90, the calibration
-sources, the P-P table calibration and the data section, as JSON-ready dicts."""
+"""report.json's pieces: the calibration sources, ``spb2`` with its envelope over the
+rules, the P-P table calibration, the data section and the sweeps, as JSON-ready dicts
+(the predictions' own form, quantiles cut to median/lo90/hi90 (`SUMMARY_KEYS`), is their
+``to_json``: `flighttrain.prediction`)."""
 
 from __future__ import annotations
 
@@ -16,34 +18,6 @@ SCENARIO_LABELS = {"pm6": "+/-6 deg (12 deg, 666.67 s)", "p6m90": "+6/-90 deg (9
 
 
 SUMMARY_KEYS = ("median", "lo90", "hi90")
-
-
-def _q(d: dict) -> dict:
-    """Only median/lo90/hi90 of a quantile summary."""
-    return {k: d[k] for k in SUMMARY_KEYS}
-
-
-def clean_summary(s: dict) -> dict:
-    """Quantile summaries cut to median/lo90/hi90, nested dicts (torque variants) too; a
-    dict with an exceedance key (``p_exceed_0p1deg``, ...: named for the threshold, kept
-    for compatibility) also gets ``threshold_deg``, the threshold itself."""
-    out = {}
-    for k, v in s.items():
-        if isinstance(v, dict) and "median" in v:
-            out[k] = _q(v)
-        elif isinstance(v, dict):
-            out[k] = clean_summary(v)
-        else:
-            out[k] = v
-    return with_threshold(out)
-
-
-def with_threshold(d: dict) -> dict:
-    """``d`` with ``threshold_deg`` (`constants.THRESHOLD_DEG`) when it holds a key named
-    for the 0.1 deg threshold (``*_0p1deg``)."""
-    if any(str(k).endswith("0p1deg") for k in d):
-        d["threshold_deg"] = THRESHOLD_DEG
-    return d
 
 
 def source_json(src: dict, pred, rules) -> dict:
