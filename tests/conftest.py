@@ -19,25 +19,65 @@ SYSTEMS = ("quad", "single", "spb2")
 MODES = ("exact", "thesis")
 
 
+class _GoldenCase:
+    """tests/golden/regenerate.py in a subprocess (XLA on one thread, tests/determinism.py:
+    the same bits every run), started when the session's tests that need it are
+    collected, so that it runs beside the others (one core) instead of holding up its
+    first test; `wait` gives ``(normalised, raw)``, the folder of the three normalised
+    outputs tests/test_golden.py compares and the report's own output folder
+    tests/test_report.py checks."""
+
+    def __init__(self):
+        import subprocess
+        import sys
+        import tempfile
+
+        from tests.golden import case
+
+        self.root = Path(tempfile.mkdtemp(prefix="flighttrain-golden-test-"))
+        self.dest, self.raw = self.root / "outputs", self.root / "outputs" / "report"
+        self.log = (self.root / "regenerate.log").open("w+")
+        script = case.ROOT / "tests" / "golden" / "regenerate.py"
+        self.proc = subprocess.Popen([sys.executable, str(script), str(self.dest),
+                                      str(self.raw)], cwd=case.ROOT, stdout=self.log,
+                                     stderr=subprocess.STDOUT, text=True)
+
+    def wait(self) -> tuple[Path, Path]:
+        code = self.proc.wait()
+        self.log.seek(0)
+        assert code == 0, f"regenerate.py failed:\n{self.log.read()[-4000:]}"
+        return self.dest, self.raw
+
+    def close(self) -> None:
+        import shutil
+
+        if self.proc.poll() is None:  # an interrupted session
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+_golden: list[_GoldenCase] = []
+
+
+def pytest_collection_finish(session):
+    if any("golden_run" in item.fixturenames for item in session.items):
+        _golden.append(_GoldenCase())
+
+
+def pytest_sessionfinish(session, exitstatus):
+    while _golden:
+        _golden.pop().close()
+
+
 @pytest.fixture(scope="session")
-def golden_run(tmp_path_factory):
-    """The golden case (tests/golden/case.py) computed once per process by
-    tests/golden/regenerate.py in a subprocess, with XLA on one thread
-    (tests/determinism.py: the same bits every run): ``(normalised, raw)``, the folder of
-    the three normalised outputs tests/test_golden.py compares and the report's own
-    output folder tests/test_report.py checks (tests/run_suite.py keeps the two files in
-    one process)."""
-    import subprocess
-    import sys
-
-    from tests.golden import case
-
-    dest = tmp_path_factory.mktemp("golden")
-    raw = dest / "report"
-    run = subprocess.run([sys.executable, str(case.ROOT / "tests" / "golden" / "regenerate.py"),
-                          str(dest), str(raw)], cwd=case.ROOT, capture_output=True, text=True)
-    assert run.returncode == 0, f"regenerate.py failed:\n{run.stderr[-4000:]}"
-    return dest, raw
+def golden_run():
+    """``(normalised, raw)`` of the golden case (`_GoldenCase`), computed once per
+    process (tests/run_suite.py keeps test_golden and test_report in one process)."""
+    if not _golden:  # not seen at collection (a plugin added the test later)
+        _golden.append(_GoldenCase())
+    return _golden[0].wait()
 
 
 @pytest.fixture(scope="session")
