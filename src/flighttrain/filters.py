@@ -93,8 +93,15 @@ def second_order_lowpass(
     s0 = jnp.stack([y[0], 0.0 * y[0]])
     # the first sample is the initial state itself (no step before it)
     vecs = vecs.at[0].set(s0 - phi @ s0)
-    states = _affine_scan_vecs(phi, vecs, s0)
-    return states[:, 0]
+
+    def step(s, v):
+        s = phi @ s + v
+        return s, s[0]
+
+    # a sequential scan: the parallel prefix scan (`_affine_scan_vecs`) compiled in
+    # ~12 s per program and ran 2-3x slower on a CPU at the diagnosis's 5k samples
+    _, out = jax.lax.scan(step, s0, vecs, unroll=8)
+    return out
 
 
 def second_order_gain(freqs_hz, tau_s, zeta):

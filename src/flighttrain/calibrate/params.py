@@ -50,6 +50,12 @@ class ParamKey:
         return self.suspension in (None, suspension)
 
 
+def _sigmoid(u: np.ndarray) -> np.ndarray:
+    """The logistic function in NumPy, without overflow for large ``|u|``."""
+    e = np.exp(-np.abs(u))
+    return np.where(u >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
+
+
 @dataclasses.dataclass(frozen=True)
 class ParamSpec:
     """A fitted global parameter: start value, bounds, transform (``log`` or ``linear``)."""
@@ -70,10 +76,14 @@ class ParamSpec:
         return float(np.log(frac) - np.log1p(-frac))
 
     def to_external(self, u):
-        frac = jax.nn.sigmoid(u)
+        """The external value of internal ``u``: a JAX array (traced) for a JAX input,
+        a NumPy float for a NumPy or Python number (no dispatch, no wait on JAX's queue:
+        the diagnosis converts parameters thousands of times)."""
+        xp = jnp if isinstance(u, jax.Array) else np
+        frac = jax.nn.sigmoid(u) if xp is jnp else _sigmoid(np.asarray(u, float))
         if self.transform == "log":
             lo, hi = np.log(self.lower), np.log(self.upper)
-            return jnp.exp(lo + (hi - lo) * frac)
+            return xp.exp(lo + (hi - lo) * frac)
         return self.lower + (self.upper - self.lower) * frac
 
     def d_external(self, u):

@@ -167,7 +167,11 @@ class Chain(eqx.Module):
         rank order, each candidate's output where it is active."""
         terms = sorted(self._stage("output", params), key=lambda t: t[0].output_rank)
         for eff, p, on in terms:
-            out = self._select(on, eff.modify_output(out, p, ctx), out)
+            if on is None:
+                out = eff.modify_output(out, p, ctx)
+            else:  # an inactive candidate's output is not computed (a filter's scan)
+                out = jax.lax.cond(on, lambda o, e=eff, p=p: e.modify_output(o, p, ctx),
+                                   lambda o: o, out)
         return out
 
     def solver(
