@@ -53,6 +53,37 @@ def save_figure(fig, path: Path) -> Path:
     return path
 
 
+def _save_run_figure(path: Path, args: tuple) -> Path:
+    """`fit_run_figure` of ``args`` written to ``path`` (a worker's job)."""
+    return save_figure(fit_run_figure(*args), path)
+
+
+def save_run_figures(jobs: list[tuple[Path, tuple]], meanwhile=None, workers: int = 2) -> None:
+    """Each job ``(path, args)``: `fit_run_figure` ``(*args)`` written to ``path``, in
+    ``workers`` spawned processes (matplotlib draws on one core; the fit's 18 run
+    figures took ~8 s in one process); ``meanwhile()`` runs in this process while they
+    draw. Fewer than four jobs, or ``workers`` below 2: all here, in order. A worker's
+    error is raised here; Ctrl-C stops the workers (they share the terminal's signal)."""
+    if len(jobs) < 4 or workers < 2:
+        for path, args in jobs:
+            _save_run_figure(path, args)
+        if meanwhile is not None:
+            meanwhile()
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(_save_run_figure, path, args) for path, args in jobs]
+        if meanwhile is not None:
+            meanwhile()
+        for fut in futures:
+            fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def fit_run_figure(t, y, model, mask, title: str, t_on: float, t_off: float, noise: float):
     """One run: data and fit (top), residual with the +/-1 sigma band (bottom)."""
     t, y, model, mask = (np.asarray(a) for a in (t, y, model, mask))

@@ -60,22 +60,39 @@ class Problem(eqx.Module):
         return 0.5 * sum(jnp.sum(r**2) for r in res.values()) + 0.5 * jnp.sum(prior**2)
 
 
+def read_columns(layout: Layout, susp: str) -> tuple[int, ...]:
+    """The indices of the globals that suspension ``susp``'s model reads (its own and
+    the shared ones, `Layout.physical_name` of every parameter's base name): the other
+    suspension's globals have zero columns in its Jacobian."""
+    bases = dict.fromkeys(key.base for key in layout.global_keys)
+    names = {layout.physical_name(b, susp) for b in bases}
+    return tuple(i for i, n in enumerate(layout.global_names) if n in names)
+
+
 def _run_jacobians(problem: Problem, theta, engine: str, susp: str):
-    """Per-run residuals (R, N) and Jacobians w.r.t. (globals, own nuisance) (R, N, G+P)."""
+    """Per-run residuals (R, N) and Jacobians w.r.t. (globals, own nuisance) (R, N, G+P);
+    forward mode along the globals the suspension reads (`read_columns`) and the run's
+    nuisance only, the other globals' columns zero."""
     lay = problem.layout
     g, nus = lay.split(theta)
     model = problem.models[susp]
+    cols = jnp.asarray(read_columns(lay, susp), dtype=int)
+    n_read = cols.shape[0]
 
     def one(nu, run, y, w):
         def res(params):
-            gg, nn = params[: lay.n_global], params[lay.n_global :]
+            gg, nn = g.at[cols].set(params[:n_read]), params[n_read:]
             return (model.predict(gg, nn, run, engine) - y) * w
 
-        params = jnp.concatenate([g, nu])
+        params = jnp.concatenate([g[cols], nu])
         # the residuals as the Jacobian pass's primal (has_aux): one solve per run, one
         # trace, instead of a second, separate forward solve
         jac, r = jax.jacfwd(lambda p: (lambda v: (v, v))(res(p)), has_aux=True)(params)
-        return r, jac
+        full = jnp.zeros(jac.shape[:-1] + (lay.n_global + nu.shape[0],), jac.dtype)
+        full = full.at[..., cols].set(jac[..., :n_read]).at[..., lay.n_global :].set(
+            jac[..., n_read:]
+        )
+        return r, full
 
     return jax.vmap(one)(nus[susp], problem.inputs[susp], problem.y[susp], problem.w[susp])
 

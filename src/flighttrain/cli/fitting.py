@@ -224,15 +224,20 @@ def _print_calibration(result, cal: dict, stuck: list[str]) -> None:
 
 
 def _fit_figures(result, pp_rows, out: Path) -> None:
-    """A figure per run and the overview."""
-    from ..plots import fit_overview_figure, fit_run_figure, save_figure
+    """A figure per run (drawn in worker processes) and the overview (drawn here
+    meanwhile)."""
+    import numpy as np
+
+    from ..plots import fit_overview_figure, save_figure, save_run_figures
 
     preds = result.predictions()
+    jobs = []
     for s in result.layout.suspensions:
         b = result.batches[s]
         for i, run in enumerate(b.runs):
-            fig = fit_run_figure(b.t[i], b.y[i], preds[s][i], b.mask[i], run.run_id,
-                                 run.motor_on_s, run.motor_off_s, float(b.sigma[i]))
-            save_figure(fig, out / f"fit_{run.run_id}.png")
-    save_figure(fit_overview_figure(result.runs, pp_rows, result.parameters),
-                out / "overview.png")
+            args = (np.asarray(b.t[i]), np.asarray(b.y[i]), np.asarray(preds[s][i]),
+                    np.asarray(b.mask[i]), run.run_id, float(run.motor_on_s),
+                    float(run.motor_off_s), float(b.sigma[i]))
+            jobs.append((out / f"fit_{run.run_id}.png", args))
+    save_run_figures(jobs, meanwhile=lambda: save_figure(
+        fit_overview_figure(result.runs, pp_rows, result.parameters), out / "overview.png"))
