@@ -500,12 +500,17 @@ def bench_pipeline(stages: list[str], tmp: Path, log) -> dict:
     commands = dict(
         diagnose=[exe, "diagnose", str(data), "--out", str(tmp / "diagnosis")],
         report=[exe, "report", str(data), "--out", str(tmp / "report")],
+        # the README's main job exactly as a user types it (design + report with the
+        # published P-P table: the Makefile's two commands, out/ in the repository)
+        make_report=["make", "-s", "-C", str(ROOT), "report"],
     )
     for stage in [s for s in stages if s in commands]:
         log(f"pipeline: {stage} (cold)")
         r = _run_timed(commands[stage], _cache_env(tmp / f"cache_{stage}"), 3600)
         out[stage] = dict(
-            command=" ".join(["flighttrain", *commands[stage][1:3]]), cold_s=r["wall_s"],
+            command=("make report" if stage == "make_report"
+                     else " ".join(["flighttrain", *commands[stage][1:3]])),
+            cold_s=r["wall_s"],
             rc=r["rc"], peak_mem_mb=r["peak_mb"], load_before=r["load_before"],
             load_after=r["load_after"],
             **({"note": r["stderr_tail"]} if r["rc"] != 0 else {}),
@@ -602,8 +607,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--sections", default="cases,batch,cli,pipeline",
                     help="which parts to run: cases, batch, cli, pipeline")
     ap.add_argument("--pipeline", default="fit",
-                    help="pipeline commands to time: fit, diagnose, report (diagnose and "
-                         "report take minutes each)")
+                    help="pipeline commands to time: fit, diagnose, report, make_report "
+                         "(the Makefile's main job; diagnose and the reports take minutes "
+                         "each)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "latest.json"))
     return ap
@@ -873,7 +879,7 @@ def _format_cli_pipeline(r: dict) -> list[str]:
         )
     pipe = r.get("pipeline") or {}
     limits = dict(fit=("fit_cold_s", "fit_warm_s"), diagnose=("diagnose_cold_s", None),
-                  report=("report_cold_s", None))
+                  report=("report_cold_s", None), make_report=("report_cold_s", None))
     for stage, p in pipe.items():
         cold_t, warm_t = limits.get(stage, (None, None))
         text = f"  pipeline {p.get('command', stage)}: cold {p['cold_s']:.1f} s"
