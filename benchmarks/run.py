@@ -541,6 +541,20 @@ def _spawn(args: list[str], tmp: Path, timeout: float) -> dict:
     return json.loads(lines[-1][len("RESULT ") :])
 
 
+def _commit() -> str | None:
+    """The measured code's commit (``+dirty`` with uncommitted changes to tracked files),
+    None outside a git checkout."""
+    try:
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain",
+                                "--untracked-files=no", "--", "src"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
+
+
 def _machine() -> dict:
     import importlib.metadata as md
 
@@ -563,6 +577,7 @@ def _machine() -> dict:
     except OSError:
         load = None
     return dict(
+        commit=_commit(),
         cpu_count=os.cpu_count(),
         cpu_model=cpu_model,
         platform=platform.platform(),

@@ -4,11 +4,18 @@ A single small ODE solve runs its XLA while-loop on one thread; letting the OS m
 between cores cost ~1.7x on the 2-core CI machine (measured: SPB2 `pm6` 2.9 s pinned
 against 5.0 s unpinned, jax 0.10 CPU). The command line pins itself to one core for
 single solves; set ``FLIGHTTRAIN_PIN=0`` to opt out.
+
+`CompilePool`: background threads that compile (and first run) programs while the
+calling thread works on (the fit's and the diagnosis's warm-ups).
 """
 
 from __future__ import annotations
 
 import os
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
 
 
 def pin_to_one_core() -> bool:
@@ -21,3 +28,35 @@ def pin_to_one_core() -> bool:
     except OSError:
         return False
     return True
+
+
+class CompilePool:
+    """Background threads for compilations (XLA compiles without the GIL): ``submit``
+    returns a `concurrent.futures.Future`; ``close`` lets the threads end once the queue
+    is done. Daemon threads, so that compilations still running never hold up the
+    process's exit (an error, Ctrl-C)."""
+
+    def __init__(self, n_threads: int = 2):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._n = n_threads
+        for i in range(n_threads):
+            name = f"flighttrain-compile-{i}"
+            threading.Thread(target=self._work, name=name, daemon=True).start()
+
+    def submit(self, fn: Callable, *args) -> Future:
+        fut: Future = Future()
+        self._queue.put((fut, fn, args))
+        return fut
+
+    def close(self) -> None:
+        for _ in range(self._n):
+            self._queue.put(None)
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            fut, fn, args = item
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn(*args))
+                except BaseException as exc:  # handed to the waiting fit
+                    fut.set_exception(exc)

@@ -6,15 +6,18 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..data.imu import Dataset
 from ..effects import chain
 from ..errors import FlightTrainError
-from .nonlinear import diffrax_final_check, length_groups
+from ..runtime import CompilePool
+from .nonlinear import diffrax_final_check, length_groups, nonlinear_residuals
 from .optimise import levenberg_marquardt, optax_start
-from .problem import prepare
+from .problem import _jac_jit, prepare
 from .recipe import Recipe, default_recipe
 from .summary import FitResult, FitState, summarise
 
@@ -58,9 +61,13 @@ def fit(
         raise FlightTrainError(f"theta0 has {len(theta)} entries, the layout needs {layout.size}")
     theta, free = _held(layout, batches, theta, fixed or {}, exclude_runs)
     info = dict(adam_steps=0)
-    if (theta0 is None if robust_start is None else robust_start) and not has_forces:
+    robust = (theta0 is None if robust_start is None else robust_start) and not has_forces
+    groups = {s: length_groups(b) for s, b in batches.items()}
+    warm = _warm_up(problem, theta, groups, engine == "diffrax") if robust else {}
+    if robust:
         theta, info = optax_start(problem, theta, recipe, progress, free=free)
     check = None
+    _wait(warm.get("linear", ()))
     if engine == "diffrax" and not has_forces:
         # converge on the exact-linear engine first (fast), then the nonlinear solve as
         # the final check
@@ -68,8 +75,8 @@ def fit(
             problem, theta, "linear", recipe, progress, free=free
         )
         info.update({f"linear_{k}": v for k, v in lin_info.items()})
-        groups = {s: length_groups(b) for s, b in batches.items()}
         sigma = {s: b.sigma for s, b in batches.items()}
+        _wait(warm.get("diffrax", ()))
         theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
             problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
         )
@@ -88,6 +95,28 @@ def fit(
     result = summarise(state, loss, jtj, jtr, blocks, info)
     return dataclasses.replace(result, nonlinear_check=check,
                                wall_s=time.perf_counter() - t_start)
+
+
+def _warm_up(problem, theta, groups: dict, nonlinear: bool) -> dict[str, list[Future]]:
+    """The later stages' programs compiled (and run once, at ``theta``) on two background
+    threads while the robust start runs here (XLA compiles without the GIL): the
+    exact-linear Jacobian of each suspension (``linear``) and, for the diffrax final
+    check, the nonlinear residuals (``diffrax``). A fit's first minute on a cold cache
+    is mostly compilation."""
+    pool = CompilePool(2)
+    th = jnp.asarray(theta)
+    futs = dict(linear=[pool.submit(_jac_jit, problem, th, "linear", s)
+                        for s in problem.layout.suspensions])
+    if nonlinear:
+        futs["diffrax"] = [pool.submit(nonlinear_residuals, problem, th, groups)]
+    pool.close()  # the submitted programs still run
+    return futs
+
+
+def _wait(futures) -> None:
+    """Wait for warm-up ``futures`` (a compilation's error is raised here)."""
+    for fut in futures:
+        fut.result()
 
 
 def _held(layout, batches, theta, fixed: dict[str, float], exclude_runs):

@@ -1,15 +1,10 @@
 """The workspace's compiled programs and their compilation: directional Jacobians of one
 suspension's weighted residuals, the residuals, the motor-time shift prior, the effects'
 mask of a problem's models (a traced input of those programs), the padding
-of a problem's runs to repeating shapes (see `flighttrain.diagnose.workspace`), and a
-pool of background threads that compiles them."""
+of a problem's runs to repeating shapes (see `flighttrain.diagnose.workspace`); the pool
+of background threads that compiles them is `flighttrain.runtime.CompilePool`."""
 
 from __future__ import annotations
-
-import queue
-import threading
-from collections.abc import Callable
-from concurrent.futures import Future
 
 import equinox as eqx
 import jax
@@ -17,42 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import calibrate as calib
+from ..runtime import CompilePool  # noqa: F401  (re-exported: workspace, select)
 
 #: runs of a suspension are padded to a multiple of this many samples (see the module doc)
 PAD_SAMPLES = 256
-
-
-class CompilePool:
-    """Background threads for compilations (XLA compiles without the GIL): ``submit``
-    returns a `concurrent.futures.Future`; ``close`` lets the threads end once the queue
-    is done. Daemon threads, so that compilations still running never hold up the
-    process's exit (an error, Ctrl-C)."""
-
-    def __init__(self, n_threads: int = 2):
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._n = n_threads
-        for i in range(n_threads):
-            name = f"flighttrain-compile-{i}"
-            threading.Thread(target=self._work, name=name, daemon=True).start()
-
-    def submit(self, fn: Callable, *args) -> Future:
-        fut: Future = Future()
-        self._queue.put((fut, fn, args))
-        return fut
-
-    def close(self) -> None:
-        for _ in range(self._n):
-            self._queue.put(None)
-
-    def _work(self) -> None:
-        while (item := self._queue.get()) is not None:
-            fut, fn, args = item
-            if fut.set_running_or_notify_cancel():
-                try:
-                    fut.set_result(fn(*args))
-                except BaseException as exc:  # handed to the waiting fit
-                    fut.set_exception(exc)
-
 
 
 @eqx.filter_jit
