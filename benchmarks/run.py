@@ -541,18 +541,15 @@ def _spawn(args: list[str], tmp: Path, timeout: float) -> dict:
     return json.loads(lines[-1][len("RESULT ") :])
 
 
-def _commit() -> str | None:
-    """The measured code's commit (``+dirty`` with uncommitted changes to tracked files),
-    None outside a git checkout."""
-    try:
-        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain",
-                                "--untracked-files=no", "--", "src"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return head + ("+dirty" if dirty else "")
+def _commit() -> str:
+    """The measured code's commit: `experiments.blind_registered.method_commit` (the
+    project's one reader of it; ``+dirty`` with uncommitted changes, ``unknown``
+    outside a git checkout)."""
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from experiments.blind_registered import method_commit
+
+    return method_commit()
 
 
 def _machine() -> dict:

@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import calibrate as calib
-from ..runtime import CompilePool  # noqa: F401  (re-exported: workspace, select)
 
 #: runs of a suspension are padded to a multiple of this many samples (see the module doc)
 PAD_SAMPLES = 256

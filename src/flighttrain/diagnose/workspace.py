@@ -49,10 +49,10 @@ from .. import calibrate as calib
 from ..calibrate.optimise import LMOptions, minimise_lm
 from ..data.imu import Dataset
 from ..effects import Effect
+from ..runtime import CompilePool
 from .books import BASE_PARAMS, ParameterBooks
 from .programs import (
     PAD_SAMPLES,
-    CompilePool,
     _directional_jacobians,
     _masked,
     _pad_problem,
