@@ -58,6 +58,7 @@ WEIGHT_S = {
     "test_metrics.py": 10.0,
     "test_physics.py": 281.0,
     "test_reference_data.py": 11.0,
+    "test_runtime.py": 5.0,
     "test_report.py": 15.0,
     "test_report_design.py": 5.0,
     "test_report_independent.py": 5.0,

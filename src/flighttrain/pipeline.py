@@ -49,7 +49,8 @@ THESIS_FACTOR = 1.0
 
 def configure_process(pin: bool = False) -> None:
     """Before the first computation of a command (or of a worker process): the XLA
-    compile cache, equinox's runtime checks as NaN, optionally one core.
+    compile cache, equinox's runtime checks as NaN, freed memory kept for reuse
+    (`flighttrain.runtime.keep_freed_memory`), optionally one core.
 
     Equinox's runtime checks return NaN instead of raising through a host callback
     (``EQX_ON_ERROR=nan``, unless the environment sets it): JAX never writes a program
@@ -65,16 +66,19 @@ def configure_process(pin: bool = False) -> None:
 
     if "equinox" not in sys.modules:
         os.environ.setdefault("EQX_ON_ERROR", "nan")
-    enable_compile_cache()
-    if pin:
-        from .runtime import pin_to_one_core
+    from .runtime import keep_freed_memory, pin_to_one_core
 
+    enable_compile_cache()
+    keep_freed_memory()
+    if pin:
         pin_to_one_core()
 
 
 def enable_compile_cache() -> None:
     """Keep XLA compilations across invocations (``~/.cache/flighttrain/jax``): a repeated
-    command skips the compile. ``FLIGHTTRAIN_CACHE=0`` turns it off."""
+    command skips the compile. ``FLIGHTTRAIN_CACHE=0`` turns it off. Every program that
+    took at least 0.1 s to compile is kept (JAX's default keeps those of 1 s: a warm
+    `fit` recompiled ~40 smaller ones, 6.3 s of compilation against 2.5 s now)."""
     import jax
 
     if os.environ.get("FLIGHTTRAIN_CACHE", "1") == "0":
@@ -85,7 +89,7 @@ def enable_compile_cache() -> None:
     except OSError:
         return
     jax.config.update("jax_compilation_cache_dir", str(base))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
 
 # ----------------------------------------------------------------------------- options

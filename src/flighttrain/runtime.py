@@ -5,6 +5,11 @@ between cores cost ~1.7x on the 2-core CI machine (measured: SPB2 `pm6` 2.9 s pi
 against 5.0 s unpinned, jax 0.10 CPU). The command line pins itself to one core for
 single solves; set ``FLIGHTTRAIN_PIN=0`` to opt out.
 
+`keep_freed_memory`: glibc's allocator keeps freed buffers of up to 32 MB for reuse
+instead of handing them back to the OS (the vmapped batches allocate the same large
+buffers again and again; each fresh page was a page fault). Set
+``FLIGHTTRAIN_MALLOPT=0`` to opt out.
+
 `CompilePool`: background threads that compile (and first run) programs while the
 calling thread works on (the fit's and the diagnosis's warm-ups).
 """
@@ -28,6 +33,38 @@ def pin_to_one_core() -> bool:
     except OSError:
         return False
     return True
+
+
+#: glibc ``mallopt`` parameters (malloc.h): buffers up to `MMAP_THRESHOLD_BYTES` come
+#: from the heap, and up to `TRIM_THRESHOLD_BYTES` of freed heap stay in the process
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_BYTES = 32 * 2**20  # glibc's largest on 64-bit systems
+TRIM_THRESHOLD_BYTES = 2**30
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc's allocator reuse freed buffers of up to 32 MB instead of returning them
+    to the OS (Linux with glibc only; the results do not change, only where their memory
+    comes from). Returns whether it did.
+
+    By default glibc serves every allocation above a (dynamic) threshold with a fresh
+    ``mmap`` and unmaps it on free: the uncertainty stage's batches of 128 draws (~100
+    MB of phase-window buffers) took 2.5 million page faults and ~6 s of system time per
+    4000 SPB2 draws, the fit ~2 million; with the heap kept, 4000 draws with the
+    stop-phase envelopes took 9.8 s instead of 14.5-15.3 s (2 cores; bit-identical).
+    """
+    if os.environ.get("FLIGHTTRAIN_MALLOPT", "1") == "0":
+        return False
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
+        mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+    )
 
 
 class CompilePool:

@@ -158,6 +158,13 @@ def __getattr__(name):
 # ----------------------------------------------------------------------------- propagation
 
 
+#: draws per batch with the stop-phase envelopes (each draw's 256 x 401 phase-window
+#: pitch is 0.8 MB): 4000 SPB2 draws took 9.8 s at 32, 10.2 s at 128 and 10.7 s at 8
+#: (2 cores, freed memory kept: `flighttrain.runtime.keep_freed_memory`; the numbers do
+#: not depend on it)
+ENVELOPE_BATCH = 32
+
+
 @functools.lru_cache(maxsize=16)
 def _metrics_fn(mode: Mode, settle_deg: float, envelope: bool):
     """One draw's metrics, ``fn(point, system, scenario)`` (one function per setting, so
@@ -190,14 +197,14 @@ def propagate_draws(
     """Metrics (`flighttrain.sweep.response_metrics`) of ``system`` with Rayleigh ``k``
     (N m s) and ``scenario`` with torques times ``f``, one row per draw, in one vmapped,
     sharded batch (exact linear response). ``phase_envelope`` adds the stop-phase
-    envelopes (`flighttrain.sweep.stop_phase_envelope`; batches of at most 128 draws,
-    for memory)."""
+    envelopes (`flighttrain.sweep.stop_phase_envelope`; batches of at most
+    `ENVELOPE_BATCH` draws)."""
     from .sweep import DEFAULT_SETTLE_DEG, evaluate
 
     settle = DEFAULT_SETTLE_DEG if settle_threshold_deg is None else settle_threshold_deg
     fn = _metrics_fn(mode, float(settle), bool(phase_envelope))
     if phase_envelope:
-        batch_size = min(batch_size, 128)
+        batch_size = min(batch_size, ENVELOPE_BATCH)
     return evaluate(
         fn,
         {"rayleigh_k": np.asarray(k, float), "torque_scale": np.asarray(f, float)},
