@@ -194,13 +194,24 @@ def write_text(path: Path, text: str) -> Path:
     return _atomic(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
+#: rows formatted per string operation by `write_csv`
+CSV_CHUNK_ROWS = 20_000
+
+
 def write_csv(path: Path, columns: dict[str, np.ndarray], fmt: str = "%.9g") -> Path:
-    """A CSV with a header row from named equal-length columns."""
+    """A CSV with a header row from named equal-length columns: the bytes
+    `numpy.savetxt` writes (``fmt`` per value, ``,`` between, ``\\n`` after each row), with
+    each chunk of `CSV_CHUNK_ROWS` rows formatted by one ``%`` operation instead of one
+    per row (the design's 0.93-million-row profile: 1.75 -> 0.98 s)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    header = ",".join(names)
+    row = ",".join([fmt] * data.shape[1]) + "\n"
 
     def write(p):
-        np.savetxt(p, data, delimiter=",", header=header, comments="", fmt=fmt)
+        with open(p, "w", encoding="utf-8") as fh:
+            fh.write(",".join(names) + "\n")
+            for i in range(0, data.shape[0], CSV_CHUNK_ROWS):
+                part = data[i : i + CSV_CHUNK_ROWS]
+                fh.write((row * part.shape[0]) % tuple(part.ravel().tolist()))
 
     return _atomic(path, write)

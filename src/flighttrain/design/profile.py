@@ -161,26 +161,39 @@ class Profile(eqx.Module):
 
 
 def kinematics(profile: Profile, ts):
-    """`Profile.kinematics`, compiled per move and phase shapes (not per name)."""
-    return _kinematics(profile.move, profile.start, profile.stop, jnp.asarray(ts, float))
+    """`Profile.kinematics` for output (files, figures): the acceleration segments from a
+    small program compiled per phase shapes, the integration in NumPy (the whole
+    integration compiled ~1 s for every profile and time grid: 8 compilations per
+    design run)."""
+    edges, value, slope = (np.asarray(a) for a in _alpha_input_jit(profile.move, profile.start,
+                                                                    profile.stop))
+    return _integrate(np, edges, value, slope, np.asarray(ts, float))
 
 
 @eqx.filter_jit
 def _kinematics(move, start, stop, ts):
-    profile = Profile("p", move, start, stop)
-    inp_alpha = _alpha_input(profile)
-    e, v, s = inp_alpha
-    h = jnp.diff(e)
+    return _integrate(jnp, *_alpha_input(Profile("p", move, start, stop)), ts)
+
+
+def _integrate(xp, e, v, s, ts):
+    """``(angle rad, rate rad/s, alpha rad/s^2)`` at ``ts`` of the acceleration segments
+    ``(edges, value, slope)``, integrated exactly; ``xp`` is `numpy` or `jax.numpy`."""
+    h = xp.diff(e)
     dw = v * h + 0.5 * s * h**2
-    w0 = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dw)[:-1]])
+    w0 = xp.concatenate([xp.zeros(1), xp.cumsum(dw)[:-1]])
     dth = w0 * h + v * h**2 / 2 + s * h**3 / 6
-    th0 = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dth)[:-1]])
-    seg = jnp.clip(jnp.searchsorted(e, ts, side="right") - 1, 0, h.shape[0] - 1)
-    dt = jnp.clip(ts - e[seg], 0.0, None)
+    th0 = xp.concatenate([xp.zeros(1), xp.cumsum(dth)[:-1]])
+    seg = xp.clip(xp.searchsorted(e, ts, side="right") - 1, 0, h.shape[0] - 1)
+    dt = xp.clip(ts - e[seg], 0.0, None)
     alpha = v[seg] + s[seg] * dt
     rate = w0[seg] + v[seg] * dt + s[seg] * dt**2 / 2
     angle = th0[seg] + w0[seg] * dt + v[seg] * dt**2 / 2 + s[seg] * dt**3 / 6
     return angle, rate, alpha
+
+
+@eqx.filter_jit
+def _alpha_input_jit(move, start, stop):
+    return _alpha_input(Profile("p", move, start, stop))
 
 
 def _alpha_input(profile: Profile):
