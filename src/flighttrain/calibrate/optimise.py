@@ -35,6 +35,20 @@ def _vg_jit(problem: Problem, theta, engine: str, robust: bool):
     return jax.value_and_grad(loss)(theta)
 
 
+#: the robust start's optimiser (module level: one object, so the compiled step is reused)
+ADAM = optax.adam(0.05)
+
+
+@eqx.filter_jit
+def _adam_step(problem: Problem, theta, state, mask):
+    """One Adam step of `optax_start` (the Cauchy loss's value at ``theta`` and the
+    moved ``theta`` and state) in one compiled program: the 150 steps dispatched the
+    optimiser's arithmetic op by op before (~45 ms a step)."""
+    value, grad = _vg_jit(problem, theta, "linear", True)
+    updates, state = ADAM.update(grad * mask, state, theta)
+    return value, optax.apply_updates(theta, updates * mask), state
+
+
 def optax_start(
     problem: Problem,
     theta0,
@@ -50,13 +64,10 @@ def optax_start(
     sub = _subsample(problem, stride)
     mask = jnp.ones(len(theta0)) if free is None else jnp.asarray(free, dtype=float)
     theta = jnp.asarray(theta0)
-    adam = optax.adam(0.05)
-    state = adam.init(theta)
+    state = ADAM.init(theta)
     value = jnp.inf
     for i in range(recipe.adam_steps):
-        value, grad = _vg_jit(sub, theta, "linear", True)
-        updates, state = adam.update(grad * mask, state, theta)
-        theta = optax.apply_updates(theta, updates * mask)
+        value, theta, state = _adam_step(sub, theta, state, mask)
         if progress:
             progress("adam", i + 1, recipe.adam_steps)
     # tanh-bounded shifts pushed to saturation would give Levenberg-Marquardt no gradient
