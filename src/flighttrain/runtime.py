@@ -5,8 +5,8 @@ between cores cost ~1.7x on the 2-core CI machine (measured: SPB2 `pm6` 2.9 s pi
 against 5.0 s unpinned, jax 0.10 CPU). The command line pins itself to one core for
 single solves; set ``FLIGHTTRAIN_PIN=0`` to opt out.
 
-`keep_freed_memory`: glibc's allocator keeps freed buffers of up to 32 MB for reuse
-instead of handing them back to the OS (the vmapped batches allocate the same large
+`keep_freed_memory`: glibc's allocator keeps freed buffers for reuse (one arena,
+buffers up to 1 GB) instead of handing them back to the OS (the vmapped batches allocate the same large
 buffers again and again; each fresh page was a page fault). Set
 ``FLIGHTTRAIN_MALLOPT=0`` to opt out.
 
@@ -35,23 +35,27 @@ def pin_to_one_core() -> bool:
     return True
 
 
-#: glibc ``mallopt`` parameters (malloc.h): buffers up to `MMAP_THRESHOLD_BYTES` come
-#: from the heap, and up to `TRIM_THRESHOLD_BYTES` of freed heap stay in the process
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-MMAP_THRESHOLD_BYTES = 32 * 2**20  # glibc's largest on 64-bit systems
-TRIM_THRESHOLD_BYTES = 2**30
+#: glibc ``mallopt`` parameters (malloc.h): one arena for all threads, buffers up to
+#: `MMAP_THRESHOLD_BYTES` from it, and up to `TRIM_THRESHOLD_BYTES` of freed memory kept
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
+MMAP_THRESHOLD_BYTES = 2**30
+TRIM_THRESHOLD_BYTES = 2**31 - 1
 
 
 def keep_freed_memory() -> bool:
-    """Let glibc's allocator reuse freed buffers of up to 32 MB instead of returning them
-    to the OS (Linux with glibc only; the results do not change, only where their memory
-    comes from). Returns whether it did.
+    """Let glibc's allocator reuse freed buffers (up to 1 GB each) instead of returning
+    them to the OS (Linux with glibc only; the results do not change, only where their
+    memory comes from). Call it before the first computation (XLA's threads then share
+    the one arena). Returns whether it did.
 
     By default glibc serves every allocation above a (dynamic) threshold with a fresh
-    ``mmap`` and unmaps it on free: the uncertainty stage's batches of 128 draws (~100
-    MB of phase-window buffers) took 2.5 million page faults and ~6 s of system time per
-    4000 SPB2 draws, the fit ~2 million; with the heap kept, 4000 draws with the
-    stop-phase envelopes took 9.8 s instead of 14.5-15.3 s (2 cores; bit-identical).
+    ``mmap`` and unmaps it on free, and each thread's arena gives its free pages back:
+    the vmapped batches allocate the same large buffers again and again, and every fresh
+    page is a page fault. Measured (2 cores): 4000 SPB2 draws with the stop-phase
+    envelopes 2.4 million faults and ~5 s of system time -> 18 thousand and 0.1 s
+    (14.5-15.3 s -> 9.8 s wall); a warm fit 2.1 million -> 0.36 million faults, peak
+    memory 1.02 -> 1.19 GB. Freed buffers up to 32 MB kept in the per-thread arenas were
+    not enough: faults came back whenever XLA's threads allocated in their own arenas.
     """
     if os.environ.get("FLIGHTTRAIN_MALLOPT", "1") == "0":
         return False
@@ -62,9 +66,9 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
-        mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
-    )
+    settings = ((M_ARENA_MAX, 1), (M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
+                (M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+    return all([bool(mallopt(k, v)) for k, v in settings])
 
 
 class CompilePool:
