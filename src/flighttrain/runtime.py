@@ -39,7 +39,7 @@ def pin_to_one_core() -> bool:
 #: `MMAP_THRESHOLD_BYTES` from it, and up to `TRIM_THRESHOLD_BYTES` of freed memory kept
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
 MMAP_THRESHOLD_BYTES = 2**30
-TRIM_THRESHOLD_BYTES = 2**31 - 1
+TRIM_THRESHOLD_BYTES = 2**29
 
 
 def keep_freed_memory() -> bool:
