@@ -54,8 +54,9 @@ def keep_freed_memory() -> bool:
     page is a page fault. Measured (2 cores): 4000 SPB2 draws with the stop-phase
     envelopes 2.4 million faults and ~5 s of system time -> 38 thousand and 0.2 s
     (14.5-15.3 s -> 9.8 s wall); a warm fit 2.1 million -> 0.36 million faults, peak
-    memory 1.02 -> 1.17 GB (at most 512 MB of freed memory kept). Freed buffers up to 32 MB kept in the per-thread arenas were
-    not enough: faults came back whenever XLA's threads allocated in their own arenas.
+    memory 1.02 -> 1.17 GB (at most 512 MB of freed memory kept). Freed buffers up to
+    32 MB kept in the per-thread arenas were not enough: faults came back whenever XLA's
+    threads allocated in their own arenas.
     """
     if os.environ.get("FLIGHTTRAIN_MALLOPT", "1") == "0":
         return False
