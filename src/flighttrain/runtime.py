@@ -6,9 +6,9 @@ against 5.0 s unpinned, jax 0.10 CPU). The command line pins itself to one core 
 single solves; set ``FLIGHTTRAIN_PIN=0`` to opt out.
 
 `keep_freed_memory`: glibc's allocator keeps freed buffers for reuse (one arena,
-buffers up to 1 GB) instead of handing them back to the OS (the vmapped batches allocate the same large
-buffers again and again; each fresh page was a page fault). Set
-``FLIGHTTRAIN_MALLOPT=0`` to opt out.
+buffers up to 1 GB) instead of handing them back to the OS (the vmapped batches
+allocate the same large buffers again and again; each fresh page was a page fault).
+Set ``FLIGHTTRAIN_MALLOPT=0`` to opt out.
 
 `CompilePool`: background threads that compile (and first run) programs while the
 calling thread works on (the fit's and the diagnosis's warm-ups).
