@@ -170,11 +170,6 @@ def kinematics(profile: Profile, ts):
     return _integrate(np, edges, value, slope, np.asarray(ts, float))
 
 
-@eqx.filter_jit
-def _kinematics(move, start, stop, ts):
-    return _integrate(jnp, *_alpha_input(Profile("p", move, start, stop)), ts)
-
-
 def _integrate(xp, e, v, s, ts):
     """``(angle rad, rate rad/s, alpha rad/s^2)`` at ``ts`` of the acceleration segments
     ``(edges, value, slope)``, integrated exactly; ``xp`` is `numpy` or `jax.numpy`."""
@@ -296,7 +291,7 @@ def initial_beta(spec: ShapeSpec) -> Float[Array, " M"]:
 def _constraint_values(move, start, stop):
     profile = Profile("p", move, start, stop)
     t_on, a_end, off, d_end, _ = profile.times()
-    angle, rate, _ = _kinematics(move, start, stop, jnp.stack([a_end, d_end]))
+    angle, rate, _ = _integrate(jnp, *_alpha_input(profile), jnp.stack([a_end, d_end]))
     return angle, rate, profile.constant_s(), profile.peak_torque_nm()
 
 
