@@ -411,14 +411,30 @@ def run_diagnoses(
     return out
 
 
-def release_compiled() -> None:
-    """Drop jax's compiled programs after a set. Each set's shapes compile programs of
-    their own, and every live XLA CPU program holds ~3 memory maps: a process diagnosing
-    set after set passes Linux's 65530 maps (vm.max_map_count) within a few sets, and the
-    next compilation dies with a segmentation fault (seen: 17k maps after one set)."""
+#: a worker drops jax's compiled programs when it holds more memory maps than this
+MAX_MAPS = 40_000
+
+
+def release_compiled(max_maps: int = MAX_MAPS) -> bool:
+    """Drop jax's compiled programs after a set if the process holds more than
+    ``max_maps`` memory maps (Linux's limit is 65530, vm.max_map_count). Every live XLA
+    CPU program holds ~3 maps; a process that compiled new programs for every set (sets
+    of different shapes) passed the limit within a few sets and died in the next
+    compilation (a segmentation fault). Sets of one layout share their shapes, so the
+    programs are kept (measured: ~10.6k maps, steady over 4 sets; the second set onwards
+    reuses every compilation, 40 s -> 25 s per set). Returns whether it dropped them.
+    Where ``/proc/self/maps`` cannot be read it always drops them."""
     import jax
 
+    try:
+        with open("/proc/self/maps") as fh:
+            n_maps = sum(1 for _ in fh)
+    except OSError:
+        n_maps = None
+    if n_maps is not None and n_maps <= max_maps:
+        return False
     jax.clear_caches()
+    return True
 
 
 def summarise(results: list[dict], kinds: list[str]) -> dict:
@@ -604,6 +620,9 @@ def main(argv=None) -> int:
     kinds = args.effects.split(",")
     if args.render:
         return _render(args, kinds)
+    from flighttrain.pipeline import configure_process
+
+    configure_process()  # the persistent compile cache, as for a command
     t0 = time.perf_counter()
     data_dir = args.write_only or args.data_dir
     sets = generate(

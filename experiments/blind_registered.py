@@ -231,7 +231,7 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         max_effects=int(m["max_effects"]),
         cv=m["cv"],
     ).to_json()
-    bb.release_compiled()  # a worker diagnoses set after set
+    bb.release_compiled()  # only when the worker's memory maps pile up
     top = res["ranking"][0]
     return dict(
         row,
@@ -245,6 +245,16 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         ],
         wall_s=time.perf_counter() - t0,
     )
+
+
+def _worker_init() -> None:
+    """A worker process is set up as a command's (`flighttrain.pipeline.configure_process`:
+    the persistent compile cache, equinox's checks as NaN, freed memory kept): without it
+    every worker compiled every program of every set afresh (~100-200 s of a set's
+    179-838 s in the first registered subset)."""
+    from flighttrain.pipeline import configure_process
+
+    configure_process()
 
 
 def method_commit() -> str:
@@ -397,7 +407,9 @@ def _run(args, argv, reg: Registry) -> int:
     print(f"{len(sel)} sets selected, {len(sel) - len(todo)} done, {len(todo)} to run", flush=True)
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")  # JAX does not survive a fork
-    with ProcessPoolExecutor(max_workers=max(1, args.workers), mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=max(1, args.workers), mp_context=ctx, initializer=_worker_init
+    ) as pool:
         futs = {pool.submit(run_one, s, str(args.registry), str(data_dir)): s for s in todo}
         failed = []
         try:

@@ -176,3 +176,27 @@ def test_scale_to_level_converges_on_a_power_law(reg, monkeypatch, effect, power
     got, tries = br.scale_to_level(truth, {}, reg, "a", 8.0)
     assert got == pytest.approx(8.0, rel=reg.curve.scale_tolerance) and tries <= 4
     assert truth["effect_params"][pr.param] < 0  # the sign of the draw is kept
+
+
+def test_release_compiled_drops_programs_only_past_the_map_limit():
+    """A worker keeps its compiled programs between sets (they serve every set of the
+    layout) and drops them only when its memory maps near Linux's limit."""
+    import jax
+    import jax.numpy as jnp
+
+    if not Path("/proc/self/maps").exists():
+        pytest.skip("no /proc/self/maps")
+    traces = []
+
+    @jax.jit
+    def f(x):
+        traces.append(1)  # runs once per trace
+        return x * 2.0
+
+    f(jnp.ones(3))
+    assert bb.release_compiled(max_maps=10**9) is False
+    f(jnp.ones(3))
+    assert len(traces) == 1  # kept
+    assert bb.release_compiled(max_maps=1) is True
+    f(jnp.ones(3))
+    assert len(traces) == 2  # dropped: traced again
