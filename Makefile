@@ -18,6 +18,10 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python tests/run_suite.py
 
+# the registered blind benchmark's detection limits, once its run has written them
+LIMITS := experiments/results/detection_limits.json
+LIMITS_OPT := $(if $(wildcard $(LIMITS)),--detection-limits $(LIMITS))
+
 # Everything from scratch on the small-scale data (SYNTHETIC) and the published thesis
 # P-P table (real, Tables 4.6/4.8): fit, diagnosis, transfer, uncertainty, sweeps; the
 # answer comes from the table since the folder is synthetic. The page is
@@ -25,7 +29,7 @@ test: $(STAMP)
 report: $(STAMP)
 	$(BIN)/flighttrain design spb2 --scenario p6m90 --out out/design_spb2_p6m90 --overwrite
 	$(BIN)/flighttrain report data/imu/smallscale --pp-table data/thesis/measured_pp.csv \
-		--design out/design_spb2_p6m90 \
+		--design out/design_spb2_p6m90 $(LIMITS_OPT) \
 		--out out/report --stages-json benchmarks/results/report_stages.json
 	@echo "open $(CURDIR)/out/report/report.html"
 

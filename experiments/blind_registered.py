@@ -331,12 +331,52 @@ def finish(rows, reg, header, out: Path, wall_s: float, families, limits_out=Non
     _write_atomic(out.with_suffix(".md"), blind_report.markdown(doc, reg))
     blind_report.figure(doc, out.with_suffix(".png"))
     if limits_out is not None:
-        keys = ("commit", "command", "registry_sha256", "master_seed", "detection_limits")
-        lim = {k: doc[k] for k in keys}
+        lim = limits_json(doc, reg)
         _write_atomic(limits_out.with_suffix(".json"), json.dumps(lim, indent=1) + "\n")
         _write_atomic(limits_out.with_suffix(".md"), blind_report.limits_markdown(doc, reg))
         blind_report.figure(doc, limits_out.with_suffix(".png"))
     return doc
+
+
+def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, tag) -> int:
+    """``--rescore``: the finished partial file scored again (its header's commit and
+    command: the method is the run's; the wall time the last run's results file gave)."""
+    if not partial.exists():
+        raise RegistryError(f"--rescore: no partial results {partial}")
+    old = json.loads(partial.read_text().splitlines()[0])
+    rows = read_partial(partial, dict(header, commit=old.get("commit")))
+    done = {r["set_id"] for r in rows}
+    missing = [s["set_id"] for s in sel if s["set_id"] not in done]
+    if missing:
+        raise RegistryError(f"--rescore: {len(missing)} planned set(s) not run yet in {partial}")
+    prev = out.with_suffix(".json")
+    wall_s = json.loads(prev.read_text()).get("wall_s") if prev.exists() else None
+    keep = {s["set_id"] for s in sel}
+    families = [args.family] if args.family else list(reg.sets.families)
+    limits_out = args.results / "detection_limits" if (args.dev is None and not tag) else None
+    finish([r for r in rows if r["set_id"] in keep], reg, dict(old, dev=header["dev"]), out,
+           wall_s, families, limits_out=limits_out)
+    print(f"rescored {out}.json/.md/.png ({len(keep)} sets)")
+    return 0
+
+
+def limits_json(doc: dict, reg: Registry) -> dict:
+    """``detection_limits.json`` (what the report's page reads,
+    `flighttrain.report.detection`): the limits per effect with the largest magnitude of
+    its headline (physical) sets, the reference noise, provenance."""
+    from experiments import blind_benchmark as bb
+    from experiments import blind_report
+
+    keys = ("commit", "command", "registry_sha256", "master_seed", "synthetic")
+    return dict(
+        {k: doc[k] for k in keys},
+        noise_reference=reg.noise_reference,
+        noise_rms_deg=bb.NOISE[reg.noise_reference],
+        detection_limits={
+            e: dict(d, largest_physical_noise=blind_report.largest_physical(doc, e))
+            for e, d in doc["detection_limits"].items()
+        },
+    )
 
 
 def parse_args(argv):
@@ -349,6 +389,12 @@ def parse_args(argv):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--results", type=Path, default=RESULTS)
     ap.add_argument("--data-dir", type=Path, default=ROOT / "out" / "blind_registered")
+    ap.add_argument(
+        "--rescore",
+        action="store_true",
+        help="run no set: score the finished partial file again with this checkout's scorer "
+        "(the method commit stays the partial file's)",
+    )
     return ap.parse_args(argv)
 
 
@@ -398,6 +444,8 @@ def _run(args, argv, reg: Registry) -> int:
     )
     args.results.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial.jsonl")
+    if args.rescore:
+        return _rescore(partial, header, sel, reg, out, args, tag)
     rows = read_partial(partial, header)
     done = {r["set_id"] for r in rows}
     todo = [s for s in sel if s["set_id"] not in done]

@@ -16,17 +16,23 @@ def _num(v) -> str:
     return "not reached" if v is None else f"{v:.3g}"
 
 
+def largest_physical(doc: dict, effect: str) -> float | None:
+    """The largest magnitude (noise units) among ``effect``'s scored headline sets (drawn
+    in the registered physical range); None without such sets."""
+    phys = [
+        r["magnitude_noise"]
+        for r in doc["sets"]
+        if r["truth"] == effect and r["part"] == "headline" and r.get("verdict") is not None
+    ]
+    return max(phys) if phys else None
+
+
 def limit_rows(doc: dict, reg) -> list[str]:
     """One table row per effect: mag50/mag90, the largest headline (physical) magnitude,
     and how many times the trials (noise / sqrt(n)) would bring mag90 into that range."""
     rows = []
     for eff, d in doc["detection_limits"].items():
-        phys = [
-            r["magnitude_noise"]
-            for r in doc["sets"]
-            if r["truth"] == eff and r["part"] == "headline" and r.get("verdict") is not None
-        ]
-        top = max(phys) if phys else None
+        top = largest_physical(doc, eff)
         m90 = d["mag90_noise"]
         trials = (
             "-"
@@ -50,7 +56,7 @@ def markdown(doc: dict, reg) -> str:
         f"seed {doc['master_seed']}; method commit `{doc['commit']}`; command `{doc['command']}`. "
         f"{doc['n_sets']} sets scored ({doc['n_dropped']} dropped: size off its level), "
         f"{doc['resumed_sets']} resumed; wall time of the last invocation "
-        f"{doc['wall_s'] / 60:.1f} min.",
+        + ("not recorded." if doc["wall_s"] is None else f"{doc['wall_s'] / 60:.1f} min."),
         "",
         "## Per family (headline sets: magnitudes in the physical range)",
         "",

@@ -61,6 +61,7 @@ WEIGHT_S = {
     "test_runtime.py": 5.0,
     "test_report.py": 15.0,
     "test_report_design.py": 5.0,
+    "test_report_detection.py": 5.0,
     "test_report_independent.py": 5.0,
     "test_run_suite.py": 5.0,
     "test_solve.py": 24.0,

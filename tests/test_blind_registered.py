@@ -134,6 +134,12 @@ def test_results_schema(tmp_path, reg):
     )
     lim = json.loads((tmp_path / "detection_limits.json").read_text())
     assert lim["commit"] == "c0ffee" and "backlash" in lim["detection_limits"]
+    assert lim["detection_limits"]["backlash"]["largest_physical_noise"] == 8.0
+    assert lim["noise_rms_deg"] == bb.NOISE[reg.noise_reference]
+    from flighttrain.report.detection import load_detection_limits
+
+    page = load_detection_limits(tmp_path / "detection_limits.json")  # what the report reads
+    assert {e.effect for e in page.effects} == {"backlash", "com_shift"}
     assert "cannot see" in (tmp_path / "detection_limits.md").read_text()
     saved = json.loads((tmp_path / "blind_dev_1000.json").read_text())
     for key in ("commit", "command", "n_sets", "families", "detection_limits", "wall_s"):
@@ -153,6 +159,34 @@ def test_results_schema(tmp_path, reg):
     md = (tmp_path / "blind_dev_1000.md").read_text()
     assert "DEV SMOKE" in md and "can and cannot see" in md
     assert (tmp_path / "blind_dev_1000.png").stat().st_size > 1000
+
+
+def test_rescore_scores_a_finished_partial_file_and_keeps_its_commit(tmp_path, reg, capsys):
+    import hashlib
+
+    sel = br.plan(reg, 1000)[:2]
+    header = dict(
+        registry=str(REG_PATH),
+        master_seed=1000,
+        dev=True,
+        registry_sha256=hashlib.sha256(REG_PATH.read_bytes()).hexdigest(),
+        commit="c0ffee",
+        command="python experiments/blind_benchmark.py --registry r.toml --dev 1000",
+    )
+    rows = [
+        dict(s, truth=s["effect"], verdict="none", magnitude_noise=2.0, dropped=False)
+        for s in sel
+    ]
+    partial = tmp_path / "blind_dev_1000_limit2.partial.jsonl"
+    argv = ["--registry", str(REG_PATH), "--dev", "1000", "--limit", "2",
+            "--results", str(tmp_path), "--rescore"]
+    partial.write_text(json.dumps(header) + "\n" + json.dumps(rows[0]) + "\n")
+    assert br.main(argv) == 2  # a planned set not run yet
+    assert "not run yet" in capsys.readouterr().err
+    partial.write_text("\n".join(json.dumps(x) for x in [header, *rows]) + "\n")
+    assert br.main(argv) == 0
+    saved = json.loads((tmp_path / "blind_dev_1000_limit2.json").read_text())
+    assert saved["commit"] == "c0ffee" and saved["n_sets"] == 2 and saved["wall_s"] is None
 
 
 def test_bad_input_exits_2(tmp_path, capsys):

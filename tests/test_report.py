@@ -33,6 +33,7 @@ SECTIONS = (
     "The data",
     "The calibration",
     "The sim-to-real diagnosis",
+    "What this rig can and cannot see",
     "Transfer rules",
     "Sweeps",
     "Modes",
@@ -122,6 +123,7 @@ def test_html_is_self_contained_with_every_section(built):
     assert rp._iv(s) in page
     # left-out stages are said so on the page
     assert "Sweeps were left out" in page and "diagnosis left out" in page
+    assert "no detection limits given" in page and not rep["detection_limits"]["available"]
 
 
 def html_escape(s: str) -> str:

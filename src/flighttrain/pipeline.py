@@ -129,6 +129,7 @@ class ReportOptions:
     run_figures: bool = True
     pp_table: Path | None = None
     designs: tuple[Path, ...] = ()
+    detection_limits: Path | None = None
 
     def __post_init__(self):
         if self.n_draws < 1:
@@ -138,6 +139,8 @@ class ReportOptions:
         object.__setattr__(self, "designs", tuple(Path(d) for d in self.designs))
         if self.pp_table is not None:
             object.__setattr__(self, "pp_table", Path(self.pp_table))
+        if self.detection_limits is not None:
+            object.__setattr__(self, "detection_limits", Path(self.detection_limits))
 
     @property
     def skipped(self) -> list[str]:
@@ -365,6 +368,7 @@ def build_report(
     status: Status | None = None,
     dataset=None,
     designs: Sequence[str | Path] = (),
+    detection_limits: str | Path | None = None,
 ) -> dict:
     """Run every stage and write ``report.json``, ``report.html`` and their companions.
 
@@ -381,14 +385,17 @@ def build_report(
     `status(text)` callbacks; `dataset` the folder already loaded (with the CLI's
     column, unit, suspension and outlier options); `designs` folders written by
     ``flighttrain design`` (each with ``design.json`` and ``design.png``): their
-    move-design sections go on the page (`report.load_designs`).
+    move-design sections go on the page (`report.load_designs`); `detection_limits` the
+    blind benchmark's ``detection_limits.json``: the page's "what this rig can and
+    cannot see" (`flighttrain.report.detection`).
 
     **Returns:** the content of ``report.json``.
     """
     opts = ReportOptions(recipe=recipe, engine=engine, n_draws=n_draws, seed=seed,
                          diagnose=diagnose, diagnosis=diagnosis or DiagnosisOptions(),
                          profile=profile, check=check, sweeps=sweeps, run_figures=run_figures,
-                         pp_table=pp_table, designs=tuple(designs))
+                         pp_table=pp_table, designs=tuple(designs),
+                         detection_limits=detection_limits)
     return run_report(Path(data_dir), Path(out), opts, dataset=dataset, progress=progress,
                       status=status).content
 
@@ -401,9 +408,12 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
     from .outputs import prepare_out_dir, write_json
     from .provenance import data_provenance
     from .report.designs import load_designs
+    from .report.detection import load_detection_limits
 
     say = status or (lambda s: None)
     designs = load_designs(opts.designs)
+    limits = (None if opts.detection_limits is None
+              else load_detection_limits(opts.detection_limits))
     pp_frame = calib.measured_table(opts.pp_table) if opts.pp_table is not None else None
     out = prepare_out_dir(out, inputs=(data_dir,))
     stages = Stages()
@@ -434,7 +444,7 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
         if job is not None:
             job.close()
     content = report_content(data_dir, dataset, prov, fitted, profiles, pred, diag, sweep_json,
-                       designs[0], opts, stages, figures)
+                       designs[0], opts, stages, figures, limits)
     figures.update(designs[1])
     stages.times["total"] = stages.total
     content["stages_s"] = dict(stages.times)

@@ -64,6 +64,9 @@ def report_command(
     design: list[Path] = typer.Option(
         [], "--design", help="a folder written by `flighttrain design`: its move-design "
         "section goes on the page (repeat for several) [default: none]"),
+    detection_limits: Optional[Path] = typer.Option(
+        None, "--detection-limits", help="the blind benchmark's detection_limits.json: the "
+        "page's 'what this rig can and cannot see' [default: none]"),
 ):
     """Fit, diagnose, transfer, propagate, sweep: write report.html and report.json."""
     if draws < 1:
@@ -82,7 +85,12 @@ def report_command(
         calib.measured_table(pp_table)  # a bad table fails here, before any work
     opts = pipeline.ReportOptions(recipe=rec, engine=engine, n_draws=draws, seed=seed,
                                   diagnose=diagnose, profile=profile, check=check,
-                                  pp_table=pp_table, designs=tuple(design))
+                                  pp_table=pp_table, designs=tuple(design),
+                                  detection_limits=detection_limits)
+    if detection_limits is not None:
+        from ..report.detection import load_detection_limits
+
+        load_detection_limits(detection_limits)  # a bad file fails here, before any work
     if design:
         from ..report import load_designs
 

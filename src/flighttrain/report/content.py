@@ -8,17 +8,20 @@ import datetime as _dt
 
 def report_content(data_dir, dataset, prov, fitted, profiles, pred,
              diag, sweep_json, designs, opts, stages,
-             figures: dict) -> dict:
+             figures: dict, limits=None) -> dict:
     """The content of report.json (without the stage times and the machine), from the
     pipeline's stages: `fitted` (`pipeline.FitOutcome`), `pred`
     (`pipeline.SPB2Prediction`), `diag` (`DiagnosisView`), `opts`
-    (`pipeline.ReportOptions`); the prediction figure goes into ``figures``."""
+    (`pipeline.ReportOptions`), `limits` the blind benchmark's detection limits
+    (`report.detection.DetectionLimits`, or None); the prediction figure goes into
+    ``figures``."""
     from .. import answer as answer_mod
     from .. import linear, uncertainty
     from ..systems import load_system
     from . import figures as figs
     from . import findings
     from . import serialize as ser
+    from .detection import NOT_GIVEN
 
     rules, main = pred.rules, fitted.main_suspension
     spb2_json = ser.spb2_json(pred.main, rules)
@@ -57,6 +60,7 @@ def report_content(data_dir, dataset, prov, fitted, profiles, pred,
             wall_s=result.wall_s,
         ),
         diagnosis=diag.to_json(),
+        detection_limits=NOT_GIVEN if limits is None else limits.to_json(),
         transfer={r: t.as_dict() for r, t in pred.transfers.items()},
         float_air=pred.float_air,
         spb2=spb2_json,

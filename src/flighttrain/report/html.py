@@ -6,6 +6,7 @@ import html
 import json
 
 from .designs import _design_html
+from .detection import NOT_GIVEN, detection_html
 from .diagnosis_view import RANKING_KEYS
 from .format import CSS, _f, _img, _iv, _settle_text, _table, _trend_word
 from .html_answer import (
@@ -40,6 +41,7 @@ def render_html(rep: dict, figures: dict[str, bytes]) -> str:
     parts.extend(_data_html(rep, figures))
     parts.extend(_calibration_html(rep, figures))
     parts.extend(_diagnosis_html(rep))
+    parts.extend(detection_html(rep.get("detection_limits", NOT_GIVEN)))
     parts.extend(_transfer_html(rep))
     parts.extend(_sweeps_html(rep, figures))
     parts.extend(_modes_html(rep))
