@@ -77,8 +77,10 @@ BOUND_OFF = {
 
 def test_effects_off_reproduce_base_model(base_and_exact, small_data):
     """Inactive in the workspace's mask (the effects not tried), every effect leaves the
-    base model's prediction exactly as it is (bitwise; the force effects' engine to
-    roundoff). Active at their `off` values (a fit's start, `at_off`), backlash (the
+    base model's prediction as it is, to roundoff: 1e-15 of its largest value (measured
+    4.5e-16; bit for bit until the closed form summed each conjugate pair of modes once,
+    `flighttrain.solve.closed_form._folded_sum`, whose reduction XLA compiles apart in
+    each program). Active at their `off` values (a fit's start, `at_off`), backlash (the
     nominal 0.5 s rectangle after a dead-zone delay below 1e-8 s: 3.7e-8 deg measured),
     com_shift (zero offset) and gyro_drift (zero drift) predict what the base model
     predicts to 1e-7 deg; the bound-limited ones to within their stated size."""
@@ -89,7 +91,8 @@ def test_effects_off_reproduce_base_model(base_and_exact, small_data):
     pred = _predictions(exact_ws, th)
     off = _predictions(exact_ws, exact_ws.at_off(th, EXACT_OFF), EXACT_OFF)
     for s in base:
-        np.testing.assert_array_equal(pred[s], base[s])
+        scale = float(np.max(np.abs(base[s])))
+        np.testing.assert_allclose(pred[s], base[s], rtol=0, atol=1e-15 * scale)
         np.testing.assert_allclose(off[s], base[s], rtol=0, atol=1e-7)
     recipe = fitmod.default_recipe()
     for names, tol in BOUND_OFF.items():

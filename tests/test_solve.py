@@ -53,6 +53,42 @@ def test_pitch_only_engine_is_linear_pitch(case):
     np.testing.assert_allclose(got, q[:, system.pitch_index], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "name, k, folded",
+    [("quad", 1.0, True), ("single", 0.05, True), ("quad", 1e4, False),
+     ("single", 1e3, False), ("spb2", 30.0, False)],
+)
+def test_folded_conjugate_pairs_give_the_same_pitch_and_derivative(name, k, folded):
+    """Each conjugate pair summed once (`fold_conjugates`) against every term: equal to
+    roundoff, derivative along k included, both when every eigenvalue is complex (the
+    folded branch) and when one is real (every term: past critical damping, quad at
+    k = 1e4 and single at 1e3 N m s, or SPB2's yaw without stiffness), where folding
+    would drop or double a real mode's term. Which case holds is checked from the
+    eigenvalues themselves."""
+    import jax
+
+    system = load_system(name).replace(rayleigh_k=k)
+    scenario = (drive.spb2_scenario("pm6") if name == "spb2"
+                else drive.smallscale_scenario(20, after_off_s=10.0))
+    coords = None if name == "spb2" else forward.pitch_subspace(system)
+    inp = drive.Input.from_scenario(scenario)
+    ts = jnp.linspace(0.0, float(scenario.t_end), 1201)
+    lin = linear.linearise(system)
+    view, _, _ = closed_form.restrict(system, lin, jnp.zeros(2 * lin.n_dof), coords)
+    lam = linear.modal_decomposition(view)[0]
+    assert bool(2 * jnp.sum(jnp.imag(lam) > 0) == lam.shape[0]) is folded
+
+    def pitch(kk, fold):
+        return forward.linear_pitch(system.replace(rayleigh_k=kk), inp, ts, coords=coords,
+                                    fold_conjugates=fold)
+
+    every, d_every = jax.jvp(lambda kk: pitch(kk, False), (k,), (1.0,))
+    fold, d_fold = jax.jvp(lambda kk: pitch(kk, True), (k,), (1.0,))
+    scale, d_scale = float(jnp.max(jnp.abs(every))), float(jnp.max(jnp.abs(d_every)))
+    np.testing.assert_allclose(fold, every, rtol=0, atol=1e-14 * scale)
+    np.testing.assert_allclose(d_fold, d_every, rtol=0, atol=1e-14 * d_scale)
+
+
 def test_kernel_takes_a_slope(case):
     """A ramped torque through the modal kernel (all coordinates) against the pitch-only
     closed form, which sums the same terms in another order."""

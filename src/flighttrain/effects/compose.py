@@ -187,10 +187,11 @@ class Chain(eqx.Module):
         (``"linear"`` or ``"diffrax"``), holding the chain's active forces: `ClosedForm`
         (pitch only, on ``coords``), `Forced` (on ``coords``) or `ODE` (``config``)."""
         which = self.engine_for(engine)
-        if which == "linear":
-            return ClosedForm(pitch_only=True, coords=coords)
+        if which == "linear":  # one system per program (its runs batched): pairs folded
+            return ClosedForm(pitch_only=True, coords=coords, fold_conjugates=True)
         if which == "forced":
-            return Forced(self.generalised_force(system, params), coords=coords)
+            return Forced(self.generalised_force(system, params), coords=coords,
+                          fold_conjugates=True)
         return ODE(config=config, force_fn=self.force(params))
 
     def respond(self, system, inp: Input, y0, params: Sequence[dict], ctx, engine: str, **kw):

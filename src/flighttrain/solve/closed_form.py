@@ -229,6 +229,7 @@ def linear_pitch(
     y0: tuple[Float[Array, " n"], Float[Array, " n"]] | None = None,
     mode: str = "exact",
     coords: tuple[int, ...] | None = None,
+    fold_conjugates: bool = False,
 ) -> Float[Array, " N"]:
     """Payload pitch (rad) of the linearised system at ``ts`` (s, any order).
 
@@ -236,6 +237,10 @@ def linear_pitch(
     coupled to pitch. Per sample the closed form reduces to
     ``sum_i e^{a_i dt} (cos(b_i dt) K_ri - sin(b_i dt) K_ii) + P0 + P1 dt + P2 dt^2`` with
     per-segment constants, in real arithmetic (complex exponentials are slow on CPUs).
+    ``fold_conjugates`` (static) sums each conjugate pair of modes once (`_folded_sum`):
+    half the per-sample work when every eigenvalue is complex, the same numbers to
+    roundoff; worth it where the eigenvalues are not batched (the fits' programs), not
+    under a vmap over the system's parameters (both branches would run).
     """
     lin = linearise(system, mode)
     view, x0, pitch = restrict(system, lin, flat_state(lin.n_dof, y0), coords)
@@ -254,10 +259,36 @@ def linear_pitch(
     p2 = jnp.sum(jnp.where(zero, 0.5 * jnp.real(c * f_slope), 0.0), axis=-1)
     seg = segment_index(inp.edges, ts)
     dt = ts - inp.edges[seg]
+    osc = (_folded_sum if fold_conjugates else _modal_sum)(lam, k_coef, seg, dt)
+    return osc + p0[seg] + dt * (p1[seg] + dt * p2[seg])
+
+
+def _modal_sum(lam, k_coef, seg, dt):
+    """``sum_i Re(K_i e^{lam_i dt})`` per sample, ``K = k_coef[seg]``, in real arithmetic."""
     arg_r, arg_i = jnp.real(lam) * dt[:, None], jnp.imag(lam) * dt[:, None]
     kc = k_coef[seg]
     osc = jnp.exp(arg_r) * (jnp.cos(arg_i) * jnp.real(kc) - jnp.sin(arg_i) * jnp.imag(kc))
-    return jnp.sum(osc, axis=-1) + p0[seg] + dt * (p1[seg] + dt * p2[seg])
+    return jnp.sum(osc, axis=-1)
+
+
+def _folded_sum(lam, k_coef, seg, dt):
+    """`_modal_sum` with each conjugate pair summed once: the pitch is real, so a pair's
+    two terms are conjugates and their sum is twice the real part of the upper one's
+    (``Im lam > 0``). When every eigenvalue is in a pair (the upper ones are exactly
+    half) the sum runs over those; otherwise (a real eigenvalue: a mode past critical
+    damping, a direction without stiffness) over all of them (`jax.lax.cond`: one branch
+    runs where ``lam`` is not batched)."""
+    upper = jnp.imag(lam) > 0
+    half = lam.shape[0] // 2
+    keep = jnp.argsort(~upper, stable=True)[:half]  # the upper members, in order
+
+    def folded(_):
+        return 2.0 * _modal_sum(lam[keep], k_coef[:, keep], seg, dt)
+
+    def every(_):
+        return _modal_sum(lam, k_coef, seg, dt)
+
+    return jax.lax.cond(2 * jnp.sum(upper) == lam.shape[0], folded, every, None)
 
 
 # ----------------------------------------------------------------------------- engine
@@ -265,16 +296,19 @@ def linear_pitch(
 
 class ClosedForm(eqx.Module):
     """Engine: the exact linear response (`linear_response`), all coordinates; with
-    ``pitch_only`` the faster real-arithmetic pitch of `linear_pitch` on ``coords``."""
+    ``pitch_only`` the faster real-arithmetic pitch of `linear_pitch` on ``coords``
+    (``fold_conjugates``: each conjugate pair of modes summed once)."""
 
     mode: str = eqx.field(static=True, default="exact")
     pitch_only: bool = eqx.field(static=True, default=False)
     coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
+    fold_conjugates: bool = eqx.field(static=True, default=False)
 
     def __call__(self, system: FlightTrain, drive, ts, y0=None):
         ts = jnp.asarray(ts, dtype=float)
         if self.pitch_only:
-            pitch = linear_pitch(system, _as_input(drive), ts, y0, self.mode, self.coords)
+            pitch = linear_pitch(system, _as_input(drive), ts, y0, self.mode, self.coords,
+                                 self.fold_conjugates)
             return Response(t=ts, pitch=pitch)
         q, qdot = linear_response(system, drive, ts, y0, mode=self.mode)
         return Response(t=ts, pitch=q[:, system.pitch_index], q=q, qdot=qdot)

@@ -67,6 +67,7 @@ def linear_pitch_forced(
     mode: str = "exact",
     coords: tuple[int, ...] | None = None,
     n_grid: int | None = None,
+    fold_conjugates: bool = False,
 ) -> Float[Array, " N"]:
     r"""Payload pitch (rad) of the linearised flight train plus a nonlinear generalised force.
 
@@ -77,7 +78,8 @@ def linear_pitch_forced(
     ``n_grid`` points from 0 to ``ts[-1]`` (static; default half the samples plus two)
     and interpolated linearly to ``ts`` (increasing, repeats allowed). Error: a fraction
     $(\omega H)^2/12$ of the force's effect (1 % for the 0.67 Hz mode at H = 0.08 s).
-    ``coords`` as in `linear_pitch`; the force sees the other coordinates at rest.
+    ``coords`` and ``fold_conjugates`` as in `linear_pitch`; the force sees the other
+    coordinates at rest.
     """
     lin = linearise(system, mode)
     n = lin.n_dof
@@ -103,7 +105,8 @@ def linear_pitch_forced(
         return embed.T @ gen_force(embed @ x[:m], embed @ x[m:])
 
     dpitch = _perturbation_pitch(x_lin, force, mats, m, sub.index(system.pitch_index))
-    base = linear_pitch(system, inp, ts, y0, mode=mode, coords=coords)
+    base = linear_pitch(system, inp, ts, y0, mode=mode, coords=coords,
+                        fold_conjugates=fold_conjugates)
     return base + jnp.interp(ts, grid, dpitch)
 
 
@@ -115,10 +118,12 @@ class Forced(eqx.Module):
     mode: str = eqx.field(static=True, default="exact")
     coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
     n_grid: int | None = eqx.field(static=True, default=None)
+    fold_conjugates: bool = eqx.field(static=True, default=False)
 
     def __call__(self, system: FlightTrain, drive: Input, ts, y0=None) -> Response:
         ts = jnp.asarray(ts, dtype=float)
         pitch = linear_pitch_forced(
-            system, drive, ts, y0, self.gen_force, self.mode, self.coords, self.n_grid
+            system, drive, ts, y0, self.gen_force, self.mode, self.coords, self.n_grid,
+            self.fold_conjugates,
         )
         return Response(t=ts, pitch=pitch)
