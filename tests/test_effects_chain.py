@@ -107,18 +107,14 @@ def _off_globals(case):
     return jnp.asarray(g)
 
 
-def test_inactive_effects_contribute_nothing(case):
+def test_inactive_effects_contribute_exactly_nothing(case):
     """All eight candidates inactive, at random parameter values: the base model's
-    prediction, on the force-integrating closed form the chain then needs, to roundoff
-    (1e-15 of its largest value; measured one ulp, 5.6e-17 deg. Bit for bit until the
-    closed form summed each conjugate pair of modes once, which XLA compiles apart in the
-    two engines' programs)."""
+    prediction bitwise, on the force-integrating closed form the chain then needs."""
     want = predict_jit(case["model_b"], case["g_b"], case["nu_b"], case["run"], "linear")
     model = case["model_e"].with_active([])
     assert model.chain.engine == "forced"
-    got = np.asarray(predict_jit(model, case["g_e"], case["nu_e"], case["run"], "linear"))
-    scale = float(np.max(np.abs(np.asarray(want))))
-    np.testing.assert_allclose(got, np.asarray(want), rtol=0, atol=1e-15 * scale)
+    got = predict_jit(model, case["g_e"], case["nu_e"], case["run"], "linear")
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
 def test_inactive_in_a_batch_of_runs(case):

@@ -56,7 +56,8 @@ class Model(eqx.Module):
 
     ``effects`` (static) are the candidates; ``active`` ((E,) 0/1, traced; ``None``: all
     on) switches them (`with_active`) without a new compilation, an inactive one
-    contributing exactly nothing (`flighttrain.effects.Chain`)."""
+    contributing exactly nothing (`flighttrain.effects.Chain`); ``fold_conjugates``
+    (static) the chain's (`Chain.fold_conjugates`)."""
 
     system: FlightTrain
     layout: Layout = eqx.field(static=True)
@@ -68,6 +69,7 @@ class Model(eqx.Module):
     recorder_filter: bool = eqx.field(static=True, default=False)
     coords: tuple[int, ...] | None = eqx.field(static=True, default=None)
     active: jax.Array | None = None
+    fold_conjugates: bool = eqx.field(static=True, default=False)
 
     def globals_external(self, g):
         return {
@@ -80,7 +82,8 @@ class Model(eqx.Module):
         manifest's recorder filter (when a run names one) and the per-run offset."""
         active = jnp.ones(len(self.effects)) if self.active is None else self.active
         base = (ManifestLowpass(),) if self.recorder_filter else ()
-        return Chain(effects=self.effects, active=active, base=(*base, Offset()))
+        return Chain(effects=self.effects, active=active, base=(*base, Offset()),
+                     fold_conjugates=self.fold_conjugates)
 
     def with_active(self, names: Iterable[str]) -> Model:
         """The model with the candidates ``names`` on and the others off (a traced mask:

@@ -6,6 +6,8 @@ of background threads that compiles them is `flighttrain.runtime.CompilePool`.""
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -63,6 +65,16 @@ def _masked(problem: calib.Problem, active) -> calib.Problem:
     an array leaf, traced by the programs above, so every subset shares their
     compilation."""
     models = {s: m.with_active(active) for s, m in problem.models.items()}
+    return eqx.tree_at(lambda p: p.models, problem, models)
+
+
+def _folded(problem: calib.Problem) -> calib.Problem:
+    """``problem`` with its models' closed forms summing each conjugate pair of modes
+    once (`flighttrain.calibrate.run_model.Model.fold_conjugates`): the workspace evaluates its
+    programs hundreds of times, so half the per-sample work is worth the second branch
+    each program compiles (measured on a blind set: the Jacobian program 145 -> 65-79
+    ms)."""
+    models = {s: dataclasses.replace(m, fold_conjugates=True) for s, m in problem.models.items()}
     return eqx.tree_at(lambda p: p.models, problem, models)
 
 

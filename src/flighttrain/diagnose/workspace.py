@@ -54,6 +54,7 @@ from .books import BASE_PARAMS, ParameterBooks
 from .programs import (
     PAD_SAMPLES,
     _directional_jacobians,
+    _folded,
     _masked,
     _pad_problem,
     _prior_jac_jit,
@@ -106,8 +107,9 @@ class Workspace(ParameterBooks):
             problem, {s: -(-n // PAD_SAMPLES) * PAD_SAMPLES for s, n in self.n_real.items()}
         )
         #: the padded problem, every effect inactive (a mask array, not ``None``: every
-        #: subset's problem has the same structure, `problem_for`)
-        self.problem = _masked(padded, ())
+        #: subset's problem has the same structure, `problem_for`), conjugate pairs of
+        #: modes summed once (`_folded`)
+        self.problem = _masked(_folded(padded), ())
         self.w = dict(self.problem.w)
         # the fixed number of global directions per suspension (the module doc)
         self.n_directions = {}

@@ -34,8 +34,12 @@ class Chain(eqx.Module):
 
     **Fields:** ``effects`` (static), the candidates; ``active`` ((E,), 0/1 float or
     bool; traced), a candidate is on where its entry is nonzero; ``base`` (static), the
-    base model's effects (`Effect.base`), always on. `params` and the stage methods take
-    one parameter dict per effect of ``effects + base``, in that order.
+    base model's effects (`Effect.base`), always on; ``fold_conjugates`` (static) for the
+    closed-form engines (`flighttrain.solve.closed_form.linear_pitch`: each conjugate
+    pair of modes summed once, half the per-sample work and a second branch to compile;
+    the diagnosis, which evaluates its programs hundreds of times, turns it on). `params`
+    and the stage methods take one parameter dict per effect of ``effects + base``, in
+    that order.
 
     The mask *selects* (``jnp.where``) a candidate's torque pieces, force and output
     rather than multiplying them by 0 or 1: the same arithmetic, but a product with a
@@ -54,7 +58,8 @@ class Chain(eqx.Module):
        same order), each output selected (``jnp.where``) by the candidate's ``active``.
 
     Exactness: with the ``"linear"`` and ``"forced"`` engines an inactive candidate
-    leaves every sample's prediction bitwise as it is without it (tested); the ``"ode"``
+    leaves every sample's prediction bitwise as it is without it (tested; to roundoff
+    with ``fold_conjugates``, compiled apart in each program); the ``"ode"``
     engine sees the same torque and forces, but the zero-length segments change its
     step sequence (agreement to the solver's tolerance).
     """
@@ -62,6 +67,7 @@ class Chain(eqx.Module):
     effects: tuple[Effect, ...] = eqx.field(static=True)
     active: jax.Array = eqx.field(converter=jnp.asarray)
     base: tuple[Effect, ...] = eqx.field(static=True, default=())
+    fold_conjugates: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.active.shape != (len(self.effects),):
@@ -187,11 +193,12 @@ class Chain(eqx.Module):
         (``"linear"`` or ``"diffrax"``), holding the chain's active forces: `ClosedForm`
         (pitch only, on ``coords``), `Forced` (on ``coords``) or `ODE` (``config``)."""
         which = self.engine_for(engine)
-        if which == "linear":  # one system per program (its runs batched): pairs folded
-            return ClosedForm(pitch_only=True, coords=coords, fold_conjugates=True)
+        fold = self.fold_conjugates
+        if which == "linear":
+            return ClosedForm(pitch_only=True, coords=coords, fold_conjugates=fold)
         if which == "forced":
             return Forced(self.generalised_force(system, params), coords=coords,
-                          fold_conjugates=True)
+                          fold_conjugates=fold)
         return ODE(config=config, force_fn=self.force(params))
 
     def respond(self, system, inp: Input, y0, params: Sequence[dict], ctx, engine: str, **kw):
