@@ -27,6 +27,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -464,6 +465,15 @@ def _run(args, argv, reg: Registry) -> int:
             for f in as_completed(futs):
                 try:
                     row = f.result()
+                except BrokenProcessPool:  # a worker was killed or crashed: none can go on
+                    left = sum(not g.done() or g.exception() is not None for g in futs)
+                    print(
+                        f"error: a worker process died (killed or crashed); {left} set(s) not "
+                        "run; the finished ones are in the partial file, a rerun of the same "
+                        "command resumes",
+                        file=sys.stderr,
+                    )
+                    return 1
                 except Exception as err:  # one set's failure: reported, retried on a rerun
                     failed.append(futs[f]["set_id"])
                     print(f"{futs[f]['set_id']}: FAILED ({type(err).__name__}: {err})", flush=True)
