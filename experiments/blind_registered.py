@@ -175,14 +175,47 @@ def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8
 
 def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     """Worker: draw, size (and scale), write and diagnose one set; returns its row
-    (with the truth, which stays out of the data folder)."""
+    (with the truth, which stays out of the data folder).
+
+    Two outcomes are rows, not failures, since a rerun would only repeat them: a set the
+    generator cannot make (a `FlightTrainError` while drawing, sizing or writing it, e.g.
+    a truth solve past its step limit) is ``dropped`` with its ``drop_reason``, as a set
+    whose size misses its level; a set whose folder the method refuses (a
+    `FlightTrainError` of `load_folder` or `diagnose`, e.g. its outlier screen) has the
+    verdict ``refused`` and the one-line ``refusal`` (scored as its own outcome:
+    `experiments.blind_scoring.outcome`). Any other exception fails the set (retried on
+    a rerun)."""
+    from flighttrain.errors import FlightTrainError
+
+    t0 = time.perf_counter()
+    try:
+        row, folder = _make(spec, reg_path, data_dir)
+    except FlightTrainError as err:
+        row = dict(spec, truth=spec["effect"], magnitude_noise=float("nan"), dropped=True,
+                   drop_reason=f"generator: {_one_line(err)}", verdict=None)
+        return dict(row, wall_s=time.perf_counter() - t0)
+    if folder is None:
+        return dict(row, wall_s=time.perf_counter() - t0)
+    try:
+        verdict = _diagnose(folder, load_registry(Path(reg_path)).method)
+    except FlightTrainError as err:
+        verdict = dict(verdict="refused", refusal=_one_line(err), class_members=[], top=None,
+                       z_top=None, ranking=[])
+    return dict(row, **verdict, wall_s=time.perf_counter() - t0)
+
+
+def _one_line(err: Exception, limit: int = 600) -> str:
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _make(spec: dict, reg_path: str, data_dir: str) -> tuple[dict, Path | None]:
+    """The set's row before its verdict and its written folder (None when the set is
+    dropped: its size off its level)."""
     from experiments import blind_benchmark as bb
 
     import flighttrain
-    from flighttrain.diagnose import diagnose
-    from flighttrain.imu import load_folder
 
-    t0 = time.perf_counter()
     reg = load_registry(Path(reg_path))
     layout = bb.LAYOUTS[reg.layout]
     systems = {s: flighttrain.load_system(s) for s in ("quad", "single")}
@@ -208,7 +241,7 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
             truth["effect_params"][reg.physical[spec["effect"]].param]
         )
     if dropped:
-        return dict(row, wall_s=time.perf_counter() - t0)
+        return dict(row, drop_reason="size off its level"), None
     record, make = _records(fam)
     effects = (
         {}
@@ -225,17 +258,26 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
         effects=effects,
         motor_time_error_s=truth["motor_time_error_s"],
     )
-    m = reg.method
+    return row, folder
+
+
+def _diagnose(folder: Path, method: dict) -> dict:
+    """The method on the folder alone, with the registry's settings: the row's verdict
+    fields."""
+    from experiments import blind_benchmark as bb
+
+    from flighttrain.diagnose import diagnose
+    from flighttrain.imu import load_folder
+
     res = diagnose(
         load_folder(folder),
-        candidates=None if m["candidates"] == "all" else m["candidates"],
-        max_effects=int(m["max_effects"]),
-        cv=m["cv"],
+        candidates=None if method["candidates"] == "all" else method["candidates"],
+        max_effects=int(method["max_effects"]),
+        cv=method["cv"],
     ).to_json()
     bb.release_compiled()  # only when the worker's memory maps pile up
     top = res["ranking"][0]
     return dict(
-        row,
         verdict=res["verdict"],  # one name, or a class 'a|b' (flighttrain.verdict)
         class_members=(res.get("verdict_class") or {}).get("members", []),
         top=top["effect"],
@@ -244,7 +286,6 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
             dict(effect=e["effect"], z_min=e["z_min"], delta_bic=e["delta_bic"])
             for e in res["ranking"]
         ],
-        wall_s=time.perf_counter() - t0,
     )
 
 
@@ -258,38 +299,65 @@ def _worker_init() -> None:
     configure_process()
 
 
+def _git(*args: str) -> str:
+    return subprocess.run(
+        ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.strip()
+
+
 def method_commit() -> str:
     """``git rev-parse HEAD`` of the checkout (``+dirty`` with uncommitted changes)."""
     try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
+        head = _git("rev-parse", "HEAD")
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
 
 
-def read_partial(path: Path, header: dict) -> list[dict]:
-    """Rows already done; `RegistryError` when the file belongs to another run."""
+def method_tree(commit: str | None = None) -> str:
+    """The git tree of the method, ``src/`` (the package `diagnose` runs), at ``commit``
+    (default the checkout, ``+dirty`` with uncommitted changes under ``src/``). Two
+    checkouts with the same tree run the same method whatever else (this harness, the
+    results) they change, so a run resumes across them."""
+    try:
+        if commit is not None:
+            return _git("rev-parse", f"{commit.removesuffix('+dirty')}:src")
+        dirty = _git("status", "--porcelain", "--untracked-files=no", "--", "src")
+        return _git("rev-parse", "HEAD:src") + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _same_method(old: dict, header: dict) -> bool:
+    if old.get("commit") == header["commit"]:
+        return True
+    tree = old.get("method_tree") or method_tree(str(old.get("commit")))
+    return "unknown" not in tree and "+dirty" not in tree and tree == header.get("method_tree")
+
+
+def read_partial(path: Path, header: dict, method: bool = True) -> tuple[dict | None, list[dict]]:
+    """The partial file's header and the rows already done; `RegistryError` when the
+    file belongs to another run (another registry, seed or, with ``method``, method:
+    the same commit, or the same method tree, `method_tree`)."""
     if not path.exists():
-        return []
+        return None, []
     lines = path.read_text().splitlines()
     if not lines:
-        return []
+        return None, []
     old = json.loads(lines[0])
-    for key in ("registry_sha256", "master_seed", "commit"):
+    for key in ("registry_sha256", "master_seed"):
         if old.get(key) != header[key]:
             raise RegistryError(
                 f"{path}: partial results of another run ({key} {old.get(key)} != "
                 f"{header[key]}); move it away to start afresh"
             )
+    if method and not _same_method(old, header):
+        raise RegistryError(
+            f"{path}: partial results of another method (commit {old.get('commit')}, "
+            f"its src/ tree differs from this checkout's {header.get('method_tree')}); "
+            "move it away to start afresh"
+        )
     rows = []
     for i, line in enumerate(lines[1:], start=2):
         try:
@@ -297,7 +365,7 @@ def read_partial(path: Path, header: dict) -> list[dict]:
         except json.JSONDecodeError:
             if i != len(lines):  # a torn last line (killed mid-write) is dropped
                 raise RegistryError(f"{path}:{i}: unreadable line") from None
-    return rows
+    return old, rows
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -314,6 +382,7 @@ def finish(rows, reg, header, out: Path, wall_s: float, families, limits_out=Non
     used = [r for r in rows if not r.get("dropped") and r.get("verdict") is not None]
     doc = dict(
         commit=header["commit"],
+        method_tree=header.get("method_tree"),
         command=header["command"],
         registry=header["registry"],
         registry_sha256=header["registry_sha256"],
@@ -344,8 +413,9 @@ def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, t
     command: the method is the run's; the wall time the last run's results file gave)."""
     if not partial.exists():
         raise RegistryError(f"--rescore: no partial results {partial}")
-    old = json.loads(partial.read_text().splitlines()[0])
-    rows = read_partial(partial, dict(header, commit=old.get("commit")))
+    old, rows = read_partial(partial, header, method=False)  # no set runs: any method
+    if old is None:
+        raise RegistryError(f"--rescore: {partial} is empty")
     done = {r["set_id"] for r in rows}
     missing = [s["set_id"] for s in sel if s["set_id"] not in done]
     if missing:
@@ -355,7 +425,9 @@ def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, t
     keep = {s["set_id"] for s in sel}
     families = [args.family] if args.family else list(reg.sets.families)
     limits_out = args.results / "detection_limits" if (args.dev is None and not tag) else None
-    finish([r for r in rows if r["set_id"] in keep], reg, dict(old, dev=header["dev"]), out,
+    finish([r for r in rows if r["set_id"] in keep], reg,
+           dict(old, dev=header["dev"], method_tree=old.get("method_tree")
+                or method_tree(old["commit"])), out,
            wall_s, families, limits_out=limits_out)
     print(f"rescored {out}.json/.md/.png ({len(keep)} sets)")
     return 0
@@ -441,17 +513,22 @@ def _run(args, argv, reg: Registry) -> int:
         dev=args.dev is not None,
         registry_sha256=hashlib.sha256(args.registry.read_bytes()).hexdigest(),
         commit=method_commit(),
+        method_tree=method_tree(),
         command="python experiments/blind_benchmark.py " + " ".join(argv),
     )
     args.results.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial.jsonl")
     if args.rescore:
         return _rescore(partial, header, sel, reg, out, args, tag)
-    rows = read_partial(partial, header)
+    old, rows = read_partial(partial, header)
     done = {r["set_id"] for r in rows}
     todo = [s for s in sel if s["set_id"] not in done]
-    if not partial.exists() or not rows:
+    if old is None or not rows:
         partial.write_text(json.dumps(header) + "\n")
+    elif old["commit"] != header["commit"]:
+        print(f"resuming the run of {old['commit']} (the same method tree) at {header['commit']}")
+    harness = header["commit"]
+    header = dict(old or header, method_tree=header["method_tree"])
     data_dir = args.data_dir / f"seed_{seed}"
     print(f"{len(sel)} sets selected, {len(sel) - len(todo)} done, {len(todo)} to run", flush=True)
     t0 = time.perf_counter()
@@ -478,6 +555,7 @@ def _run(args, argv, reg: Registry) -> int:
                     failed.append(futs[f]["set_id"])
                     print(f"{futs[f]['set_id']}: FAILED ({type(err).__name__}: {err})", flush=True)
                     continue
+                row["harness_commit"] = harness  # the checkout that ran the set
                 with partial.open("a") as fh:
                     fh.write(json.dumps(row, default=float) + "\n")
                 rows.append(row)

@@ -4,7 +4,6 @@ see") and the detection curves."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 
@@ -29,22 +28,38 @@ def largest_physical(doc: dict, effect: str) -> float | None:
 
 def limit_rows(doc: dict, reg) -> list[str]:
     """One table row per effect: mag50/mag90, the largest headline (physical) magnitude,
-    and how many times the trials (noise / sqrt(n)) would bring mag90 into that range."""
+    and how many times the trials (noise / sqrt(n)) would bring mag90 into that range
+    (`flighttrain.report.detection.EffectLimit.trials_factor`, the report page's rule)."""
+    from flighttrain.report.detection import EffectLimit
+
     rows = []
     for eff, d in doc["detection_limits"].items():
-        top = largest_physical(doc, eff)
-        m90 = d["mag90_noise"]
-        trials = (
-            "-"
-            if (m90 is None or not top)
-            else ("in view" if top >= m90 else f"x{math.ceil((m90 / top) ** 2)}")
-        )
+        lim = EffectLimit(eff, d["mag50_noise"], d["mag90_noise"], d["n_sets"],
+                          d["below_tested"], largest_physical(doc, eff) or None)
+        factor = lim.trials_factor()
+        trials = "-" if factor is None else ("in view" if factor == 1 else f"x{factor}")
         flag = " (censored below)" if d["below_tested"] else ""
+        top = lim.largest_physical_noise
         rows.append(
-            f"| {eff} | {_num(d['mag50_noise'])}{flag} | {_num(m90)} | "
+            f"| {eff} | {_num(d['mag50_noise'])}{flag} | {_num(d['mag90_noise'])} | "
             f"{'-' if top is None else f'{top:.3g}'} | {trials} | {d['n_sets']} |"
         )
     return rows
+
+
+def _excluded(doc: dict) -> str:
+    """The sets not scored and the refused ones, in words."""
+    reasons: dict[str, int] = {}
+    for r in doc["sets"]:
+        if r.get("dropped"):
+            why = str(r.get("drop_reason", "size off its level")).split(":")[0]
+            reasons[why] = reasons.get(why, 0) + 1
+    dropped = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items())) or "none"
+    refused = sum(r.get("verdict") == "refused" for r in doc["sets"])
+    return (
+        f"{doc['n_sets']} sets scored; dropped (not scored): {dropped}; refused by the "
+        f"method (scored as `refused`: never top-1, not a wrong name): {refused}"
+    )
 
 
 def markdown(doc: dict, reg) -> str:
@@ -53,9 +68,9 @@ def markdown(doc: dict, reg) -> str:
         f"# Blind benchmark of `flighttrain diagnose`: {kind}",
         "",
         f"SYNTHETIC sets from `{doc['registry']}` (sha256 {doc['registry_sha256'][:12]}), master "
-        f"seed {doc['master_seed']}; method commit `{doc['commit']}`; command `{doc['command']}`. "
-        f"{doc['n_sets']} sets scored ({doc['n_dropped']} dropped: size off its level), "
-        f"{doc['resumed_sets']} resumed; wall time of the last invocation "
+        f"seed {doc['master_seed']}; method commit `{doc['commit']}` (src tree "
+        f"`{str(doc.get('method_tree'))[:12]}`); command `{doc['command']}`. "
+        f"{_excluded(doc)}; {doc['resumed_sets']} resumed; wall time of the last invocation "
         + ("not recorded." if doc["wall_s"] is None else f"{doc['wall_s'] / 60:.1f} min."),
         "",
         "## Per family (headline sets: magnitudes in the physical range)",

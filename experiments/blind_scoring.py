@@ -17,12 +17,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-OUTCOMES = ("top1", "class_with_truth", "class_without_truth", "none", "wrong_name")
+OUTCOMES = ("top1", "class_with_truth", "class_without_truth", "none", "wrong_name", "refused")
+
+#: the verdict of a set whose folder the method refused to load or diagnose (a
+#: `FlightTrainError`, e.g. its outlier screen; `experiments.blind_registered.run_one`):
+#: the registry's rules did not foresee it, so it is scored on the safe side: never
+#: top-1 (nor correct on the detection curve, nor ``none`` below the limit), not a wrong
+#: name (nothing was named; on a ``none`` set not a false effect), its own column
+REFUSED = "refused"
 
 
 def outcome(truth: str, verdict: str) -> str:
     """The verdict's class against the truth: one of `OUTCOMES` (on a ``none`` set a
-    named verdict is ``wrong_name``, a ``none`` verdict ``top1``)."""
+    named verdict is ``wrong_name``, a ``none`` verdict ``top1``; `REFUSED` its own)."""
+    if verdict == REFUSED:
+        return REFUSED
     names = [v for v in str(verdict).split("|") if v]
     if len(names) > 1:
         return "class_with_truth" if truth in names else "class_without_truth"
@@ -128,7 +137,7 @@ def family_summary(rows: list[dict], limits: dict[str, DetectionLimit], effects)
 
     hi = [r for r in eff if above(r)]
     lo = [r for r in eff if not above(r)]
-    cols = list(effects) + ["none", "class_with_truth", "class_without_truth"]
+    cols = list(effects) + ["none", "class_with_truth", "class_without_truth", REFUSED]
     confusion = {t: dict.fromkeys(cols, 0) for t in list(effects) + ["none"]}
     for r in head:
         o = outcome(r["truth"], r["verdict"])
@@ -139,12 +148,12 @@ def family_summary(rows: list[dict], limits: dict[str, DetectionLimit], effects)
         n_above_limit=len(hi),
         top1_above_limit=_rate(outcome(r["truth"], r["verdict"]) == "top1" for r in hi),
         wrong_name_above_limit=_rate(outcome(r["truth"], r["verdict"]) == "wrong_name" for r in hi),
-        false_effect_rate_none=_rate(r["verdict"] != "none" for r in none),
+        false_effect_rate_none=_rate(r["verdict"] not in ("none", REFUSED) for r in none),
         none_below_limit=_rate(
-            outcome(r["truth"], r["verdict"]) != "wrong_name"
-            and not outcome(r["truth"], r["verdict"]) == "class_without_truth"
+            outcome(r["truth"], r["verdict"]) not in ("wrong_name", "class_without_truth", REFUSED)
             for r in lo
         ),
+        n_refused=sum(r["verdict"] == REFUSED for r in head),
         n_below_limit=len(lo),
         confusion=confusion,
     )

@@ -96,9 +96,79 @@ def test_partial_file_resumes_and_refuses_another_run(tmp_path):
         + "\n"
         + '{"set_id": "set_0'
     )  # a torn last line
-    assert [r["set_id"] for r in br.read_partial(path, _header())] == ["set_001"]
-    with pytest.raises(RegistryError, match="commit"):
-        br.read_partial(path, dict(_header(), commit="other"))
+    old, rows = br.read_partial(path, _header())
+    assert old == _header() and [r["set_id"] for r in rows] == ["set_001"]
+    with pytest.raises(RegistryError, match="another method"):
+        br.read_partial(path, dict(_header(), commit="other", method_tree="f00d"))
+    with pytest.raises(RegistryError, match="master_seed"):
+        br.read_partial(path, dict(_header(), master_seed=1001))
+
+
+def test_a_run_resumes_at_another_commit_only_with_the_same_method_tree():
+    """The method is the package's tree (src/): a harness or results commit between two
+    invocations keeps the run; a changed, dirty or unknown tree does not."""
+    old = dict(_header(), method_tree="tree1")
+    assert br._same_method(old, dict(_header(), commit="later", method_tree="tree1"))
+    assert not br._same_method(old, dict(_header(), commit="later", method_tree="tree2"))
+    assert not br._same_method(dict(old, method_tree="tree1+dirty"),
+                               dict(_header(), commit="later", method_tree="tree1+dirty"))
+    # a header without a tree (written before it was recorded): its commit's tree
+    head = br._git("rev-parse", "HEAD")
+    here = br.method_tree(head)
+    assert br._same_method(dict(_header(), commit=head),
+                           dict(_header(), commit="later", method_tree=here))
+    assert br.method_tree("0" * 40) == "unknown"
+
+
+def test_generator_failures_drop_a_set_and_method_refusals_are_its_verdict(monkeypatch):
+    """Both repeat on a rerun, so both are rows: a set the generator cannot make is
+    dropped (with its reason), a folder the method refuses gets the verdict `refused`;
+    anything else fails the set (retried on a rerun)."""
+    from flighttrain.errors import FlightTrainError
+
+    spec = dict(family="b", effect="coulomb_friction", part="curve", level=8.0,
+                set_id="set_042", seed=5)
+
+    def no_solve(*a):
+        raise FlightTrainError("family-b truth solve: the ODE solver failed\n(max steps)")
+
+    monkeypatch.setattr(br, "_make", no_solve)
+    row = br.run_one(spec, str(REG_PATH), "unused")
+    assert row["dropped"] and row["verdict"] is None
+    assert row["drop_reason"] == (
+        "generator: family-b truth solve: the ODE solver failed (max steps)"
+    )
+
+    def refuse(folder, method):
+        raise FlightTrainError("x.csv: row 17, column pitch_deg: 0.03 deg is an outlier")
+
+    made = dict(spec, dropped=False, verdict=None)
+    monkeypatch.setattr(br, "_make", lambda *a: (made, Path(".")))
+    monkeypatch.setattr(br, "_diagnose", refuse)
+    row = br.run_one(spec, str(REG_PATH), "unused")
+    assert row["verdict"] == "refused" and "outlier" in row["refusal"] and not row["dropped"]
+    monkeypatch.setattr(br, "_diagnose", lambda f, m: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        br.run_one(spec, str(REG_PATH), "unused")
+
+
+def test_refused_sets_are_scored_on_the_safe_side():
+    from experiments import blind_scoring as sc
+
+    rows = [
+        dict(set_id=f"s{k}", family="b", part="headline", truth=t, verdict=v, magnitude_noise=m)
+        for k, (t, v, m) in enumerate([
+            ("backlash", "backlash", 8.0), ("backlash", "refused", 9.0),
+            ("backlash", "none", 0.5), ("backlash", "refused", 0.4),
+            ("none", "refused", float("nan")), ("none", "none", float("nan")),
+        ])
+    ]
+    lim = {"backlash": sc.DetectionLimit("backlash", 5.0, 6.0, 4, False, False, (), ())}
+    fam = sc.family_summary(rows, lim, ["backlash"])
+    assert fam["top1_above_limit"] == 0.5 and fam["wrong_name_above_limit"] == 0.0
+    assert fam["false_effect_rate_none"] == 0.0 and fam["none_below_limit"] == 0.5
+    assert fam["n_refused"] == 3
+    assert fam["confusion"]["backlash"]["refused"] == 2 and fam["confusion"]["none"]["refused"] == 1
 
 
 def test_results_schema(tmp_path, reg):
