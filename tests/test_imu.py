@@ -576,11 +576,34 @@ def test_wild_sample_masked_with_a_note(folder, example):
 
 
 def test_block_of_wild_samples_refused_by_the_level_test(folder):
-    """Eight consecutive wild samples (more than half the 11-sample window) pass the
-    local test but not the level test."""
-    for row in range(3001, 3009):
-        _set_run_cell(folder, row, "pitch_deg", "9999")
+    """Eight consecutive wild samples (more than half the 11-sample window; distinct
+    values, so not a hold) pass the local test but not the level test."""
+    for k, row in enumerate(range(3001, 3009)):
+        _set_run_cell(folder, row, "pitch_deg", str(9999 - k))
     _raises(folder, FIRST, "column pitch_deg: 9999 deg is an outlier", "8 such row(s)")
+
+
+def test_held_samples_count_once():
+    """A recorder that averages 8 samples and updates every 4th (25 Hz written at 100 Hz,
+    quantised to 1e-3 deg) holds each value for 4 rows: its noise is not an outlier
+    (counted per row, most departures from the 11-row median are exactly zero and the
+    noise scores 30 units), and a wild value, held or not, still is, every row of it
+    flagged."""
+    rng = np.random.default_rng(3)
+    smooth = np.convolve(0.03 * rng.standard_normal(12000), np.ones(8) / 8)[:12000]
+    held = np.round(smooth[(np.arange(12000) // 4) * 4], 3)
+    flagged, z = imu.outlier_samples(held)
+    assert flagged.size == 0 and z.max() < imu.OUTLIER_Z / 2
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(held, 5, mode="edge"), 11)
+    dev = np.abs(held - np.median(windows, axis=1))  # the local test row by row
+    lo, hi = np.percentile(held, [1, 99])
+    unit = max(1.4826 * np.median(dev), dev[dev > 0].min(), 0.01 * (hi - lo))
+    assert dev.max() / unit > imu.OUTLIER_Z  # would be flagged
+    wild = held.copy()
+    wild[4000:4004] = 5.0  # one held wild value
+    wild[8001] = -5.0  # a single wild row inside a hold
+    flagged, _ = imu.outlier_samples(wild)
+    assert flagged.tolist() == [4000, 4001, 4002, 4003, 8001]
 
 
 def test_outlier_option_checked():

@@ -13,7 +13,13 @@ smallest non-zero departure (the recorder's resolution) and at least
 of a smooth, finely quantised record is not flagged: a flagged sample departs from its
 neighbours by over 20 % of the record's range). White noise exceeds 20 units with
 probability ~1e-88 per sample; a single 1e6 deg sample exceeds it by ~1e7. On the
-bundled synthetic folders the largest clean value is 11 units.
+bundled synthetic folders the largest clean value is 13 units. Held samples (a value
+repeated on consecutive rows: a recorder that updates slower than it writes, e.g. a
+25 Hz sensor written at 100 Hz) count once: the screen runs on the record with each
+repeat collapsed into one sample, and a flag covers every row of its value. Without
+that, a hold of 4 rows makes most departures exactly zero, the robust unit a fraction of
+the noise, and the noise itself "outliers" (seen on a moving-average-and-hold recorder,
+20-30 units).
 `"refuse"` (the default) raises naming the file and the rows; `"mask"` drops them with
 a note; `"keep"` does not screen.
 
@@ -51,9 +57,18 @@ def outlier_samples(pitch_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     the local test's threshold), shape `(N,)`.
     """
     x = np.asarray(pitch_deg, dtype=np.float64)
+    if x.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    starts = np.flatnonzero(np.r_[True, x[1:] != x[:-1]])  # held rows count once
+    z = np.repeat(_departures(x[starts]), np.diff(np.r_[starts, x.size]))
+    return np.flatnonzero(z > OUTLIER_Z), z
+
+
+def _departures(x: np.ndarray) -> np.ndarray:
+    """Each sample's largest departure in robust units (`outlier_samples`, no holds)."""
     n = x.size
     if n < OUTLIER_WINDOW:
-        return np.zeros(0, dtype=int), np.zeros(n)
+        return np.zeros(n)
     h = OUTLIER_WINDOW // 2
     windows = np.lib.stride_tricks.sliding_window_view(np.pad(x, h, mode="edge"), OUTLIER_WINDOW)
     local = x - np.median(windows, axis=1)
@@ -71,7 +86,7 @@ def outlier_samples(pitch_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         )
         if unit > 0:
             z = np.maximum(z, size / unit * (OUTLIER_Z / thr))
-    return np.flatnonzero(z > OUTLIER_Z), z
+    return z
 
 
 def check_clock(row: dict, t: np.ndarray, label: str, where: str, time_col: str) -> None:
