@@ -583,6 +583,32 @@ def test_block_of_wild_samples_refused_by_the_level_test(folder):
     _raises(folder, FIRST, "column pitch_deg: 9999 deg is an outlier", "8 such row(s)")
 
 
+def _record_wide_z(x):
+    """The local test with the record-wide unit only (before the neighbourhood's spread
+    and the holds were part of it)."""
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(x, 5, mode="edge"), 11)
+    dev = np.abs(x - np.median(windows, axis=1))
+    lo, hi = np.percentile(x, [1, 99])
+    return dev / max(1.4826 * np.median(dev), dev[dev > 0].min(), 0.01 * (hi - lo))
+
+
+def test_low_passed_noise_is_not_an_outlier():
+    """A quiet run through a phone's 4th-order 6 Hz low-pass (0.029 deg noise, 1e-3 deg
+    resolution): its peaks depart from the running median by 24-27 record-wide units but
+    by a few of their neighbourhood's spread; a wild sample in it is still flagged."""
+    from scipy import signal
+
+    b, a = signal.butter(4, 6.0 / 50.0)
+    e = signal.lfilter(b, a, np.random.default_rng(0).standard_normal(18500))
+    x = np.round(0.029 * e / np.std(e), 3)
+    assert _record_wide_z(x).max() > imu.OUTLIER_Z
+    flagged, z = imu.outlier_samples(x)
+    assert flagged.size == 0 and z.max() < imu.OUTLIER_Z / 4
+    wild = x.copy()
+    wild[9000] += 0.5  # 17 noise rms
+    assert imu.outlier_samples(wild)[0].tolist() == [9000]
+
+
 def test_held_samples_count_once():
     """A recorder that averages 8 samples and updates every 4th (25 Hz written at 100 Hz,
     quantised to 1e-3 deg) holds each value for 4 rows: its noise is not an outlier
@@ -594,11 +620,7 @@ def test_held_samples_count_once():
     held = np.round(smooth[(np.arange(12000) // 4) * 4], 3)
     flagged, z = imu.outlier_samples(held)
     assert flagged.size == 0 and z.max() < imu.OUTLIER_Z / 2
-    windows = np.lib.stride_tricks.sliding_window_view(np.pad(held, 5, mode="edge"), 11)
-    dev = np.abs(held - np.median(windows, axis=1))  # the local test row by row
-    lo, hi = np.percentile(held, [1, 99])
-    unit = max(1.4826 * np.median(dev), dev[dev > 0].min(), 0.01 * (hi - lo))
-    assert dev.max() / unit > imu.OUTLIER_Z  # would be flagged
+    assert _record_wide_z(held).max() > imu.OUTLIER_Z  # row by row: flagged
     wild = held.copy()
     wild[4000:4004] = 5.0  # one held wild value
     wild[8001] = -5.0  # a single wild row inside a hold

@@ -11,15 +11,22 @@ value of those departures (the standard deviation for Gaussian noise), at least 
 smallest non-zero departure (the recorder's resolution) and at least
 `OUTLIER_SPREAD_FLOOR` = 1 % of the run's 1-99 percentile range (so a sharp real peak
 of a smooth, finely quantised record is not flagged: a flagged sample departs from its
-neighbours by over 20 % of the record's range). White noise exceeds 20 units with
+neighbours by over 20 % of the record's range). For the local test it is also at least
+the neighbourhood's own spread (1.4826 times the median absolute departure of the 11
+samples from their median): on a smooth record, an oversampled low-passed signal, most
+departures from the running median are exactly zero (monotone stretches), so the
+record-wide unit falls to the resolution while each peak departs by a few of its own
+neighbourhood's spread (a 3 Hz recorder low-pass on a quiet 4 rpm run scored 20-39
+units, registered blind sets); a lone wild sample does not move that spread (up to 4 of
+10 neighbours may be wild). The price: on a steep stretch (neighbours a few slope steps
+apart) a wild sample must clear 20 of those spreads. White noise exceeds 20 units with
 probability ~1e-88 per sample; a single 1e6 deg sample exceeds it by ~1e7. On the
-bundled synthetic folders the largest clean value is 13 units. Held samples (a value
-repeated on consecutive rows: a recorder that updates slower than it writes, e.g. a
-25 Hz sensor written at 100 Hz) count once: the screen runs on the record with each
-repeat collapsed into one sample, and a flag covers every row of its value. Without
-that, a hold of 4 rows makes most departures exactly zero, the robust unit a fraction of
-the noise, and the noise itself "outliers" (seen on a moving-average-and-hold recorder,
-20-30 units).
+bundled synthetic folders the largest clean value is 5 units (11 before the two rules
+here). Held samples (a value repeated on consecutive rows: a recorder that updates
+slower than it writes, e.g. a 25 Hz sensor written at 100 Hz) count once: the screen
+runs on the record with each repeat collapsed into one sample, and a flag covers every
+row of its value. Without that, a hold of 4 rows makes most departures exactly zero and
+the noise itself "outliers" (seen on a moving-average-and-hold recorder, 20-30 units).
 `"refuse"` (the default) raises naming the file and the rows; `"mask"` drops them with
 a note; `"keep"` does not screen.
 
@@ -71,21 +78,27 @@ def _departures(x: np.ndarray) -> np.ndarray:
         return np.zeros(n)
     h = OUTLIER_WINDOW // 2
     windows = np.lib.stride_tricks.sliding_window_view(np.pad(x, h, mode="edge"), OUTLIER_WINDOW)
-    local = x - np.median(windows, axis=1)
+    centre = np.median(windows, axis=1)
+    # the neighbourhood's own spread: on a smooth record (an oversampled, low-passed
+    # signal) most departures from the running median are exactly zero and its peaks
+    # depart by a few of these; a lone wild sample does not move it
+    local_spread = 1.4826 * np.median(np.abs(windows - centre[:, None]), axis=1)
     level = x - np.median(x)
     lo, hi = np.percentile(x, [1.0, 99.0])
     spread = OUTLIER_SPREAD_FLOOR * float(hi - lo)
     z = np.zeros(n)
-    for dev, thr in ((local, OUTLIER_Z), (level, OUTLIER_LEVEL_Z)):
+    for dev, thr, floor in ((x - centre, OUTLIER_Z, local_spread), (level, OUTLIER_LEVEL_Z, 0.0)):
         size = np.abs(dev)
         nonzero = size[size > 0]
-        unit = max(
-            1.4826 * float(np.median(size)),
-            float(nonzero.min()) if nonzero.size else 0.0,
-            spread,
+        unit = np.maximum(
+            max(
+                1.4826 * float(np.median(size)),
+                float(nonzero.min()) if nonzero.size else 0.0,
+                spread,
+            ),
+            floor,
         )
-        if unit > 0:
-            z = np.maximum(z, size / unit * (OUTLIER_Z / thr))
+        z = np.maximum(z, np.divide(size, unit, out=np.zeros(n), where=unit > 0) * (OUTLIER_Z / thr))
     return z
 
 
