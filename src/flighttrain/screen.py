@@ -98,7 +98,8 @@ def _departures(x: np.ndarray) -> np.ndarray:
             ),
             floor,
         )
-        z = np.maximum(z, np.divide(size, unit, out=np.zeros(n), where=unit > 0) * (OUTLIER_Z / thr))
+        scaled = np.divide(size, unit, out=np.zeros(n), where=unit > 0)
+        z = np.maximum(z, scaled * (OUTLIER_Z / thr))
     return z
 
 
