@@ -11,7 +11,10 @@ level on the detection curve), writes the folder (SYNTHETIC, no family label) an
 (``<name>.partial.jsonl``): a rerun of the same command resumes. When all planned sets
 are done it writes ``<name>.{json,md,png}``, ``name`` = ``blind_registered`` (or
 ``blind_dev_<seed>`` with ``--dev``; a dev run never writes the registered name),
-scored by `experiments/blind_scoring.py`. ``--family``/``--part``/``--limit`` select
+scored by `experiments/blind_scoring.py`. A set the generator cannot make is dropped
+with its reason, a folder the method refuses is scored as the verdict ``refused``
+(`run_one`); a run resumes in any checkout whose method tree (``src/``) is the run's
+(`method_tree`). ``--family``/``--part``/``--limit`` select
 from the full plan (set ids and seeds do not change). Exit 2 on bad input.
 """
 
