@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from experiments import generators as gen
 
+from flighttrain.errors import FlightTrainError
 from flighttrain.lagrangian import jacobians, mass_matrix
 from flighttrain.simulate import check_result, solve
 from flighttrain.torque import smallscale_scenario
@@ -270,6 +271,12 @@ class Butterworth4:
         for sec in self.sections():
             y = _biquad(y, sec)
         return y
+
+
+#: the longest moving average the recorder makes (1000 s at 100 Hz, longer than any
+#: record): the detection curve's scaling drove one cut-off to ~1e-9 Hz, a window of
+#: ~1e10 samples that took the worker's memory (registered set_466, level 16)
+MAX_AVERAGE_SAMPLES = 100_000
 
 
 @dataclass(frozen=True)
@@ -584,6 +591,11 @@ def make_effect(name: str, params: dict):
             return Butterworth4(cutoff_hz=p["cutoff_hz"])
         # a moving average's -3 dB point is 0.443 fs / N
         window = max(2, int(round(0.443 * gen.SAMPLE_RATE_HZ / p["cutoff_hz"])))
+        if window > MAX_AVERAGE_SAMPLES:
+            raise FlightTrainError(
+                f"sensor_lowpass: a moving average of {window} samples (cut-off "
+                f"{p['cutoff_hz']:.3g} Hz) is longer than any record ({MAX_AVERAGE_SAMPLES})"
+            )
         return MovingAverageChain(window=window, decimation=min(p["decimation"], window))
     if name == "gyro_drift":
         return GyroDriftB(**p)
