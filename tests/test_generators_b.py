@@ -121,6 +121,18 @@ def test_decimation_holds_each_value():
         gb.MovingAverageChain(window=2, decimation=3)
 
 
+def test_a_moving_average_longer_than_any_record_is_a_generator_failure():
+    """The detection curve's scaling may drive the cut-off towards zero: past
+    `MAX_AVERAGE_SAMPLES` the recorder is not made (the benchmark drops the set with the
+    reason) instead of allocating a window of ~1e10 samples."""
+    from flighttrain.errors import FlightTrainError
+
+    ok = gb.make_effect("sensor_lowpass", dict(form="moving_average", cutoff_hz=0.5, decimation=3))
+    assert ok.window == 89
+    with pytest.raises(FlightTrainError, match="moving average of 44300000 samples"):
+        gb.make_effect("sensor_lowpass", dict(form="moving_average", cutoff_hz=1e-6, decimation=3))
+
+
 def test_draws_make_every_effect():
     rng = np.random.default_rng(1)
     for name in KNOWN_EFFECTS:  # every effect the registry may name
