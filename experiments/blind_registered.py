@@ -191,8 +191,9 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     from flighttrain.errors import FlightTrainError
 
     t0 = time.perf_counter()
+    reg = load_registry(Path(reg_path))
     try:
-        row, folder = _make(spec, reg_path, data_dir)
+        row, folder = _make(spec, reg, data_dir)
     except FlightTrainError as err:
         row = dict(spec, truth=spec["effect"], magnitude_noise=float("nan"), dropped=True,
                    drop_reason=f"generator: {_one_line(err)}", verdict=None)
@@ -200,7 +201,7 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     if folder is None:
         return dict(row, wall_s=time.perf_counter() - t0)
     try:
-        verdict = _diagnose(folder, load_registry(Path(reg_path)).method)
+        verdict = _diagnose(folder, reg.method)
     except FlightTrainError as err:
         verdict = dict(verdict="refused", refusal=_one_line(err), class_members=[], top=None,
                        z_top=None, ranking=[])
@@ -212,14 +213,13 @@ def _one_line(err: Exception, limit: int = 600) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _make(spec: dict, reg_path: str, data_dir: str) -> tuple[dict, Path | None]:
+def _make(spec: dict, reg: Registry, data_dir: str) -> tuple[dict, Path | None]:
     """The set's row before its verdict and its written folder (None when the set is
     dropped: its size off its level)."""
     from experiments import blind_benchmark as bb
 
     import flighttrain
 
-    reg = load_registry(Path(reg_path))
     layout = bb.LAYOUTS[reg.layout]
     systems = {s: flighttrain.load_system(s) for s in ("quad", "single")}
     truth = draw_set(spec, reg)
