@@ -221,6 +221,12 @@ class ImbalanceOffset:
 # --------------------------------------------------------------------------- dissipation
 
 
+#: the largest slope (N m s/rad) of a smoothed dry-friction sign at zero rate, both
+#: families: at 0.03 N m (the physical range's top) 0.03 / 2000 = 1.5e-5 rad/s lies below
+#: both smoothing scales, so it binds only on beyond-physical torques
+FRICTION_MAX_SLOPE_NM_S = 2000.0
+
+
 @dataclass(frozen=True)
 class CoulombFriction:
     """Dry friction at the joints (pulley / rope attachment), smooth sign.
@@ -230,10 +236,19 @@ class CoulombFriction:
     ``rate_scale`` in rad/s sets the smoothing of the sign). Thesis 4.4: "Rayleigh
     resistance was simply made a low value to estimate the observed dissipation"; the
     quad's "greater resistance to motion".
+
+    The smoothing widens above ``FRICTION_MAX_SLOPE_NM_S`` torque per unit rate: the
+    solve uses ``effective_rate_scale = max(rate_scale, torque_nm / FRICTION_MAX_SLOPE_NM_S)``
+    (unchanged in the registered physical range, T <= 0.03 N m; a detection curve's
+    beyond-physical torques would otherwise be stiff past the truth solve's step limit).
     """
 
     torque_nm: float = 0.01
     rate_scale: float = 1e-4  # rad/s
+
+    @property
+    def effective_rate_scale(self) -> float:
+        return max(self.rate_scale, abs(self.torque_nm) / FRICTION_MAX_SLOPE_NM_S)
 
 
 @dataclass(frozen=True)
@@ -617,7 +632,7 @@ def _truth_pitch_deg(system, rpm: int, trial: int, torque_factor: float, effects
     extra = dict(drive={k: jnp.asarray(v) for k, v in prof.items()})
     if "coulomb_friction" in effects:
         cf = effects["coulomb_friction"]
-        extra["fric"] = jnp.asarray([cf.torque_nm, cf.rate_scale])
+        extra["fric"] = jnp.asarray([cf.torque_nm, cf.effective_rate_scale])
     if "quadratic_drag" in effects:
         extra["drag"] = jnp.asarray(effects["quadratic_drag"].coefficient)
     # one padded length for every run, so a suspension compiles once (repeated save

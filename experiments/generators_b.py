@@ -176,10 +176,16 @@ class ComShiftB:
 @dataclass(frozen=True)
 class RelativeFriction:
     """Dry friction in the joints on their RELATIVE rates: joint 1 against the frame,
-    each lower joint against the link above; ``T r / sqrt(r^2 + eps^2)`` (N m)."""
+    each lower joint against the link above; ``T r / sqrt(r^2 + eps^2)`` (N m), with
+    ``eps = effective_eps_rad_s`` (``eps_rad_s``, widened above the slope bound
+    `generators.FRICTION_MAX_SLOPE_NM_S` as family a's)."""
 
     torque_nm: float = 0.01
     eps_rad_s: float = 5e-5
+
+    @property
+    def effective_eps_rad_s(self) -> float:
+        return max(self.eps_rad_s, abs(self.torque_nm) / gen.FRICTION_MAX_SLOPE_NM_S)
 
 
 @dataclass(frozen=True)
@@ -494,7 +500,7 @@ def _record_run(
     extra = dict(tab_t=jnp.asarray(tab_t), tab_tau=jnp.asarray(tab_tau))
     if "coulomb_friction" in effects:
         cf = effects["coulomb_friction"]
-        extra["fric"] = jnp.asarray([cf.torque_nm, cf.eps_rad_s])
+        extra["fric"] = jnp.asarray([cf.torque_nm, cf.effective_eps_rad_s])
     if "quadratic_drag" in effects:
         extra["drag"] = jnp.asarray(effects["quadratic_drag"].coefficient)
     n_pad = max(gen.PAD_SAMPLES, -(-t.size // 1000) * 1000)
