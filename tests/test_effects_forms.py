@@ -18,18 +18,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from experiments import generators as ga
 from experiments import generators_b as gb
 
 import flighttrain
 from flighttrain.effects import (
     RAMP_BINS,
-    RUNDOWN_BINS,
     GradualStop,
     SensorLowpass,
     TorqueRamp,
     ramp_edge_cdf,
-    rundown_cdf,
-    rundown_stretch,
 )
 from flighttrain.filters import first_order_lowpass, second_order_lowpass
 from flighttrain.forward import Input, linear_pitch
@@ -116,7 +114,7 @@ def test_ramp_is_the_rectangle_convolved(rig, rise, shape):
 
     t = np.sort(np.concatenate([np.linspace(0, END, 20001), ON + knots, OFF + PULSE_S + knots]))
     v = np.asarray(sc0.accel_torque[0])
-    want = (edge(t - ON) - edge(t - ON - PULSE_S) - edge(t - OFF) + edge(t - OFF - PULSE_S))
+    want = edge(t - ON) - edge(t - ON - PULSE_S) - edge(t - OFF) + edge(t - OFF - PULSE_S)
     np.testing.assert_allclose(_torque_at(inp, t), want[:, None] * v, atol=1e-12)
     if shape == 0.0:  # the trapezoid: a box of width r convolved with the 0.5 s rectangle
         box = np.clip(t - ON, 0, rise) - np.clip(t - ON - PULSE_S, 0, rise)
@@ -245,31 +243,30 @@ def test_lowpass_fits_recorder_forms(recorded, form, max_rms, max_worst):
 # ----------------------------------------------------------------------------- stop
 
 
-def test_rundown_cdf_members():
-    """The run-down's profile: the constant brake (F = x) as nu -> 0, the exponential
-    decay of Coulomb plus viscous friction (F = (1 - (1 - nu)^x) / nu) otherwise; its
-    length over H / T_b is -ln(1 - nu) / nu; the shape has a slope at its start."""
-    x = np.linspace(0, 1, RUNDOWN_BINS + 1)
-    np.testing.assert_allclose(rundown_cdf(0.0), x, atol=1e-11)
-    for nu in (0.3, 0.7, 0.95):
-        np.testing.assert_allclose(rundown_cdf(nu), (1 - (1 - nu) ** x) / nu, rtol=1e-13)
-        assert abs(float(rundown_stretch(nu)) + math.log(1 - nu) / nu) < 1e-13
-    assert abs(float(rundown_stretch(0.0)) - 1.0) < 1e-11
-    assert abs(float(jax.grad(lambda nu: rundown_cdf(nu)[3])(0.3))) > 1e-3
-
-
 def _stop_input(sc0, stop_torque) -> Input:
     """The nominal start rectangle and the stop ``stop_torque(s)`` (N m about pitch,
     ``s`` from motor-off, negative) along the pulse's torque vector, tabulated every ms
     (the start's step over its first ms)."""
     v = np.asarray(sc0.accel_torque[0])
-    fine = np.arange(-1e-3, 6.0, 1e-3)
+    fine = np.arange(-1e-3, 8.0, 1e-3)
     g = np.unique(np.concatenate([[0.0, END], ON + fine, OFF + fine]))
     tau = ((g >= ON) & (g < ON + PULSE_S)) + stop_torque(g - OFF) / abs(v[1])
     return Input(
         edges=jnp.asarray(g),
         value=jnp.asarray(tau[:-1, None] * v),
         slope=jnp.asarray((np.diff(tau) / np.diff(g))[:, None] * v),
+    )
+
+
+def _half_sine_stop(peak_nm, min_rundown_s, impulse):
+    """Family a's run-down (`generators.GradualStop`): ``-T sin(pi s / T_d)`` over its
+    duration, impulse ``impulse``."""
+    dur = ga.GradualStop(peak_brake_torque_nm=peak_nm, min_rundown_s=min_rundown_s).duration(
+        impulse
+    )
+    amp = impulse * math.pi / (2 * dur)
+    return lambda s: np.where(
+        (s >= 0) & (s < dur), -amp * np.sin(np.pi * np.clip(s, 0, dur) / dur), 0.0
     )
 
 
@@ -283,8 +280,9 @@ def stop_model(rig):
     def model(x):
         sc = _scenario(sc0, x[2], x[3], x[4])
         ctx = types.SimpleNamespace(scenario=sc)
-        p = {"brake_nm": x[0], "viscous_fraction": x[1]}
-        return jnp.rad2deg(linear_pitch(system, eff.modify_input(Input.from_scenario(sc), p, ctx), ts))
+        p = {"brake_nm": x[0], "stop_shape": x[1]}
+        inp = eff.modify_input(Input.from_scenario(sc), p, ctx)
+        return jnp.rad2deg(linear_pitch(system, inp, ts))
 
     return system, sc0, ts, model
 
@@ -293,33 +291,46 @@ def test_gradual_stop_off_is_the_nominal_stop(stop_model):
     system, sc0, ts, model = stop_model
     nominal = np.rad2deg(np.asarray(linear_pitch(system, Input.from_scenario(sc0), ts)))
     off = GradualStop().off()
-    y = np.asarray(model(jnp.asarray([off["brake_nm"], off["viscous_fraction"], 1.0, 0.0, 0.0])))
+    y = np.asarray(model(jnp.asarray([off["brake_nm"], off["stop_shape"], 1.0, 0.0, 0.0])))
     assert np.max(np.abs(y - nominal)) < 0.01 * NOISE_DEG
 
 
-@pytest.mark.parametrize("peak, viscous", [(0.3, 0.5), (0.6, 0.7), (1.0, 0.8)])
-def test_gradual_stop_fits_a_viscous_rundown(stop_model, peak, viscous):
-    """gradual_stop fits family b's run-down braked by Coulomb plus viscous friction
-    (`generators_b.ViscousStop`: 4-7 noise rms of effect) within 0.01 noise rms at
-    every sample, its viscous fraction recovered within 0.02; the constant brake alone
-    (nu -> 0, the form before the viscous share) leaves 0.5-1.4 noise rms at its worst
-    sample, over 100x more."""
+@pytest.mark.parametrize(
+    "family, peak, other, max_worst, min_gain",
+    [
+        ("b", 0.3, 0.5, 0.45, 1.3),  # measured worst 0.37 (constant brake 0.55)
+        ("b", 0.6, 0.7, 0.45, 3.0),  # 0.36 (1.42)
+        ("b", 1.0, 0.8, 0.3, 3.0),  # 0.22 (0.90)
+        ("a", 0.3, 0.5, 0.2, 5.0),  # 0.15 (1.03)
+        ("a", 0.6, 0.4, 0.06, 5.0),  # 0.04 (0.28)
+        ("a", 1.0, 0.6, 0.04, 5.0),  # 0.03 (0.18)
+    ],
+)
+def test_gradual_stop_fits_rundown_forms(stop_model, family, peak, other, max_worst, min_gain):
+    """gradual_stop, from its start (0.5 N m, shape 0), fits both generators' run-downs
+    (4-10 noise rms of effect): family b's Coulomb plus viscous brake
+    (`generators_b.ViscousStop`, peak ``peak`` N m, viscous fraction ``other``) and family
+    a's half-sine (`generators.GradualStop`, ``other`` its minimum run-down in s). Its
+    shape is the torque ramp's rate profile, no member of which is either form; the
+    constant brake alone (shape 0, the form before the shape) leaves ``min_gain`` times
+    more at the worst sample."""
     system, sc0, ts, model = stop_model
-    form = gb.ViscousStop(peak_brake_torque_nm=peak, viscous_fraction=viscous)
     impulse = PULSE_S * abs(float(sc0.accel_torque[0][1]))
-    y = np.rad2deg(np.asarray(linear_pitch(system, _stop_input(sc0, lambda s: form.torque(s, impulse)), ts)))
-    assert np.max(np.abs(y - np.asarray(model(jnp.asarray([1000.0, 0.0, 1, 0, 0]))))) > 3 * NOISE_DEG
+    if family == "b":
+        form = gb.ViscousStop(peak_brake_torque_nm=peak, viscous_fraction=other)
+        stop = lambda s: form.torque(s, impulse)  # noqa: E731
+    else:
+        stop = _half_sine_stop(peak, other, impulse)
+    y = np.rad2deg(np.asarray(linear_pitch(system, _stop_input(sc0, stop), ts)))
+    nominal = np.asarray(model(jnp.asarray([1000.0, 0.0, 1.0, 0.0, 0.0])))
+    assert np.max(np.abs(y - nominal)) > 3 * NOISE_DEG  # the effect is there
 
-    def fit(shape_free):
+    def worst(shape_free):
         def res(u):
-            nu = 0.95 / (1 + math.exp(-u[1])) if shape_free else 0.0
-            x = jnp.asarray([math.exp(u[0]), nu, *u[2:]])
+            x = jnp.asarray([math.exp(u[0]), math.tanh(u[1]) if shape_free else 0.0, *u[2:]])
             return (np.asarray(model(x)) - y) / NOISE_DEG
 
-        u, rms, worst = _lsq(res, [math.log(0.5), math.log(0.3 / 0.65), 1.0, 0.0, 0.0])
-        return 0.95 / (1 + math.exp(-u[1])), rms, worst
+        return _lsq(res, [math.log(0.5), 0.0, 1.0, 0.0, 0.0])[2]
 
-    nu, rms, worst = fit(True)
-    assert worst < 0.01 and abs(nu - viscous) < 0.02, (nu, rms, worst)
-    _, _, worst_const = fit(False)
-    assert worst_const > 0.3 and worst_const > 100 * worst, (worst_const, worst)
+    shaped, constant = worst(True), worst(False)
+    assert shaped < max_worst and constant > min_gain * shaped, (shaped, constant)

@@ -50,7 +50,6 @@ from .dissipation import CoulombFriction, QuadraticDrag
 from .drive import (
     RAMP_BINS,
     RAMP_LAG_SPAN,
-    RUNDOWN_BINS,
     TELESCOPE_MASS_KG,
     TELESCOPE_START_DEG,
     Backlash,
@@ -59,8 +58,6 @@ from .drive import (
     GradualStop,
     TorqueRamp,
     ramp_edge_cdf,
-    rundown_cdf,
-    rundown_stretch,
 )
 from .library import LIBRARY, make_effect
 from .recorder import GyroDrift, ManifestLowpass, Offset, SensorLowpass, recorder_lowpass
@@ -87,9 +84,6 @@ __all__ = [
     "ramp_edge_cdf",
     "recorder_lowpass",
     "RAMP_LAG_SPAN",
-    "RUNDOWN_BINS",
-    "rundown_cdf",
-    "rundown_stretch",
     "SensorLowpass",
     "STAGES",
     "TELESCOPE_MASS_KG",

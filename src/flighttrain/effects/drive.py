@@ -168,31 +168,6 @@ class Backlash(Effect):
         )
 
 
-#: bins of the run-down's braking-torque profile (piecewise constant, as the ramp's)
-RUNDOWN_BINS = 8
-
-
-def rundown_cdf(viscous_fraction):
-    r"""The share of the stop impulse taken out by the fraction $x$ of the run-down, at
-    the ``RUNDOWN_BINS + 1`` knots $x = k/$``RUNDOWN_BINS``: a brake of Coulomb plus
-    viscous friction, $I\dot\omega = -(T_c + c\,\omega)$, acts with
-    $T_c + c\,\omega \propto e^{-s/\tau}$ from its peak $T_{pk}$ down to $T_c =
-    (1 - \nu) T_{pk}$ when the drive stops ($\nu$ = ``viscous_fraction``, the viscous
-    share of the peak), so $F(x) = (1 - (1 - \nu)^x) / \nu$: the constant (Coulomb)
-    brake $F = x$ as $\nu \to 0$, a decaying one towards $\nu \to 1$."""
-    x = jnp.linspace(0.0, 1.0, RUNDOWN_BINS + 1)
-    nu = jnp.clip(viscous_fraction, 1e-12, 0.99)
-    return -jnp.expm1(x * jnp.log1p(-nu)) / nu
-
-
-def rundown_stretch(viscous_fraction):
-    r"""The run-down's length over $H / T_{pk}$ (its length at a constant brake):
-    $t_s = \tau \ln\frac{1}{1-\nu}$ with $\tau = H / (\nu T_{pk})$, i.e.
-    $-\ln(1-\nu)/\nu$ (1 as $\nu \to 0$)."""
-    nu = jnp.clip(viscous_fraction, 1e-12, 0.99)
-    return -jnp.log1p(-nu) / nu
-
-
 class GradualStop(Effect):
     r"""Gradual slow-down of the gear reducer at motor stop (stop only).
 
@@ -201,45 +176,44 @@ class GradualStop(Effect):
     due to the weight of the telescope"): when the power is cut the drive coasts down,
     braked by the worm gear's friction, instead of stopping within the nominal 0.5 s.
     Form: the stop impulse $-H$ ($H$ = 0.5 s x torque, proportional to the running
-    speed) taken out over $T = 0.5\,\mathrm{s} + (H/T_b)\,$`rundown_stretch`
-    $(\nu)$ (the nominal stop, then the run-down of a brake of peak $T_b$ =
-    ``brake_nm``, N m) by a torque that decays as that brake's (`rundown_cdf`: Coulomb
-    plus viscous friction, viscous share ``viscous_fraction`` $\nu$ of the peak,
-    exponential in time; $\nu \to 0$ the constant Coulomb brake, today's form), piecewise
-    constant on `RUNDOWN_BINS` bins (exact in the linear engine, the impulse exactly
-    $H$): the faster the motor ran, the longer the run-down. Parameters: ``brake_nm`` in
-    [0.01, 1000] N m (log), off at 1000 N m (T within 1 ms of the nominal 0.5 s);
-    ``viscous_fraction`` in [0, 0.95] (linear), off at 0 (the constant brake: with
-    ``brake_nm`` off, the nominal stop), started at 0.3 (the logistic transform has no
-    slope at a bound).
+    speed) taken out over $T = 0.5\,\mathrm{s} + H/$``brake_nm`` (a brake of
+    ``brake_nm`` N m after the nominal stop: the faster the motor ran, the longer the
+    run-down), with the braking torque's time profile of shape ``stop_shape`` $s$, the
+    rate profile of `ramp_edge_cdf` (the torque ramp's, one form for both: $s = 0$ a
+    constant brake (Coulomb friction, the form before this shape), $s = +1$ one that
+    decays as $e^{-5t/T}$ (viscous friction: the torque falls with the speed), $s = -1$
+    a bell (a smooth, jerk-limited run-down), between them the ramp's interpolation),
+    piecewise constant on `RAMP_BINS` bins (exact in the linear engine, the impulse
+    exactly $H$). Parameters: ``brake_nm`` in [0.01, 1000] N m (log), off at 1000 N m
+    (T within 1 ms of the nominal 0.5 s); ``stop_shape`` in [-1, 1] (linear), start and
+    off at 0.
     """
 
     name: ClassVar[str] = "gradual_stop"
     stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = (
-        "stop impulse spread over a friction-limited run-down, Coulomb plus viscous (stop only)"
+        "stop impulse spread over a friction-limited run-down: constant, decaying or bell"
     )
 
     def param_specs(self):
         return (
             _spec("brake_nm", 0.5, 0.01, 1000.0, "log", "N m"),
-            _spec("viscous_fraction", 0.3, 0.0, 0.95, "linear", ""),
+            _spec("stop_shape", 0.0, -1.0, 1.0, "linear", ""),
         )
 
     def off(self):
-        return {"brake_nm": 1000.0, "viscous_fraction": 0.0}
+        return {"brake_nm": 1000.0, "stop_shape": 0.0}
 
     def torque_delta(self, p, ctx):
         _, (off, length, v) = _pulses(ctx)
-        nu = p["viscous_fraction"]
-        impulse = jnp.abs(v[1]) * length
-        dur = length + impulse / p["brake_nm"] * rundown_stretch(nu)
-        knots = off + dur * jnp.linspace(0.0, 1.0, RUNDOWN_BINS + 1)
-        level = jnp.diff(rundown_cdf(nu)) * RUNDOWN_BINS  # the bins' mean brake / its mean
-        zeros = jnp.zeros((RUNDOWN_BINS, 3))
+        dur = length + jnp.abs(v[1]) * length / p["brake_nm"]
+        knots = off + dur * jnp.linspace(0.0, 1.0, RAMP_BINS + 1)
+        level = jnp.diff(ramp_edge_cdf(p["stop_shape"])) * RAMP_BINS  # bin mean / mean
         return (
             TorqueDelta(jnp.stack([off, off + length]), -v[None], jnp.zeros((1, 3))),
-            TorqueDelta(knots, level[:, None] * (v * length / dur)[None, :], zeros),
+            TorqueDelta(
+                knots, level[:, None] * (v * length / dur)[None, :], jnp.zeros((RAMP_BINS, 3))
+            ),
         )
 
 
