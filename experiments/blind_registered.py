@@ -413,7 +413,8 @@ def finish(rows, reg, header, out: Path, wall_s: float, families, limits_out=Non
 
 def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, tag) -> int:
     """``--rescore``: the finished partial file scored again (its header's commit and
-    command: the method is the run's; the wall time the last run's results file gave)."""
+    command: the method is the run's; the wall time and resumed count the last run's
+    results file gave)."""
     if not partial.exists():
         raise RegistryError(f"--rescore: no partial results {partial}")
     old, rows = read_partial(partial, header, method=False)  # no set runs: any method
@@ -424,14 +425,16 @@ def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, t
     if missing:
         raise RegistryError(f"--rescore: {len(missing)} planned set(s) not run yet in {partial}")
     prev = out.with_suffix(".json")
-    wall_s = json.loads(prev.read_text()).get("wall_s") if prev.exists() else None
+    last = json.loads(prev.read_text()) if prev.exists() else {}
     keep = {s["set_id"] for s in sel}
     families = [args.family] if args.family else list(reg.sets.families)
     limits_out = args.results / "detection_limits" if (args.dev is None and not tag) else None
-    finish([r for r in rows if r["set_id"] in keep], reg,
-           dict(old, dev=header["dev"], method_tree=old.get("method_tree")
-                or method_tree(old["commit"])), out,
-           wall_s, families, limits_out=limits_out)
+    tree = old.get("method_tree") or method_tree(old["commit"])
+    head = dict(old, dev=header["dev"], method_tree=tree)
+    if "resumed_sets" in last:  # the last invocation's, as its wall time
+        head["resumed_sets"] = last["resumed_sets"]
+    finish([r for r in rows if r["set_id"] in keep], reg, head, out, last.get("wall_s"),
+           families, limits_out=limits_out)
     print(f"rescored {out}.json/.md/.png ({len(keep)} sets)")
     return 0
 

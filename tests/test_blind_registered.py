@@ -257,6 +257,15 @@ def test_rescore_scores_a_finished_partial_file_and_keeps_its_commit(tmp_path, r
     assert br.main(argv) == 0
     saved = json.loads((tmp_path / "blind_dev_1000_limit2.json").read_text())
     assert saved["commit"] == "c0ffee" and saved["n_sets"] == 2 and saved["wall_s"] is None
+    # a second rescore keeps what the last run's results said of its invocation
+    out = tmp_path / "blind_dev_1000_limit2.json"
+    out.write_text(json.dumps(dict(saved, wall_s=61.0, resumed_sets=1)))
+    assert br.main(argv) == 0
+    again = json.loads(out.read_text())
+    assert again["wall_s"] == 61.0 and again["resumed_sets"] == 1
+    assert {k: v for k, v in again.items() if k not in ("wall_s", "resumed_sets")} == {
+        k: v for k, v in saved.items() if k not in ("wall_s", "resumed_sets")
+    }
 
 
 def test_bad_input_exits_2(tmp_path, capsys):
