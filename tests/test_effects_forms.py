@@ -124,20 +124,26 @@ def test_ramp_is_the_rectangle_convolved(rig, rise, shape):
     assert abs(imp - PULSE_S * v[1]) < 1e-6 * abs(PULSE_S * v[1])
 
 
-@pytest.fixture(scope="module")
-def ramp_model(rig):
+def _effect_model(rig, eff, names):
+    """``(system, sc0, ts, model)``: ``model(x)`` the pitch (deg, every 0.04 s) with the
+    drive effect ``eff`` at ``x[0], x[1]`` (its parameters ``names``) and the torque
+    factor and motor-on/off shifts ``x[2:5]``, through the exact-linear engine."""
     system, sc0 = rig
     ts = jnp.arange(0.0, END, 0.04)
-    eff = TorqueRamp()
 
     @jax.jit
     def model(x):
         sc = _scenario(sc0, x[2], x[3], x[4])
         ctx = types.SimpleNamespace(scenario=sc)
-        inp = eff.modify_input(Input.from_scenario(sc), {"rise_s": x[0], "edge_shape": x[1]}, ctx)
+        inp = eff.modify_input(Input.from_scenario(sc), dict(zip(names, x[:2])), ctx)
         return jnp.rad2deg(linear_pitch(system, inp, ts))
 
     return system, sc0, ts, model
+
+
+@pytest.fixture(scope="module")
+def ramp_model(rig):
+    return _effect_model(rig, TorqueRamp(), ("rise_s", "edge_shape"))
 
 
 def _fit_ramp(model, y, x0, shape_free):
@@ -272,19 +278,7 @@ def _half_sine_stop(peak_nm, min_rundown_s, impulse):
 
 @pytest.fixture(scope="module")
 def stop_model(rig):
-    system, sc0 = rig
-    ts = jnp.arange(0.0, END, 0.04)
-    eff = GradualStop()
-
-    @jax.jit
-    def model(x):
-        sc = _scenario(sc0, x[2], x[3], x[4])
-        ctx = types.SimpleNamespace(scenario=sc)
-        p = {"brake_nm": x[0], "stop_shape": x[1]}
-        inp = eff.modify_input(Input.from_scenario(sc), p, ctx)
-        return jnp.rad2deg(linear_pitch(system, inp, ts))
-
-    return system, sc0, ts, model
+    return _effect_model(rig, GradualStop(), ("brake_nm", "stop_shape"))
 
 
 def test_gradual_stop_off_is_the_nominal_stop(stop_model):
