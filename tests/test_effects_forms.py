@@ -56,10 +56,19 @@ def _scenario(sc0, factor, d_on, d_off):
 def _profile_input(sc0, profile) -> Input:
     """The nominal pulses with edges ``profile(s)`` (0 -> 1 at s = 0, back at s = L),
     tabulated every ms: piecewise linear, exact in the linear engine."""
+    g = _grid(np.arange(0.0, 3.0, 1e-3))
+    return _tabulated(sc0, g, profile(g - ON) - profile(g - OFF))
+
+
+def _grid(fine):
+    """Sample times: the run's ends and ``fine`` after motor-on and after motor-off."""
+    return np.unique(np.concatenate([[0.0, END], ON + fine, OFF + fine]))
+
+
+def _tabulated(sc0, g, tau) -> Input:
+    """The piecewise-linear `Input` through ``tau`` (units of the nominal pulse's torque
+    vector) at the times ``g``."""
     v = np.asarray(sc0.accel_torque[0])
-    fine = np.arange(0.0, 3.0, 1e-3)
-    g = np.unique(np.concatenate([[0.0, END], ON + fine, OFF + fine]))
-    tau = profile(g - ON) - profile(g - OFF)
     return Input(
         edges=jnp.asarray(g),
         value=jnp.asarray(tau[:-1, None] * v),
@@ -253,15 +262,9 @@ def _stop_input(sc0, stop_torque) -> Input:
     """The nominal start rectangle and the stop ``stop_torque(s)`` (N m about pitch,
     ``s`` from motor-off, negative) along the pulse's torque vector, tabulated every ms
     (the start's step over its first ms)."""
-    v = np.asarray(sc0.accel_torque[0])
-    fine = np.arange(-1e-3, 8.0, 1e-3)
-    g = np.unique(np.concatenate([[0.0, END], ON + fine, OFF + fine]))
-    tau = ((g >= ON) & (g < ON + PULSE_S)) + stop_torque(g - OFF) / abs(v[1])
-    return Input(
-        edges=jnp.asarray(g),
-        value=jnp.asarray(tau[:-1, None] * v),
-        slope=jnp.asarray((np.diff(tau) / np.diff(g))[:, None] * v),
-    )
+    g = _grid(np.arange(-1e-3, 8.0, 1e-3))
+    pitch_nm = abs(float(sc0.accel_torque[0][1]))
+    return _tabulated(sc0, g, ((g >= ON) & (g < ON + PULSE_S)) + stop_torque(g - OFF) / pitch_nm)
 
 
 def _half_sine_stop(peak_nm, min_rundown_s, impulse):

@@ -192,7 +192,8 @@ class GradualStop(Effect):
     name: ClassVar[str] = "gradual_stop"
     stage: ClassVar[str] = "drive"
     summary: ClassVar[str] = (
-        "stop impulse spread over a friction-limited run-down: constant, decaying or bell"
+        "stop impulse spread over a friction-limited run-down (stop only): constant, "
+        "decaying or bell"
     )
 
     def param_specs(self):
