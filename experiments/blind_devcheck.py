@@ -26,6 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from flighttrain.runtime import one_blas_thread  # noqa: E402
+
+one_blas_thread()  # before numpy loads OpenBLAS, as in a command's process
+
 from experiments import blind_registered as br  # noqa: E402
 from experiments.blind_registry import RegistryError, load_registry  # noqa: E402
 

@@ -478,6 +478,9 @@ def parse_args(argv):
 
 
 def main(argv=None) -> int:
+    from flighttrain.runtime import one_blas_thread
+
+    one_blas_thread()  # the workers' LAPACK on one thread each, as in a command's process
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:

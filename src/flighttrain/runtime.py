@@ -10,6 +10,8 @@ buffers up to 1 GB) instead of handing them back to the OS (the vmapped batches
 allocate the same large buffers again and again; each fresh page was a page fault).
 Set ``FLIGHTTRAIN_MALLOPT=0`` to opt out.
 
+`one_blas_thread`: one OpenBLAS thread for the process and the processes it starts.
+
 `CompilePool`: background threads that compile (and first run) programs while the
 calling thread works on (the fit's and the diagnosis's warm-ups).
 """
@@ -21,6 +23,16 @@ import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
+
+
+def one_blas_thread() -> None:
+    """One OpenBLAS thread for this process (when numpy has not loaded OpenBLAS yet) and
+    for every process it starts (``OPENBLAS_NUM_THREADS=1`` unless the environment sets
+    it). The commands' LAPACK calls are small (<= ~200 x 200); OpenBLAS threads spinning
+    on a shared 2-core machine made a 112 x 112 lstsq take 1.1 s instead of 2 ms (load
+    ~17), and beside the blind benchmark's two workers a 200 x 200 SVD took 64 ms
+    against 13 ms on one thread (load ~5)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def pin_to_one_core() -> bool:

@@ -3,14 +3,12 @@ exit code."""
 
 from __future__ import annotations
 
-import os
-
 import typer
 from typer.exceptions import TyperException
 
 from ..errors import FlightTrainError, Interrupted, NotIdentified
+from ..runtime import one_blas_thread
 from .common import _error_line, console
-
 
 app = typer.Typer(
     add_completion=False,
@@ -39,10 +37,7 @@ def _main_options(
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app; one line on stderr and exit code 2 on bad input, 3 when a
     fit leaves parameters at a bound, 130 on Ctrl-C."""
-    # one BLAS thread (before numpy loads OpenBLAS): the commands' LAPACK calls are small
-    # (<= ~100 x 100), and OpenBLAS threads spinning on a shared 2-core machine made a
-    # 112 x 112 lstsq take 1.1 s instead of 2 ms (measured at load ~17)
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    one_blas_thread()  # before numpy loads OpenBLAS
     try:
         rc = app(args=argv, standalone_mode=False)
     except FlightTrainError as exc:
