@@ -227,6 +227,12 @@ class ImbalanceOffset:
 FRICTION_MAX_SLOPE_NM_S = 2000.0
 
 
+def friction_smoothing(scale_rad_s: float, torque_nm: float) -> float:
+    """The smoothing rate (rad/s) of a dry-friction sign: ``scale_rad_s``, widened so
+    that the torque's slope at rest stays within `FRICTION_MAX_SLOPE_NM_S`."""
+    return max(scale_rad_s, abs(torque_nm) / FRICTION_MAX_SLOPE_NM_S)
+
+
 @dataclass(frozen=True)
 class CoulombFriction:
     """Dry friction at the joints (pulley / rope attachment), smooth sign.
@@ -248,7 +254,7 @@ class CoulombFriction:
 
     @property
     def effective_rate_scale(self) -> float:
-        return max(self.rate_scale, abs(self.torque_nm) / FRICTION_MAX_SLOPE_NM_S)
+        return friction_smoothing(self.rate_scale, self.torque_nm)
 
 
 @dataclass(frozen=True)

@@ -185,7 +185,7 @@ class RelativeFriction:
 
     @property
     def effective_eps_rad_s(self) -> float:
-        return max(self.eps_rad_s, abs(self.torque_nm) / gen.FRICTION_MAX_SLOPE_NM_S)
+        return gen.friction_smoothing(self.eps_rad_s, self.torque_nm)
 
 
 @dataclass(frozen=True)
