@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import platform
 
 import pytest
@@ -19,6 +20,29 @@ def test_keep_freed_memory_opt_out(monkeypatch):
 def test_keep_freed_memory_on_glibc(monkeypatch):
     monkeypatch.delenv("FLIGHTTRAIN_MALLOPT", raising=False)
     assert runtime.keep_freed_memory() is True
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+@pytest.mark.parametrize("index", [0, 1, 5])
+def test_pin_to_one_core_takes_the_indexed_core(index, monkeypatch):
+    """Worker ``i`` of a pool lands on the ``i``-th allowed core (modulo their number);
+    the affinity is restored afterwards so the test process is not left pinned."""
+    monkeypatch.delenv("FLIGHTTRAIN_PIN", raising=False)
+    allowed = os.sched_getaffinity(0)
+    try:
+        assert runtime.pin_to_one_core(index) is True
+        assert os.sched_getaffinity(0) == {sorted(allowed)[index % len(allowed)]}
+    finally:
+        os.sched_setaffinity(0, allowed)
+
+
+def test_one_blas_thread_keeps_an_explicit_setting(monkeypatch):
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    runtime.one_blas_thread()
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "1"
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "4")
+    runtime.one_blas_thread()
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "4"
 
 
 def test_write_csv_is_savetxt_byte_for_byte(tmp_path):
