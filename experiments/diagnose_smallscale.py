@@ -93,6 +93,11 @@ def main(argv=None) -> int:
     from flighttrain import diagnose as diag
     from flighttrain.imu import load_folder
 
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from experiments.blind_registered import method_commit, method_tree
+
+    commit, tree = method_commit(), method_tree()
     truth = tomllib.loads(TRUTH.read_text(encoding="utf-8"))
     t0 = time.perf_counter()
     diagnosis = diag.diagnose(load_folder(DATA), max_effects=args.max_effects)
@@ -116,7 +121,8 @@ def main(argv=None) -> int:
         "low-pass (part of the base model, not something to find).",
         "",
         f"Command: `python experiments/diagnose_smallscale.py --max-effects "
-        f"{args.max_effects}` (wall time {wall:.0f} s on this machine). The CLI's default "
+        f"{args.max_effects}` at commit {commit} (`src/` tree {tree[:12]}; wall time "
+        f"{wall:.0f} s on this machine). The CLI's default "
         "(`flighttrain diagnose data/imu/smallscale`, two effects) is rounds 1 and 2 below.",
         "",
         f"## Does it find the effects the data was made with? {len(found)} of {len(hidden)}",
@@ -142,6 +148,8 @@ def main(argv=None) -> int:
         json.dumps(
             dict(
                 command=f"python experiments/diagnose_smallscale.py --max-effects {args.max_effects}",
+                commit=commit,
+                method_tree=tree,
                 wall_s=wall,
                 hidden=hidden,
                 found=found,
