@@ -292,20 +292,14 @@ def _diagnose(folder: Path, method: dict) -> dict:
     )
 
 
-def _worker_init(counter, pin: bool) -> None:
+def _worker_init() -> None:
     """A worker process is set up as a command's (`flighttrain.pipeline.configure_process`:
     the persistent compile cache, equinox's checks as NaN, freed memory kept): without it
     every worker compiled every program of every set afresh (~100-200 s of a set's
-    179-838 s in the first registered subset). With ``pin``, worker ``i`` (the shared
-    ``counter``'s count) runs on core ``i`` (`flighttrain.runtime.pin_to_one_core`)."""
+    179-838 s in the first registered subset)."""
     from flighttrain.pipeline import configure_process
-    from flighttrain.runtime import pin_to_one_core
 
     configure_process()
-    if pin:
-        with counter.get_lock():
-            index, counter.value = counter.value, counter.value + 1
-        pin_to_one_core(index)
 
 
 def _git(*args: str) -> str:
@@ -472,8 +466,6 @@ def parse_args(argv):
     ap.add_argument("--part", choices=("headline", "curve"), default=None)
     ap.add_argument("--limit", type=int, default=None, help="only the first N selected sets")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--pin", action=argparse.BooleanOptionalAction, default=False,
-                    help="each worker on its own core")
     ap.add_argument("--results", type=Path, default=RESULTS)
     ap.add_argument("--data-dir", type=Path, default=ROOT / "out" / "blind_registered")
     ap.add_argument(
@@ -551,8 +543,7 @@ def _run(args, argv, reg: Registry) -> int:
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context("spawn")  # JAX does not survive a fork
     with ProcessPoolExecutor(
-        max_workers=max(1, args.workers), mp_context=ctx, initializer=_worker_init,
-        initargs=(ctx.Value("i", 0), args.pin),
+        max_workers=max(1, args.workers), mp_context=ctx, initializer=_worker_init
     ) as pool:
         futs = {pool.submit(run_one, s, str(args.registry), str(data_dir)): s for s in todo}
         failed = []

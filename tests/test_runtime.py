@@ -22,20 +22,6 @@ def test_keep_freed_memory_on_glibc(monkeypatch):
     assert runtime.keep_freed_memory() is True
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
-@pytest.mark.parametrize("index", [0, 1, 5])
-def test_pin_to_one_core_takes_the_indexed_core(index, monkeypatch):
-    """Worker ``i`` of a pool lands on the ``i``-th allowed core (modulo their number);
-    the affinity is restored afterwards so the test process is not left pinned."""
-    monkeypatch.delenv("FLIGHTTRAIN_PIN", raising=False)
-    allowed = os.sched_getaffinity(0)
-    try:
-        assert runtime.pin_to_one_core(index) is True
-        assert os.sched_getaffinity(0) == {sorted(allowed)[index % len(allowed)]}
-    finally:
-        os.sched_setaffinity(0, allowed)
-
-
 def test_one_blas_thread_keeps_an_explicit_setting(monkeypatch):
     monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     runtime.one_blas_thread()

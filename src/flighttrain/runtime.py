@@ -35,15 +35,13 @@ def one_blas_thread() -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
-def pin_to_one_core(index: int = 0) -> bool:
-    """Pin this process to one CPU core (Linux only): the ``index``-th (modulo their
-    number) of the cores it may run on, so that worker ``i`` of a pool takes its own.
-    Returns whether it did."""
+def pin_to_one_core() -> bool:
+    """Pin this process to one CPU core (Linux only). Returns whether it did."""
     if os.environ.get("FLIGHTTRAIN_PIN", "1") == "0" or not hasattr(os, "sched_setaffinity"):
         return False
     try:
         cores = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cores[index % len(cores)]})
+        os.sched_setaffinity(0, {cores[0]})
     except OSError:
         return False
     return True
