@@ -50,6 +50,18 @@ def plan(reg: Registry, master_seed: int) -> list[dict]:
     """Every set of the registration: ``dict(set_id, family, effect, part, level, seed)``,
     in a shuffled order (ids reveal neither family nor effect)."""
     rng = np.random.default_rng([master_seed, reg.version])
+    if reg.cells:  # a supplement: only the registry's listed curve cells
+        specs = [
+            dict(family=fam, effect=eff, part="curve", level=lvl)
+            for eff, lvl, fam, n in reg.cells
+            for _ in range(n)
+        ]
+        order = rng.permutation(len(specs))
+        seeds = rng.integers(1, 2**31 - 1, size=len(specs))
+        return [
+            dict(specs[j], set_id=f"sup_{i + 1:03d}", seed=int(seeds[i]))
+            for i, j in enumerate(order)
+        ]
     specs = []
     for fam in reg.sets.families:
         for eff in reg.sets.effects:
@@ -176,6 +188,146 @@ def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8
     return size, max_tries
 
 
+#: `bracket_to_level`'s coarse grid: the start value times these factors (log10)
+BRACKET_DECADES = (-3.0, -2.0, -1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 3.0)
+
+
+def _set_magnitude(p: dict, param: str, co_scaled, value: float, start: dict) -> None:
+    """``p[param]`` set to ``value`` (the draw's sign kept), each ``co_scaled`` parameter
+    scaled by the same factor from its ``start`` value."""
+    factor = value / abs(start[param])
+    p[param] = math.copysign(value, start[param])
+    for name in co_scaled:
+        if name in start:  # a family's form may not have it
+            p[name] = start[name] * factor
+
+
+def bracket_to_level(truth, systems, reg, family, level: float, max_refine: int = 8):
+    """Size the set to ``level`` (noise units) by a bracket search on the magnitude
+    parameter (the registry's ``sizing = "bracket"``): the size on a coarse grid of
+    the start value times 10^`BRACKET_DECADES`, the grid interval holding the level
+    that lies nearest the physical range, then regula falsi in log-log (Illinois) to
+    within the registry's tolerance. Unlike the secant of `scale_to_level` it copes
+    with sizes that saturate or pass through zero (a stop impulse that equals the
+    nominal one). ``co_scaled`` parameters of the registry (e.g. the COM offset's
+    other component) scale with it. Returns ``(size, tries, reachable)``: ``reachable``
+    the (min, max) size met on the grid (the level is not reachable outside it)."""
+    pr = reg.physical[truth["effect"]]
+    co = reg.curve.co_scaled.get(truth["effect"], ())
+    p = truth["effect_params"]
+    start = dict(p)
+    v0 = abs(start[pr.param])
+    base = (
+        None
+        if truth["effect"] == "gyro_drift"
+        else _reference_record(truth, False, systems, reg, family)
+    )
+
+    def size_at(value):
+        from flighttrain.errors import FlightTrainError
+
+        _set_magnitude(p, pr.param, co, value, start)
+        try:
+            return effect_size_noise(truth, systems, reg, family, base)
+        except FlightTrainError:  # a truth solve the generator cannot make at this value
+            return math.nan
+
+    cap = 45.0 if pr.param == "cutoff_hz" else math.inf
+    pts = {v: size_at(v) for v in {min(v0 * 10.0**d, cap) for d in BRACKET_DECADES}}
+    tol = reg.curve.scale_tolerance
+    centre = math.sqrt(pr.lo * pr.hi)
+
+    def good(x):
+        return math.isfinite(x) and x > 0
+
+    def candidates():
+        """Grid points within the tolerance and grid intervals holding the level, by
+        their distance from the physical range's centre (log)."""
+        g = sorted(pts)
+        out = [
+            (abs(math.log(v / centre)), v, None)
+            for v in g
+            if good(pts[v]) and abs(pts[v] / level - 1) <= tol
+        ]
+        out += [
+            (abs(math.log(math.sqrt(a * b) / centre)), a, b)
+            for a, b in zip(g, g[1:])
+            if good(pts[a]) and good(pts[b]) and (pts[a] - level) * (pts[b] - level) < 0
+        ]
+        return sorted(out, key=lambda c: c[0])
+
+    for _ in range(8):  # a size still growing (or falling) towards the level at an end
+        if candidates():
+            break
+        g = sorted(pts)
+        ends = [(g[-1], g[-2], 10.0), (g[0], g[1], 0.1)]
+        grew = False
+        for end, nxt, f in ends:
+            if (
+                good(pts[end])
+                and good(pts[nxt])
+                and end * f <= cap
+                and ((pts[end] - pts[nxt]) * (level - pts[end]) > 0)
+            ):
+                pts[end * f] = size_at(end * f)
+                grew = True
+        if not grew:
+            break
+    if not candidates():  # a dip between grid points (a stop equal to the nominal one)
+        g = sorted(pts)
+        dips = [
+            (pts[m], a, b)
+            for a, m, b in zip(g, g[1:], g[2:])
+            if good(pts[m]) and pts[m] < min(pts[a], pts[b]) and pts[m] > level
+        ]
+        for _, a, b in sorted(dips)[:1]:  # the deepest
+            lo_x, hi_x = math.log(a), math.log(b)
+            for _ in range(6):  # golden section on log value
+                x1 = hi_x - 0.618 * (hi_x - lo_x)
+                x2 = lo_x + 0.618 * (hi_x - lo_x)
+                s1, s2 = size_at(math.exp(x1)), size_at(math.exp(x2))
+                pts[math.exp(x1)], pts[math.exp(x2)] = s1, s2
+                if not (good(s1) and good(s2)):
+                    break
+                if min(s1, s2) < level:
+                    break
+                lo_x, hi_x = (lo_x, x2) if s1 < s2 else (x1, hi_x)
+    tries = len(pts)
+    ok = [x for x in pts.values() if good(x)]
+    reachable = (min(ok), max(ok)) if ok else (math.nan, math.nan)
+    cands = candidates()
+    if not cands:  # the level lies outside the sizes this parameter reaches
+        near = min(
+            (v for v in pts if good(pts[v])),
+            key=lambda v: abs(math.log(pts[v] / level)),
+            default=v0,
+        )
+        _set_magnitude(p, pr.param, co, near, start)
+        return pts.get(near, math.nan), tries, reachable
+    _, va, vb = cands[0]
+    if vb is None:
+        _set_magnitude(p, pr.param, co, va, start)
+        return pts[va], tries, reachable
+    xa, fa = math.log(va), math.log(pts[va] / level)
+    xb, fb = math.log(vb), math.log(pts[vb] / level)
+    size = pts[vb]
+    for _ in range(max_refine):  # Illinois regula falsi on log size against log value
+        x = xb - fb * (xb - xa) / (fb - fa)
+        size = size_at(math.exp(x))
+        tries += 1
+        if not (math.isfinite(size) and size > 0):
+            break
+        if abs(size / level - 1) <= tol:
+            break
+        fx = math.log(size / level)
+        if fx * fb < 0:
+            xa, fa = xb, fb
+        else:
+            fa /= 2.0
+        xb, fb = x, fx
+    return size, tries, reachable
+
+
 def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     """Worker: draw, size (and scale), write and diagnose one set; returns its row
     (with the truth, which stays out of the data folder).
@@ -195,16 +347,28 @@ def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
     try:
         row, folder = _make(spec, reg, data_dir)
     except FlightTrainError as err:
-        row = dict(spec, truth=spec["effect"], magnitude_noise=float("nan"), dropped=True,
-                   drop_reason=f"generator: {_one_line(err)}", verdict=None)
+        row = dict(
+            spec,
+            truth=spec["effect"],
+            magnitude_noise=float("nan"),
+            dropped=True,
+            drop_reason=f"generator: {_one_line(err)}",
+            verdict=None,
+        )
         return dict(row, wall_s=time.perf_counter() - t0)
     if folder is None:
         return dict(row, wall_s=time.perf_counter() - t0)
     try:
         verdict = _diagnose(folder, reg.method)
     except FlightTrainError as err:
-        verdict = dict(verdict="refused", refusal=_one_line(err), class_members=[], top=None,
-                       z_top=None, ranking=[])
+        verdict = dict(
+            verdict="refused",
+            refusal=_one_line(err),
+            class_members=[],
+            top=None,
+            z_top=None,
+            ranking=[],
+        )
     return dict(row, **verdict, wall_s=time.perf_counter() - t0)
 
 
@@ -225,7 +389,11 @@ def _make(spec: dict, reg: Registry, data_dir: str) -> tuple[dict, Path | None]:
     truth = draw_set(spec, reg)
     fam = spec["family"]
     dropped = False
-    if spec["part"] == "curve":
+    reachable = None
+    if spec["part"] == "curve" and reg.curve.sizing == "bracket":
+        size, _, reachable = bracket_to_level(truth, systems, reg, fam, spec["level"])
+        dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
+    elif spec["part"] == "curve":
         size, _ = scale_to_level(truth, systems, reg, fam, spec["level"])
         dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
     else:
@@ -243,6 +411,14 @@ def _make(spec: dict, reg: Registry, data_dir: str) -> tuple[dict, Path | None]:
         row["beyond_physical"] = not reg.physical[spec["effect"]].contains(
             truth["effect_params"][reg.physical[spec["effect"]].param]
         )
+    if dropped and reachable is not None:
+        lo_s, hi_s = reachable
+        return dict(
+            row,
+            drop_reason=f"size off its level (sizes {lo_s:.3g}-{hi_s:.3g} "
+            f"noise units met on the bracket grid)",
+            reachable_noise=list(reachable),
+        ), None
     if dropped:
         return dict(row, drop_reason="size off its level"), None
     record, make = _records(fam)
@@ -428,13 +604,22 @@ def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, t
     last = json.loads(prev.read_text()) if prev.exists() else {}
     keep = {s["set_id"] for s in sel}
     families = [args.family] if args.family else list(reg.sets.families)
-    limits_out = args.results / "detection_limits" if (args.dev is None and not tag) else None
+    limits_out = (
+        args.results / "detection_limits" if (args.dev is None and not tag and not reg.cells) else None
+    )
     tree = old.get("method_tree") or method_tree(old["commit"])
     head = dict(old, dev=header["dev"], method_tree=tree)
     if "resumed_sets" in last:  # the last invocation's, as its wall time
         head["resumed_sets"] = last["resumed_sets"]
-    finish([r for r in rows if r["set_id"] in keep], reg, head, out, last.get("wall_s"),
-           families, limits_out=limits_out)
+    finish(
+        [r for r in rows if r["set_id"] in keep],
+        reg,
+        head,
+        out,
+        last.get("wall_s"),
+        families,
+        limits_out=limits_out,
+    )
     print(f"rescored {out}.json/.md/.png ({len(keep)} sets)")
     return 0
 
@@ -502,7 +687,8 @@ def main(argv=None) -> int:
 
 def _run(args, argv, reg: Registry) -> int:
     seed = reg.seeds.registered if args.dev is None else args.dev
-    name = "blind_registered" if args.dev is None else f"blind_dev_{seed}"
+    stem = "blind_registered_supplement" if reg.cells else "blind_registered"
+    name = stem if args.dev is None else f"{stem.replace('registered', 'dev')}_{seed}"
     sel = [
         s
         for s in plan(reg, seed)
@@ -594,7 +780,9 @@ def _run(args, argv, reg: Registry) -> int:
         out,
         time.perf_counter() - t0,
         families,
-        limits_out=args.results / "detection_limits" if (args.dev is None and not tag) else None,
+        limits_out=args.results / "detection_limits"
+        if (args.dev is None and not tag and not reg.cells)
+        else None,
     )
     print(f"wrote {out}.json/.md/.png ({doc['n_sets']} sets scored)")
     return 0

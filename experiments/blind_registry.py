@@ -119,9 +119,15 @@ class DetectionCurve:
     levels_noise: tuple[float, ...]
     per_level: int
     scale_tolerance: float
+    sizing: str = "secant"  # "secant" (v1-v3) or "bracket" (blind_registered.bracket_to_level)
+    co_scaled: dict = field(default_factory=dict)  # effect -> parameters scaled with its param
 
     def __post_init__(self):
         w = "[detection_curve]"
+        _need(self.sizing in ("secant", "bracket"), w, f"sizing {self.sizing!r}: secant or bracket")
+        for e, names in self.co_scaled.items():
+            _need(e in KNOWN_EFFECTS, w, f"co_scaled: unknown effect {e!r}")
+            _need(all(isinstance(n, str) and n for n in names), w, f"co_scaled.{e}: names")
         lv = self.levels_noise
         _need(len(lv) >= 5, w, f"levels_noise needs at least 5 magnitudes (has {len(lv)})")
         _need(
@@ -174,6 +180,10 @@ class Registry:
     motor_time_error_s: tuple[float, ...]
     scoring: dict
     physical: dict = field(default_factory=dict)
+    #: a supplement's plan: ``(effect, level, family, n)`` curve cells (empty: the full plan)
+    cells: tuple = ()
+    #: a supplement's base registration (the registry file whose run it completes)
+    supplements: str | None = None
 
     def __post_init__(self):
         _need(
@@ -192,6 +202,13 @@ class Registry:
             "values: at least two half-widths in (0, 2] s",
         )
         _need(float(self.scoring.get("z_crit", 0)) > 0, "[scoring]", "z_crit must be > 0")
+        for eff, lvl, fam, n in self.cells:
+            _need(eff in self.sets.effects, "[supplement] cells", f"effect {eff!r} not in [sets]")
+            _need(lvl in self.curve.levels_noise, "[supplement] cells", f"level {lvl} not a level")
+            _need(fam in self.sets.families, "[supplement] cells", f"family {fam!r} unknown")
+            _need(isinstance(n, int) and n >= 1, "[supplement] cells", f"count {n!r} must be >= 1")
+        _need(bool(self.cells) == bool(self.supplements), "[supplement]",
+              "cells and supplements go together")
         for key in (
             "top1_above_limit",
             "wrong_name_above_limit_max",
@@ -256,6 +273,8 @@ def parse_registry(doc: dict, path: str = "<registry>") -> Registry:
                 scale_tolerance=float(
                     _get(dc, "scale_tolerance", "[detection_curve]", (int, float))
                 ),
+                sizing=str(dc.get("sizing", "secant")),
+                co_scaled={e: tuple(v) for e, v in dc.get("co_scaled", {}).items()},
             ),
             method=dict(_get(doc, "method", "top level", dict)),
             motor_time_error_s=tuple(
@@ -265,6 +284,11 @@ def parse_registry(doc: dict, path: str = "<registry>") -> Registry:
             physical={
                 e: _physical(e, t) for e, t in _get(doc, "physical", "top level", dict).items()
             },
+            cells=tuple(
+                (str(c[0]), float(c[1]), str(c[2]), c[3])
+                for c in doc.get("supplement", {}).get("cells", [])
+            ),
+            supplements=doc.get("supplement", {}).get("supplements"),
         )
     except RegistryError as err:
         raise RegistryError(f"{path}: {err}") from None
