@@ -202,6 +202,105 @@ def _set_magnitude(p: dict, param: str, co_scaled, value: float, start: dict) ->
             p[name] = start[name] * factor
 
 
+def _good(x: float) -> bool:
+    return math.isfinite(x) and x > 0
+
+
+def _candidates(pts: dict, level: float, tol: float, centre: float) -> list:
+    """Grid points within the tolerance ``(dist, v, None)`` and grid intervals holding the
+    level ``(dist, a, b)``, nearest the physical range's centre (log distance) first."""
+    g = sorted(pts)
+    out = [
+        (abs(math.log(v / centre)), v, None)
+        for v in g
+        if _good(pts[v]) and abs(pts[v] / level - 1) <= tol
+    ]
+    out += [
+        (abs(math.log(math.sqrt(a * b) / centre)), a, b)
+        for a, b in zip(g, g[1:])
+        if _good(pts[a]) and _good(pts[b]) and (pts[a] - level) * (pts[b] - level) < 0
+    ]
+    return sorted(out, key=lambda c: c[0])
+
+
+def _extend(pts: dict, size_at, level: float, found, cap: float, decades: int = 8) -> None:
+    """Grow the grid by a decade at an end where the size still moves towards the level,
+    until ``found()`` or ``decades`` steps."""
+    for _ in range(decades):
+        if found():
+            return
+        g = sorted(pts)
+        grew = False
+        for end, nxt, f in ((g[-1], g[-2], 10.0), (g[0], g[1], 0.1)):
+            toward = (pts[end] - pts[nxt]) * (level - pts[end]) > 0
+            if _good(pts[end]) and _good(pts[nxt]) and end * f <= cap and toward:
+                pts[end * f] = size_at(end * f)
+                grew = True
+        if not grew:
+            return
+
+
+def _dip(pts: dict, size_at, level: float, steps: int = 6) -> None:
+    """Golden-section search (log value) of the grid's deepest interior dip above the
+    level, adding its points, until one lies below the level."""
+    g = sorted(pts)
+    dips = [
+        (pts[m], a, b)
+        for a, m, b in zip(g, g[1:], g[2:])
+        if _good(pts[m]) and pts[m] < min(pts[a], pts[b]) and pts[m] > level
+    ]
+    for _, a, b in sorted(dips)[:1]:
+        lo_x, hi_x = math.log(a), math.log(b)
+        for _ in range(steps):
+            x1 = hi_x - 0.618 * (hi_x - lo_x)
+            x2 = lo_x + 0.618 * (hi_x - lo_x)
+            s1, s2 = size_at(math.exp(x1)), size_at(math.exp(x2))
+            pts[math.exp(x1)], pts[math.exp(x2)] = s1, s2
+            if not (_good(s1) and _good(s2)) or min(s1, s2) < level:
+                return
+            lo_x, hi_x = (lo_x, x2) if s1 < s2 else (x1, hi_x)
+
+
+def _regula_falsi(size_at, a: tuple, b: tuple, level: float, tol: float, steps: int):
+    """Illinois regula falsi on log size against log value from the bracket ``a``,
+    ``b`` (value, size); returns ``(size, steps taken)``."""
+    (xa, fa), (xb, fb) = ((math.log(v), math.log(sz / level)) for v, sz in (a, b))
+    size, taken = b[1], 0
+    for _ in range(steps):
+        x = xb - fb * (xb - xa) / (fb - fa)
+        size = size_at(math.exp(x))
+        taken += 1
+        if not _good(size) or abs(size / level - 1) <= tol:
+            break
+        fx = math.log(size / level)
+        if fx * fb < 0:
+            xa, fa = xb, fb
+        else:
+            fa /= 2.0
+        xb, fb = x, fx
+    return size, taken
+
+
+def _size_probe(truth, systems, reg, family, start: dict):
+    """``size_at(value)``: the set's size (noise units) with its magnitude parameter at
+    ``value`` (NaN where the generator cannot make the truth)."""
+    from flighttrain.errors import FlightTrainError
+
+    pr = reg.physical[truth["effect"]]
+    co = reg.curve.co_scaled.get(truth["effect"], ())
+    no_base = truth["effect"] == "gyro_drift"
+    base = None if no_base else _reference_record(truth, False, systems, reg, family)
+
+    def size_at(value):
+        _set_magnitude(truth["effect_params"], pr.param, co, value, start)
+        try:
+            return effect_size_noise(truth, systems, reg, family, base)
+        except FlightTrainError:  # a truth solve the generator cannot make at this value
+            return math.nan
+
+    return size_at
+
+
 def bracket_to_level(truth, systems, reg, family, level: float, max_refine: int = 8):
     """Size the set to ``level`` (noise units) by a bracket search on the magnitude
     parameter (the registry's ``sizing = "bracket"``): the size on a coarse grid of
@@ -210,122 +309,42 @@ def bracket_to_level(truth, systems, reg, family, level: float, max_refine: int 
     within the registry's tolerance. Unlike the secant of `scale_to_level` it copes
     with sizes that saturate or pass through zero (a stop impulse that equals the
     nominal one). ``co_scaled`` parameters of the registry (e.g. the COM offset's
-    other component) scale with it. Returns ``(size, tries, reachable)``: ``reachable``
-    the (min, max) size met on the grid (the level is not reachable outside it)."""
+    other component) scale with it. A size still moving towards the level at an end of
+    the grid extends it by decades (8 at most); a level below an interior dip of the
+    grid is looked for by a golden-section search of the deepest dip (6 steps: a
+    minimum is resolved to ~5 % of its interval in log value, so a level below a narrow
+    dip's resolved depth stays out of reach). Returns ``(size, tries, reachable)``:
+    ``reachable`` the (min, max) size met (the level was not reached outside it)."""
     pr = reg.physical[truth["effect"]]
     co = reg.curve.co_scaled.get(truth["effect"], ())
-    p = truth["effect_params"]
-    start = dict(p)
+    start = dict(truth["effect_params"])
     v0 = abs(start[pr.param])
-    base = (
-        None
-        if truth["effect"] == "gyro_drift"
-        else _reference_record(truth, False, systems, reg, family)
-    )
-
-    def size_at(value):
-        from flighttrain.errors import FlightTrainError
-
-        _set_magnitude(p, pr.param, co, value, start)
-        try:
-            return effect_size_noise(truth, systems, reg, family, base)
-        except FlightTrainError:  # a truth solve the generator cannot make at this value
-            return math.nan
-
+    size_at = _size_probe(truth, systems, reg, family, start)
     cap = 45.0 if pr.param == "cutoff_hz" else math.inf
     pts = {v: size_at(v) for v in {min(v0 * 10.0**d, cap) for d in BRACKET_DECADES}}
-    tol = reg.curve.scale_tolerance
-    centre = math.sqrt(pr.lo * pr.hi)
-
-    def good(x):
-        return math.isfinite(x) and x > 0
-
-    def candidates():
-        """Grid points within the tolerance and grid intervals holding the level, by
-        their distance from the physical range's centre (log)."""
-        g = sorted(pts)
-        out = [
-            (abs(math.log(v / centre)), v, None)
-            for v in g
-            if good(pts[v]) and abs(pts[v] / level - 1) <= tol
-        ]
-        out += [
-            (abs(math.log(math.sqrt(a * b) / centre)), a, b)
-            for a, b in zip(g, g[1:])
-            if good(pts[a]) and good(pts[b]) and (pts[a] - level) * (pts[b] - level) < 0
-        ]
-        return sorted(out, key=lambda c: c[0])
-
-    for _ in range(8):  # a size still growing (or falling) towards the level at an end
-        if candidates():
-            break
-        g = sorted(pts)
-        ends = [(g[-1], g[-2], 10.0), (g[0], g[1], 0.1)]
-        grew = False
-        for end, nxt, f in ends:
-            if (
-                good(pts[end])
-                and good(pts[nxt])
-                and end * f <= cap
-                and ((pts[end] - pts[nxt]) * (level - pts[end]) > 0)
-            ):
-                pts[end * f] = size_at(end * f)
-                grew = True
-        if not grew:
-            break
-    if not candidates():  # a dip between grid points (a stop equal to the nominal one)
-        g = sorted(pts)
-        dips = [
-            (pts[m], a, b)
-            for a, m, b in zip(g, g[1:], g[2:])
-            if good(pts[m]) and pts[m] < min(pts[a], pts[b]) and pts[m] > level
-        ]
-        for _, a, b in sorted(dips)[:1]:  # the deepest
-            lo_x, hi_x = math.log(a), math.log(b)
-            for _ in range(6):  # golden section on log value
-                x1 = hi_x - 0.618 * (hi_x - lo_x)
-                x2 = lo_x + 0.618 * (hi_x - lo_x)
-                s1, s2 = size_at(math.exp(x1)), size_at(math.exp(x2))
-                pts[math.exp(x1)], pts[math.exp(x2)] = s1, s2
-                if not (good(s1) and good(s2)):
-                    break
-                if min(s1, s2) < level:
-                    break
-                lo_x, hi_x = (lo_x, x2) if s1 < s2 else (x1, hi_x)
-    tries = len(pts)
-    ok = [x for x in pts.values() if good(x)]
+    tol, centre = reg.curve.scale_tolerance, math.sqrt(pr.lo * pr.hi)
+    found = lambda: _candidates(pts, level, tol, centre)  # noqa: E731
+    _extend(pts, size_at, level, found, cap)
+    if not found():  # a dip between grid points (a stop equal to the nominal one)
+        _dip(pts, size_at, level)
+    ok = [x for x in pts.values() if _good(x)]
     reachable = (min(ok), max(ok)) if ok else (math.nan, math.nan)
-    cands = candidates()
-    if not cands:  # the level lies outside the sizes this parameter reaches
-        near = min(
-            (v for v in pts if good(pts[v])),
-            key=lambda v: abs(math.log(pts[v] / level)),
-            default=v0,
+    tries, cands = len(pts), found()
+    if not cands or cands[0][2] is None:  # a grid point, or out of reach: the nearest
+        near = (
+            cands[0][1]
+            if cands
+            else min(
+                (v for v in pts if _good(pts[v])),
+                key=lambda v: abs(math.log(pts[v] / level)),
+                default=v0,
+            )
         )
-        _set_magnitude(p, pr.param, co, near, start)
+        _set_magnitude(truth["effect_params"], pr.param, co, near, start)
         return pts.get(near, math.nan), tries, reachable
     _, va, vb = cands[0]
-    if vb is None:
-        _set_magnitude(p, pr.param, co, va, start)
-        return pts[va], tries, reachable
-    xa, fa = math.log(va), math.log(pts[va] / level)
-    xb, fb = math.log(vb), math.log(pts[vb] / level)
-    size = pts[vb]
-    for _ in range(max_refine):  # Illinois regula falsi on log size against log value
-        x = xb - fb * (xb - xa) / (fb - fa)
-        size = size_at(math.exp(x))
-        tries += 1
-        if not (math.isfinite(size) and size > 0):
-            break
-        if abs(size / level - 1) <= tol:
-            break
-        fx = math.log(size / level)
-        if fx * fb < 0:
-            xa, fa = xb, fb
-        else:
-            fa /= 2.0
-        xb, fb = x, fx
-    return size, tries, reachable
+    size, taken = _regula_falsi(size_at, (va, pts[va]), (vb, pts[vb]), level, tol, max_refine)
+    return size, tries + taken, reachable
 
 
 def run_one(spec: dict, reg_path: str, data_dir: str) -> dict:
@@ -605,7 +624,9 @@ def _rescore(partial: Path, header: dict, sel, reg: Registry, out: Path, args, t
     keep = {s["set_id"] for s in sel}
     families = [args.family] if args.family else list(reg.sets.families)
     limits_out = (
-        args.results / "detection_limits" if (args.dev is None and not tag and not reg.cells) else None
+        args.results / "detection_limits"
+        if (args.dev is None and not tag and not reg.cells)
+        else None
     )
     tree = old.get("method_tree") or method_tree(old["commit"])
     head = dict(old, dev=header["dev"], method_tree=tree)

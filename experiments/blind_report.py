@@ -52,7 +52,7 @@ def _excluded(doc: dict) -> str:
     reasons: dict[str, int] = {}
     for r in doc["sets"]:
         if r.get("dropped"):
-            why = str(r.get("drop_reason", "size off its level")).split(":")[0]
+            why = str(r.get("drop_reason", "size off its level")).split(":")[0].split(" (")[0]
             reasons[why] = reasons.get(why, 0) + 1
     dropped = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items())) or "none"
     refused = sum(r.get("verdict") == "refused" for r in doc["sets"])

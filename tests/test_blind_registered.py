@@ -2,6 +2,7 @@
 partial files, the results schema, bad input. No diagnosis and no rigid-body solve."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -313,3 +314,99 @@ def test_release_compiled_drops_programs_only_past_the_map_limit():
     assert bb.release_compiled(max_maps=1) is True
     f(jnp.ones(3))
     assert len(traces) == 2  # dropped: traced again
+
+
+SUP_PATH = REG_PATH.with_name("registry_v3_supplement.toml")
+
+
+def _bracket_case(monkeypatch, reg_, effect, size_of):
+    """`bracket_to_level` on a synthetic size function of the magnitude parameter."""
+    pr = reg_.physical[effect]
+    monkeypatch.setattr(br, "_reference_record", lambda *a, **k: None)
+    monkeypatch.setattr(
+        br, "effect_size_noise", lambda truth, *a, **k: size_of(truth["effect_params"])
+    )
+    v0 = math.sqrt(pr.lo * pr.hi)
+    return pr, dict(effect=effect, effect_params={pr.param: -v0, "offset_perp_m": 2e-3})
+
+
+@pytest.mark.parametrize("level", [1.0, 2.0, 4.0, 16.0])
+def test_bracket_sizing_through_a_zero_and_a_saturation(monkeypatch, level):
+    """A size with a zero inside the range (a stop equal to the nominal one) and a
+    saturation above: every reachable level is met within the tolerance, near the
+    physical range, the sign of the draw kept."""
+    sup = load_registry(SUP_PATH)
+    x0 = 0.7  # the size's zero (parameter units)
+
+    def size(p):
+        u = abs(math.log(abs(p["peak_brake_torque_nm"]) / x0))
+        return 20.0 * u / (1.0 + u)
+
+    pr, truth = _bracket_case(monkeypatch, sup, "gradual_stop", size)
+    got, tries, reach = br.bracket_to_level(truth, {}, sup, "a", level)
+    assert got == pytest.approx(level, rel=sup.curve.scale_tolerance)
+    assert truth["effect_params"][pr.param] < 0 and tries < 40
+    assert reach[1] > level
+
+
+def test_bracket_sizing_reports_an_unreachable_level(monkeypatch):
+    sup = load_registry(SUP_PATH)
+
+    def size(p):  # a floor of 3 noise units, growing to 12
+        return 3.0 + 9.0 * min(abs(p["gap_rad"]) / 10.0, 1.0)
+
+    _, truth = _bracket_case(monkeypatch, sup, "backlash", size)
+    got, _, reach = br.bracket_to_level(truth, {}, sup, "a", 1.0)
+    assert reach[0] == pytest.approx(3.0, rel=1e-3) and got >= 3.0
+    assert not abs(got / 1.0 - 1) <= sup.curve.scale_tolerance
+
+
+def test_bracket_sizing_scales_the_co_scaled_component(monkeypatch):
+    """The COM offset's two components scale together (the supplement's `co_scaled`):
+    a size that follows the offset's length reaches levels the along-boresight part
+    alone could not go below."""
+    sup = load_registry(SUP_PATH)
+
+    def size(p):
+        return 1e3 * math.hypot(p["offset_along_m"], p["offset_perp_m"])
+
+    _, truth = _bracket_case(monkeypatch, sup, "com_shift", size)
+    ratio = truth["effect_params"]["offset_perp_m"] / abs(truth["effect_params"]["offset_along_m"])
+    got, _, _ = br.bracket_to_level(truth, {}, sup, "b", 0.5)  # below the 2 mm perp's floor
+    assert got == pytest.approx(0.5, rel=sup.curve.scale_tolerance)
+    p = truth["effect_params"]
+    assert p["offset_perp_m"] / abs(p["offset_along_m"]) == pytest.approx(ratio)
+
+
+def test_supplement_plans_its_cells_only(reg):
+    sup = load_registry(SUP_PATH)
+    p = br.plan(sup, sup.seeds.registered)
+    assert len(p) == sum(n for *_, n in sup.cells) == 153
+    assert all(s["part"] == "curve" and s["set_id"].startswith("sup_") for s in p)
+    assert sup.seeds.registered != reg.seeds.registered
+    assert reg.seeds.registered in sup.seeds.forbidden
+    assert reg.curve.sizing == "secant" and sup.curve.sizing == "bracket"
+    assert len(br.plan(reg, reg.seeds.registered)) == 704  # v3's plan is untouched
+
+
+def test_pooled_rows_replace_only_the_dropped_curve_sets():
+    from experiments import blind_pooled as bp
+
+    base = [
+        dict(set_id="set_001", part="headline", dropped=False, verdict="none"),
+        dict(set_id="set_002", part="curve", dropped=True, verdict=None),
+        dict(set_id="set_003", part="curve", dropped=False, verdict="backlash"),
+    ]
+    sup = [dict(set_id="sup_001", part="curve", dropped=False, verdict="backlash")]
+    rows = bp.pool(base, sup)
+    assert [r["set_id"] for r in rows] == ["set_001", "set_003", "sup_001"]
+    assert rows[-1]["run"] == "supplement" and "run" not in rows[0]
+
+
+def test_pooled_refuses_an_unfinished_run(tmp_path, capsys):
+    from experiments import blind_pooled as bp
+
+    (tmp_path / "blind_registered.partial.jsonl").write_text("{}\n")
+    assert bp.main(["--results", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
