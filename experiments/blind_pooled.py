@@ -71,7 +71,9 @@ def _run_block(header: dict, doc_path: Path, reg_path: Path) -> dict:
     keys = ("commit", "method_tree", "command", "registry_sha256", "master_seed")
     return dict(
         {k: header.get(k) for k in keys},
-        registry=str(reg_path),
+        registry=str(reg_path.resolve().relative_to(ROOT))
+        if reg_path.resolve().is_relative_to(ROOT)
+        else str(reg_path),
         n_sets_scored=last.get("n_sets"),
         n_dropped=last.get("n_dropped"),
         wall_s_last_invocation=last.get("wall_s"),
