@@ -10,7 +10,10 @@ level on the detection curve), writes the folder (SYNTHETIC, no family label) an
 `diagnose` on the folder alone. Each finished set is appended to a partial file
 (``<name>.partial.jsonl``): a rerun of the same command resumes. When all planned sets
 are done it writes ``<name>.{json,md,png}``, ``name`` = ``blind_registered`` (or
-``blind_dev_<seed>`` with ``--dev``; a dev run never writes the registered name),
+``blind_dev_<seed>`` with ``--dev``; a dev run never writes the registered name;
+a supplement registry, whose ``[supplement] cells`` list the curve cells it draws anew
+for the registration it completes, writes ``blind_registered_supplement``, pooled with
+its base by `experiments/blind_pooled.py`),
 scored by `experiments/blind_scoring.py`. A set the generator cannot make is dropped
 with its reason, a folder the method refuses is scored as the verdict ``refused``
 (`run_one`); a run resumes in any checkout whose method tree (``src/``) is the run's
