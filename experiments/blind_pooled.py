@@ -18,6 +18,7 @@ effect set of both runs (`blind_scoring.score`). Exit 2 on bad input.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -32,32 +33,24 @@ from experiments.blind_registry import RegistryError, load_registry  # noqa: E40
 BLIND = ROOT / "experiments" / "blind"
 
 
-def _read(partial: Path) -> tuple[dict, list[dict]]:
-    """A finished run's header and rows (a torn last line dropped)."""
-    if not partial.exists():
+def finished_rows(reg, registry: Path, partial: Path) -> tuple[dict, list[dict]]:
+    """The header and the rows (one per planned set) of ``reg``'s finished registered run
+    in ``partial`` (`blind_registered.read_partial`: the same registry file and seed), or
+    `RegistryError`."""
+    want = dict(
+        registry_sha256=hashlib.sha256(registry.read_bytes()).hexdigest(),
+        master_seed=reg.seeds.registered,
+    )
+    header, rows = br.read_partial(partial, want, method=False)
+    if header is None:
         raise RegistryError(f"{partial}: no partial results")
-    lines = partial.read_text().splitlines()
-    if not lines:
-        raise RegistryError(f"{partial}: empty")
-    rows = []
-    for i, line in enumerate(lines[1:], start=2):
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i != len(lines):
-                raise RegistryError(f"{partial}:{i}: unreadable line") from None
-    return json.loads(lines[0]), rows
-
-
-def _complete(reg, header: dict, rows: list[dict], partial: Path) -> list[dict]:
-    """The rows of ``reg``'s whole plan (one per planned set), or `RegistryError`."""
-    if header.get("master_seed") != reg.seeds.registered or header.get("dev"):
-        raise RegistryError(f"{partial}: not the registered run of {reg.path}")
+    if header.get("dev"):
+        raise RegistryError(f"{partial}: a dev run, not the registered one")
     by_id = {r["set_id"]: r for r in rows}
     missing = [s["set_id"] for s in br.plan(reg, reg.seeds.registered) if s["set_id"] not in by_id]
     if missing:
         raise RegistryError(f"{partial}: {len(missing)} planned set(s) not run yet")
-    return list(by_id.values())
+    return header, list(by_id.values())
 
 
 def pool(base_rows: list[dict], sup_rows: list[dict]) -> list[dict]:
@@ -124,16 +117,12 @@ def main(argv=None) -> int:
             raise RegistryError(
                 f"{args.supplement}: supplements {sup.supplements!r}, not {args.registry}"
             )
-        base_p = args.results / "blind_registered.partial.jsonl"
-        sup_p = args.results / "blind_registered_supplement.partial.jsonl"
-        base_h, base_rows = _read(base_p)
-        sup_h, sup_rows = _read(sup_p)
-        base_rows = _complete(reg, base_h, base_rows, base_p)
-        sup_rows = _complete(sup, sup_h, sup_rows, sup_p)
-    except RegistryError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    try:
+        base_h, base_rows = finished_rows(
+            reg, args.registry, args.results / "blind_registered.partial.jsonl"
+        )
+        sup_h, sup_rows = finished_rows(
+            sup, args.supplement, args.results / "blind_registered_supplement.partial.jsonl"
+        )
         v3_dir = keep_base(args.results)
     except RegistryError as err:
         print(f"error: {err}", file=sys.stderr)
