@@ -97,3 +97,18 @@ def test_report_refuses_a_bad_file_before_any_work(tmp_path, capsys):
     assert code == 2
     assert not out.exists()
     assert len(err) == 1 and "--detection-limits" in err[0] and "limits.json" in err[0]
+
+
+def test_pooled_runs_name_every_master_seed(tmp_path):
+    """Limits pooled from several registered runs (`experiments/blind_pooled.py`'s
+    ``runs`` block) name every run's master seed on the page; a malformed block is one
+    error naming the file."""
+    path = tmp_path / "detection_limits.json"
+    runs = dict(v3=dict(master_seed=7), supplement=dict(master_seed=8))
+    path.write_text(json.dumps(dict(DOC, runs=runs)))
+    js = load_detection_limits(path).to_json()
+    assert js["pooled_seeds"] == [7, 8]
+    assert "master seeds 7 and 8" in "\n".join(detection_html(js))
+    path.write_text(json.dumps(dict(DOC, runs=dict(v3=dict(seed=7)))))
+    with pytest.raises(FlightTrainError, match="detection_limits.json: 'runs'"):
+        load_detection_limits(path)

@@ -68,6 +68,17 @@ class EffectLimit:
         return f"{factor}x the trials, or the noise / {ratio:.3g}"
 
 
+def _pooled_seeds(runs, source: str) -> tuple[int, ...]:
+    """The master seeds of a ``runs`` block (`experiments/blind_pooled.py`); () without."""
+    if runs is None:
+        return ()
+    if not isinstance(runs, dict) or not all(
+        isinstance(r, dict) and isinstance(r.get("master_seed"), int) for r in runs.values()
+    ):
+        raise FlightTrainError(f"{source}: 'runs' must map run names to a master_seed each")
+    return tuple(r["master_seed"] for r in runs.values())
+
+
 @dataclasses.dataclass(frozen=True)
 class DetectionLimits:
     """The benchmark's limits per effect and where they come from (the method commit,
@@ -80,6 +91,8 @@ class DetectionLimits:
     effects: tuple[EffectLimit, ...]
     noise_rms_deg: float | None = None
     noise_reference: str | None = None
+    #: the master seeds of every run the limits pool (its ``runs`` block), when several
+    pooled_seeds: tuple[int, ...] = ()
 
     @classmethod
     def from_json(cls, doc, source: str) -> DetectionLimits:
@@ -110,14 +123,15 @@ class DetectionLimits:
         return cls(source=source, commit=str(doc["commit"]), command=str(doc["command"]),
                    master_seed=int(doc["master_seed"]), effects=tuple(effects),
                    noise_rms_deg=_magnitude(doc.get("noise_rms_deg"), f"{source}: noise_rms_deg"),
-                   noise_reference=doc.get("noise_reference"))
+                   noise_reference=doc.get("noise_reference"),
+                   pooled_seeds=_pooled_seeds(doc.get("runs"), source))
 
     def to_json(self) -> dict:
         """report.json's ``detection_limits``."""
         return dict(
             available=True, source=self.source, commit=self.commit, command=self.command,
             master_seed=self.master_seed, noise_rms_deg=self.noise_rms_deg,
-            noise_reference=self.noise_reference,
+            noise_reference=self.noise_reference, pooled_seeds=list(self.pooled_seeds),
             effects=[dict(dataclasses.asdict(e), trials_factor=e.trials_factor(),
                           verdict=e.verdict()) for e in self.effects],
         )
@@ -167,8 +181,11 @@ def detection_html(dl: dict) -> list[str]:
     ref = f"the {dl['noise_reference']}-rope record's" if dl.get("noise_reference") else "the"
     return parts + [
         "<p>Detection limits of the diagnosis, measured by the pre-registered blind "
-        "benchmark on SYNTHETIC sets (two generator families, master seed "
-        f"{dl['master_seed']}, method commit <code>{html.escape(dl['commit'][:12])}</code>; "
+        "benchmark on SYNTHETIC sets (two generator families, "
+        + (f"master seed {dl['master_seed']}" if not dl.get("pooled_seeds") else
+           "registered runs pooled, master seeds "
+           + " and ".join(str(x) for x in dl["pooled_seeds"]))
+        + f", method commit <code>{html.escape(dl['commit'][:12])}</code>; "
         f"<code>{html.escape(dl['source'])}</code>). Magnitude: the effect's largest change "
         f"of the noise-free 20 rpm record in units of {ref} noise rms"
         + (f" ({noise:.3g} deg)" if noise else "") + ". mag90: the magnitude named "
