@@ -59,12 +59,7 @@ def plan(reg: Registry, master_seed: int) -> list[dict]:
             for eff, lvl, fam, n in reg.cells
             for _ in range(n)
         ]
-        order = rng.permutation(len(specs))
-        seeds = rng.integers(1, 2**31 - 1, size=len(specs))
-        return [
-            dict(specs[j], set_id=f"sup_{i + 1:03d}", seed=int(seeds[i]))
-            for i, j in enumerate(order)
-        ]
+        return _shuffled(specs, rng, "sup")
     specs = []
     for fam in reg.sets.families:
         for eff in reg.sets.effects:
@@ -79,10 +74,16 @@ def plan(reg: Registry, master_seed: int) -> list[dict]:
                 dict(family=fams[k % len(fams)], effect=eff, part="curve", level=lvl)
                 for k in range(reg.curve.per_level)
             ]
+    return _shuffled(specs, rng, "set")
+
+
+def _shuffled(specs: list[dict], rng, prefix: str) -> list[dict]:
+    """``specs`` in a shuffled order with ids ``<prefix>_NNN`` and a seed each."""
     order = rng.permutation(len(specs))
     seeds = rng.integers(1, 2**31 - 1, size=len(specs))
     return [
-        dict(specs[j], set_id=f"set_{i + 1:03d}", seed=int(seeds[i])) for i, j in enumerate(order)
+        dict(specs[j], set_id=f"{prefix}_{i + 1:03d}", seed=int(seeds[i]))
+        for i, j in enumerate(order)
     ]
 
 
@@ -160,16 +161,20 @@ def effect_size_noise(truth: dict, systems: dict, reg: Registry, family: str, ba
     return float(np.max(np.abs(with_eff - base))) / noise
 
 
+def _base_record(truth: dict, systems: dict, reg: Registry, family: str):
+    """The reference record without the effect, made once per set for its sizing (None
+    for the drift, sized without a solve)."""
+    if truth["effect"] == "gyro_drift":
+        return None
+    return _reference_record(truth, False, systems, reg, family)
+
+
 def scale_to_level(truth, systems, reg, family, level: float, max_tries: int = 8):
     """Scale the magnitude parameter until the size is within the registry's tolerance
     of ``level`` (noise units); secant in log-log. Returns (size, tries)."""
     pr = reg.physical[truth["effect"]]
     p = truth["effect_params"]
-    base = (
-        None
-        if truth["effect"] == "gyro_drift"
-        else _reference_record(truth, False, systems, reg, family)
-    )
+    base = _base_record(truth, systems, reg, family)
     slope = -1.0 if pr.inverse else 1.0
     prev = None
     size = effect_size_noise(truth, systems, reg, family, base)
@@ -291,8 +296,7 @@ def _size_probe(truth, systems, reg, family, start: dict):
 
     pr = reg.physical[truth["effect"]]
     co = reg.curve.co_scaled.get(truth["effect"], ())
-    no_base = truth["effect"] == "gyro_drift"
-    base = None if no_base else _reference_record(truth, False, systems, reg, family)
+    base = _base_record(truth, systems, reg, family)
 
     def size_at(value):
         _set_magnitude(truth["effect_params"], pr.param, co, value, start)
@@ -412,11 +416,11 @@ def _make(spec: dict, reg: Registry, data_dir: str) -> tuple[dict, Path | None]:
     fam = spec["family"]
     dropped = False
     reachable = None
-    if spec["part"] == "curve" and reg.curve.sizing == "bracket":
-        size, _, reachable = bracket_to_level(truth, systems, reg, fam, spec["level"])
-        dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
-    elif spec["part"] == "curve":
-        size, _ = scale_to_level(truth, systems, reg, fam, spec["level"])
+    if spec["part"] == "curve":
+        if reg.curve.sizing == "bracket":
+            size, _, reachable = bracket_to_level(truth, systems, reg, fam, spec["level"])
+        else:
+            size, _ = scale_to_level(truth, systems, reg, fam, spec["level"])
         dropped = not abs(size / spec["level"] - 1) <= reg.curve.scale_tolerance
     else:
         size = effect_size_noise(truth, systems, reg, fam)
