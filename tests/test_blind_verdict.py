@@ -26,7 +26,8 @@ def _entry(name, score, z=(5.0, 5.0), passes=True):
 
 def _margin(other, z, sd=10.0):
     """A margin whose z per scheme is ``z`` (chi^2 difference z * sd)."""
-    return v.margin(other, dict(zip(SCHEMES, [zi * sd for zi in z])), dict.fromkeys(SCHEMES, sd * sd), 3.0)
+    chi2_difference = dict(zip(SCHEMES, [zi * sd for zi in z]))
+    return v.margin(other, chi2_difference, dict.fromkeys(SCHEMES, sd * sd), 3.0)
 
 
 def test_margin_z_and_separation():
@@ -42,7 +43,8 @@ def test_margin_z_and_separation():
 
 def test_separated_winner_is_one_name():
     entries = [_entry("backlash", 300.0), _entry("sensor_lowpass", 120.0)]
-    cls = v.class_verdict(entries, {"sensor_lowpass": _margin("sensor_lowpass", (4.0, 6.0))}, "backlash", 3.0)
+    margins = {"sensor_lowpass": _margin("sensor_lowpass", (4.0, 6.0))}
+    cls = v.class_verdict(entries, margins, "backlash", 3.0)
     assert cls.members == ("backlash",) and cls.label == "backlash"
     assert cls.separating_measurement == "" and not cls.to_dict()["is_class"]
     assert _class_lines(cls.to_dict()) == []
@@ -65,7 +67,8 @@ def test_unseparated_pair_is_a_class_with_its_measurement():
     assert cls.label == "torque_ramp|sensor_lowpass"
     d = cls.to_dict()
     assert d["is_class"] and d["members"] == ["torque_ramp", "sensor_lowpass"]
-    assert d["evidence"]["sensor_lowpass"]["margin_vs_winner"]["leave_rpm_out"]["z"] == pytest.approx(0.8)
+    margin = d["evidence"]["sensor_lowpass"]["margin_vs_winner"]
+    assert margin["leave_rpm_out"]["z"] == pytest.approx(0.8)
     assert "margin_vs_winner" not in d["evidence"]["torque_ramp"]
     assert "noise spectrum" in d["separating_measurement"]
     assert "second sensor" in d["separating_measurement"]
@@ -74,7 +77,8 @@ def test_unseparated_pair_is_a_class_with_its_measurement():
 
 
 def test_members_by_score_and_missing_margin_is_separated():
-    entries = [_entry("a_win", 90.0), _entry("b_low", 20.0), _entry("c_mid", 50.0), _entry("d", 40.0)]
+    entries = [_entry("a_win", 90.0), _entry("b_low", 20.0), _entry("c_mid", 50.0),
+               _entry("d", 40.0)]
     margins = {"b_low": _margin("b_low", (1.0, 1.0)), "c_mid": _margin("c_mid", (2.0, 9.0))}
     cls = v.class_verdict(entries, margins, "a_win", 3.0)
     assert cls.members == ("a_win", "c_mid", "b_low")  # winner first, then by score; d: no margin
@@ -102,7 +106,8 @@ def test_scoring_reads_class_verdicts():
     assert scoring.outcome("none", label) == "class_without_truth"
     rows = [
         dict(family="b", part="headline", truth="torque_ramp", verdict=label, magnitude_noise=9.0),
-        dict(family="b", part="headline", truth="torque_ramp", verdict="torque_ramp", magnitude_noise=9.0),
+        dict(family="b", part="headline", truth="torque_ramp", verdict="torque_ramp",
+             magnitude_noise=9.0),
         dict(family="b", part="headline", truth="none", verdict=label, magnitude_noise=math.nan),
     ]
     lim = {"torque_ramp": scoring.DetectionLimit("torque_ramp", 1.0, 2.0, 10, False, False)}

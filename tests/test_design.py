@@ -10,8 +10,14 @@ import pandas as pd
 import pytest
 
 from flighttrain.cli import main
-from flighttrain.design import DesignOptions, move_for, read_profile_csv, report_section
-from flighttrain.design import run_design, write_outputs
+from flighttrain.design import (
+    DesignOptions,
+    move_for,
+    read_profile_csv,
+    report_section,
+    run_design,
+    write_outputs,
+)
 from flighttrain.design.evaluate import linear_metrics, modes_of, residual_energy
 from flighttrain.design.objective import Spread
 from flighttrain.design.optimise import loss_function

@@ -31,10 +31,12 @@ def test_recovers_hidden_parameters(result):
     """The independent implementation's k and torque factor, within 3 standard errors."""
     assert result.converged, result.messages
     for susp in ("quad", "single"):
-        for name, truth in (("rayleigh_k", CASE["rayleigh_k"]), ("torque_factor", CASE["torque_factor"])):
+        for name in ("rayleigh_k", "torque_factor"):
+            truth = CASE[name]
             p = result.parameters[f"{name}_{susp}"]
             z = (p["value"] - truth) / p["stderr"]
-            assert abs(z) < 3, f"{name}_{susp}: {p['value']:.4f} ± {p['stderr']:.4f}, truth {truth:.4f}"
+            assert abs(z) < 3, (
+                f"{name}_{susp}: {p['value']:.4f} ± {p['stderr']:.4f}, truth {truth:.4f}")
             tol = 0.06 if name == "rayleigh_k" else 0.02
             assert abs(p["value"] / truth - 1) < tol, f"{name}_{susp}"
             assert not p["at_bound"]

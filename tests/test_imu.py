@@ -19,8 +19,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import example as hyp_example
 from hypothesis import strategies as st
 
-from flighttrain.errors import FlightTrainError
 from flighttrain import imu
+from flighttrain.errors import FlightTrainError
 from flighttrain.imu import Dataset, Run, load_folder, mask_window, resample_uniform
 
 DATA = Path(__file__).parent / "data"
@@ -687,7 +687,7 @@ _run_bytes = st.one_of(
         st.lists(st.sampled_from(_TOKENS), max_size=5).map(",".join), max_size=8
     ).map(lambda rows: "\n".join(rows).encode()),
     st.integers(0, len(_VALID)).map(lambda n: _VALID[:n].encode()),
-    st.just("pitch_deg,time_s\n0.1,0.0\n0.2,0.01\n0.3,0.02\n".encode()),
+    st.just(b"pitch_deg,time_s\n0.1,0.0\n0.2,0.01\n0.3,0.02\n"),
     st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=6).map(
         lambda ts: _valid_with(ts).encode()
     ),
@@ -764,7 +764,8 @@ _manifest = st.builds(
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(text=_manifest)
 @hyp_example(text=_manifest_text([["r1", "a" * 300, *_GOOD_ROW[2:]]], _MANIFEST_HEADER, None))
-@hyp_example(text=_manifest_text([["r1", "a/" * 3000 + "x", *_GOOD_ROW[2:]]], _MANIFEST_HEADER, None))
+@hyp_example(
+    text=_manifest_text([["r1", "a/" * 3000 + "x", *_GOOD_ROW[2:]]], _MANIFEST_HEADER, None))
 def test_malformed_manifest_only_flighttrain_error(text):
     """Manifests with wrong types, missing cells or columns, unicode, huge numbers, odd
     file names: the folder loads, or `FlightTrainError` names the manifest or a run file."""

@@ -3,8 +3,9 @@
 One reduced report (six runs of the reference folder, the linear fit engine, 64 draws,
 no profile, no nonlinear check, no sweeps, no diagnosis: tests/golden/case.py) is built
 once, in the subprocess that also computes tests/test_golden.py's outputs
-(tests/conftest.py `golden_run`, started at collection and running beside the other tests); its numbers are recomputed here directly from the
-library with the same calibration and seed.
+(tests/conftest.py `golden_run`, started at collection and running beside the other
+tests); its numbers are recomputed here directly from the library with the same
+calibration and seed.
 """
 
 import json

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from flighttrain import load_system, torque
-from flighttrain import transfer as tr
 from flighttrain import pptable as pt
+from flighttrain import transfer as tr
 from flighttrain import uncertainty as un
 
 

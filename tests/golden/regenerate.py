@@ -6,7 +6,8 @@ Run from the repository root:
 
 (FOLDER: write there instead, e.g. to compare two versions of the code. RAW: also copy
 the report's own output folder there, with the report's content as the process held it
-in ``in_memory_report.json``: tests/test_report.py checks these.) It builds the golden case (tests/golden/case.py: a reduced report of six runs of
+in ``in_memory_report.json``: tests/test_report.py checks these.) It builds the golden
+case (tests/golden/case.py: a reduced report of six runs of
 tests/data/imu_folder_example and a diagnosis of a CI blind set; a few minutes) and writes
 ``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
 test compares them (tests/golden/compare.py: temporary folders as placeholders, the

@@ -28,7 +28,9 @@ from ..constants import (
     TIME_UNITS,
     TRANSFER_RULES,
 )
-from . import common, simulation, fitting, diagnosis, reporting  # noqa: F401 (registers them)
+
+# importing them registers the commands, in this order (`flighttrain --help` lists them so)
+from . import common, simulation, fitting, diagnosis, reporting  # noqa: F401  # isort: skip
 from .app import app, main
 from .common import console
 

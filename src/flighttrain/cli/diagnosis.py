@@ -12,9 +12,21 @@ from rich.table import Table
 from ..errors import FlightTrainError
 from . import common
 from .app import app
-from .common import (_check_out, _default, _load_data, _out_opt, _outliers_opt, _overwrite_opt,
-                     _pitch_col_opt, _print_notes, _progress, _suspension_opt, _time_col_opt,
-                     _time_unit_opt, console)
+from .common import (
+    _check_out,
+    _default,
+    _load_data,
+    _out_opt,
+    _outliers_opt,
+    _overwrite_opt,
+    _pitch_col_opt,
+    _print_notes,
+    _progress,
+    _suspension_opt,
+    _time_col_opt,
+    _time_unit_opt,
+    console,
+)
 
 
 @app.command("diagnose")

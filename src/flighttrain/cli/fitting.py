@@ -166,7 +166,8 @@ def transfer_command(
             payload["rules"][r] = row
             table.add_row(r, f"{t.k_target:.4g}",
                           f"{row['target_pitch_mode']['damping_ratio']:.3g}",
-                          *([f"{row['pm6']['start_pp_deg']:.5f}", f"{row['pm6']['stop_pp_deg']:.5f}",
+                          *([f"{row['pm6']['start_pp_deg']:.5f}",
+                             f"{row['pm6']['stop_pp_deg']:.5f}",
                              f"{row['p6m90']['stop_pp_deg']:.5f}"] if is_spb2 else ["-"] * 3))
         write_json(out / "transfer.json", payload)
     console.print(table)

@@ -13,8 +13,19 @@ from ..constants import MODES, SETTLE_THRESHOLD_DEG
 from ..errors import FlightTrainError
 from . import common
 from .app import app
-from .common import (_check_choice, _check_out, _check_scenario_args, _check_system_name,
-                     _default, _out_opt, _overwrite_opt, _progress, _scenario, _system, console)
+from .common import (
+    _check_choice,
+    _check_out,
+    _check_scenario_args,
+    _check_system_name,
+    _default,
+    _out_opt,
+    _overwrite_opt,
+    _progress,
+    _scenario,
+    _system,
+    console,
+)
 
 
 @app.command()
@@ -23,7 +34,8 @@ def simulate(
     scenario: Optional[str] = typer.Option(
         None, help=f"SPB2 scenario: pm6 or p6m90 {_default('pm6 for spb2')}"),
     rpm: Optional[int] = typer.Option(
-        None, help=f"small-scale run by advertised rpm: 4, 10, 20 {_default('20 for quad/single')}"),
+        None,
+        help=f"small-scale run by advertised rpm: 4, 10, 20 {_default('20 for quad/single')}"),
     mode: str = typer.Option("exact", help="exact (rigid body) or thesis (Listing A.1)"),
     duration: Optional[float] = typer.Option(
         None, help=f"end time of the run (s) {_default('the scenario end')}"),
@@ -151,7 +163,8 @@ def sweep_command(
     if preset not in (None, "section5.1"):
         raise FlightTrainError(f"--preset: the built-in sweep is section5.1, got {preset!r}")
     if preset is None and not param:
-        raise FlightTrainError("give at least one --param NAME=START:STOP:N (or --preset section5.1)")
+        raise FlightTrainError(
+            "give at least one --param NAME=START:STOP:N (or --preset section5.1)")
     _check_system_name(system)
     _check_scenario_args(scenario, rpm)
     common.compute_setup()
@@ -191,7 +204,8 @@ def sweep_command(
         for key in ("start_pp_deg", "stop_pp_deg"):
             r2 = {s: round(v["r2"], 5) for s, v in trends["vs_mass"][key].items()}
             console.print(f"{key} vs telescope mass, R^2 per speed (deg/s): {json.dumps(r2)}")
-    console.print(f"{summary['n_points']} points on {res.n_devices} device(s) in {res.wall_s:.1f} s")
+    console.print(
+        f"{summary['n_points']} points on {res.n_devices} device(s) in {res.wall_s:.1f} s")
     console.print(f"wrote {final}/sweep.csv, sweep.json, sweep.png"
                   + (", section51.png" if trends is not None else ""))
 

@@ -3,9 +3,9 @@ selection `Round` s and each candidate's `CandidateScore`, all frozen.
 
 `flighttrain.diagnose.diagnose` returns a `Diagnosis` (the residual spectra for the
 figure included); `Diagnosis.to_json` gives the content of ``diagnosis.json`` and
-`Diagnosis.from_json` reads it back (or the dict of an older caller). The nested tables that are read only as
-tables (``where``, ``how_far``, ``base``, ``test``, ``data``, ``timing``, a candidate's
-``heldout`` and ``parameters``) stay dicts, as in the JSON.
+`Diagnosis.from_json` reads it back (or the dict of an older caller). The nested tables
+that are read only as tables (``where``, ``how_far``, ``base``, ``test``, ``data``,
+``timing``, a candidate's ``heldout`` and ``parameters``) stay dicts, as in the JSON.
 """
 
 from __future__ import annotations

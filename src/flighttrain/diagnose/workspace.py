@@ -5,9 +5,10 @@ any subset of them is fitted with the others inactive: the model's mask
 (`flighttrain.calibrate.run_model.Model.active`, a traced (E,) 0/1 array of the
 problem, `Workspace.problem_for`) switches them off, an inactive effect contributing
 exactly nothing (`flighttrain.effects.Chain`) while its parameters stay fixed at any
-value, and one compilation serves every candidate, fold and pair. Its fits (`Workspace.solve`: the package's one Levenberg-Marquardt,
-`flighttrain.calibrate.optimise.minimise_lm`, with the workspace's options `WORKSPACE_LM`)
-run on the exact-linear engine.
+value, and one compilation serves every candidate, fold and pair. Its fits
+(`Workspace.solve`: the package's one Levenberg-Marquardt,
+`flighttrain.calibrate.optimise.minimise_lm`, with the workspace's options
+`WORKSPACE_LM`) run on the exact-linear engine.
 The parameter books live in `flighttrain.diagnose.books`, the compiled programs in
 `flighttrain.diagnose.programs`.
 
@@ -94,8 +95,8 @@ class Solution:
 
 class Workspace(ParameterBooks):
     """One compiled model holding several effects; any subset is fitted with the others
-    inactive (the models' traced mask, `problem_for`). Wraps `flighttrain.fit`'s problem (padded, ``problem``)
-    and keeps its parameter books (`ParameterBooks`).
+    inactive (the models' traced mask, `problem_for`). Wraps `flighttrain.fit`'s problem
+    (padded, ``problem``) and keeps its parameter books (`ParameterBooks`).
     """
 
     def __init__(self, dataset: Dataset, effects: Sequence[Effect], recipe: calib.Recipe):

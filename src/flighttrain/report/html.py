@@ -438,7 +438,8 @@ def _class_verdict_html(vc) -> list[str]:
     for name in vc.get("members", []):
         ev = (vc.get("evidence") or {}).get(name, {})
         z = ev.get("z_by_scheme") or {}
-        rows.append([html.escape(name), html.escape(", ".join(f"{s} {_f(v, 3)}" for s, v in z.items())),
+        z_text = ", ".join(f"{s} {_f(v, 3)}" for s, v in z.items())
+        rows.append([html.escape(name), html.escape(z_text),
                      _f(ev.get("score")), _f(ev.get("delta_bic"))])
     return [
         f"<p class='warn'><b>Class verdict:</b> {html.escape(str(vc.get('label')))}: the data "

@@ -10,7 +10,8 @@ def pp_markdown(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         folder = r.get("folder_measured_deg")
-        lines.append(f"| {r['suspension']} | {r['rpm']:g} | {r['peak']} | {r['measured_deg']:.3f} | "
+        lines.append(f"| {r['suspension']} | {r['rpm']:g} | {r['peak']} | "
+                     f"{r['measured_deg']:.3f} | "
                      f"{r['measured_err_deg']:.3f} | "
                      f"{'-' if folder is None else f'{folder:.3f}'} | {r['uncalibrated_deg']:.4f} "
                      f"({r['uncalibrated_z']:+.1f} err) | {r['calibrated_deg']:.4f} "
