@@ -33,7 +33,12 @@ TOGETHER = (("test_golden.py", "test_report.py"),)
 
 #: seconds per test file: the sum of its tests among the 80 slowest of a clean-clone run
 #: in one process (2 cores, under load; `pytest --durations=80`) plus 5 s; test_report's
-#: build is counted in test_golden's (`golden_run`)
+#: build is counted in test_golden's (`golden_run`). These weights are stale as times (the
+#: golden case now runs in a subprocess beside its shard) but their split is the fastest
+#: measured: weights from a fresh cold run's per-file times balanced the shards (633 / 659
+#: s) yet took 667 s against 600-648 s, since they parted files that reuse each other's
+#: compiled programs in one process (test_fit, test_cli, test_diagnose), +2-3 min of CPU
+#: (benchmarks/README.md, "Sixth stop of 2026-12-24"). Re-weight only with such an A/B.
 WEIGHT_S = {
     "test_blind_noise.py": 5.0,
     "test_blind_registered.py": 5.0,
