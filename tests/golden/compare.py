@@ -3,8 +3,21 @@
 `normalise` puts the run's temporary folders and the repository's root as placeholders
 into every string and drops the fields that legitimately differ from run to run
 (`RUN_DEPENDENT`); `differences` lists every number that differs by more than `RTOL`
-relative (or `ATOL` absolute, for values that are zero), every other value that differs,
-and every key or list entry missing on one side.
+relative and `ATOL` absolute, every other value that differs, and every key or list
+entry missing on one side.
+
+**Why not bit for bit.** The same code, packages and XLA setting give the same bits run to
+run on one machine, but not on another kind of CPU: XLA compiles for the host's
+instruction set, and numpy's OpenBLAS picks its kernels by CPU, so sums run in another
+order. Measured on 2026-12-24, this machine (AMD EPYC, family 23 model 49: AVX2, no
+AVX-512) against the goldens written on 2026-12-20 on another machine of the project:
+diagnosis.json bit for bit; calibration.json 31 numbers differ, at most 4.0e-11 relative
+(a covariance entry), the structural zeros (cross-suspension correlations of ~1e-13) by
+up to 4.7e-14 absolute; report.json 2419 numbers, 130 of them above 1e-9 relative, at most
+1.7e-8 (the single rope's fit of the published P-P table, whose k the three numbers do not
+identify, and the SPB2 quantiles drawn from it). `RTOL` sits 60x above that largest
+difference, `ATOL` above the structural zeros' spread; a change of results moves these
+numbers by far more (a new optimiser, another P-P definition, a changed draw).
 """
 
 from __future__ import annotations
@@ -21,8 +34,8 @@ OUTPUTS = {
     "diagnosis.json": None,
     "report.json": "report.json",
 }
-RTOL = 1e-12
-ATOL = 1e-300  # only exact zeros match zeros
+RTOL = 1e-6
+ATOL = 1e-12  # structural zeros (~1e-13) differ between CPUs by their own size
 
 #: fields that legitimately differ between runs: wall times, timestamps, versions, the
 #: machine's load; dotted paths, ``*`` for any key or list index. Paths to the run's

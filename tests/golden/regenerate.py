@@ -12,7 +12,8 @@ tests/data/imu_folder_example and a diagnosis of a CI blind set; a few minutes) 
 ``calibration.json``, ``diagnosis.json`` and ``report.json`` here, normalised as the
 test compares them (tests/golden/compare.py: temporary folders as placeholders, the
 run-dependent fields dropped). Regenerate only when a change is meant to move the
-numbers (a new optimiser, another P-P definition, a speed change that reorders sums),
+numbers (a new optimiser, another P-P definition; a speed change that only reorders sums
+stays within the comparison's tolerance, tests/golden/compare.py),
 and say in the commit message which numbers moved, by how much and why: the golden test
 is what tells a pure refactor from a change of results.
 """
