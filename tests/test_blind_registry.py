@@ -1,9 +1,9 @@
 """The blind benchmark's pre-registration file and its checked loader."""
 
+import tomllib
 from pathlib import Path
 
 import pytest
-import tomllib
 from experiments.blind_registry import RegistryError, load_registry, parse_registry
 
 REG = Path(__file__).resolve().parents[1] / "experiments" / "blind" / "registry.toml"

@@ -17,7 +17,7 @@ the axis, so the planes decouple).
 """
 
 import math
-import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +26,6 @@ import pytest
 from flighttrain import load_system
 from flighttrain import report as rp
 from flighttrain.linear import mode_table
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 SINGLE = Path(rp.__file__).parents[1] / "systems" / "single.toml"
 

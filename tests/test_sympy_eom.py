@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from benchmarks.peer_scipy import derive, simulate_peer
 
 import flighttrain
-from benchmarks.peer_scipy import derive, simulate_peer
 from flighttrain.lagrangian import accelerations
 from flighttrain.simulate import simulate
 from flighttrain.torque import smallscale_scenario

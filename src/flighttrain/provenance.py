@@ -14,12 +14,8 @@ says so.
 from __future__ import annotations
 
 import re
+import tomllib
 from pathlib import Path
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python < 3.11
-    import tomli as tomllib
 
 SYNTHETIC = re.compile(r"synthetic", re.IGNORECASE)
 _SEED = re.compile(r"seed\s*(?:=|:)?\s*(\d+)", re.IGNORECASE)

@@ -10,7 +10,7 @@ about its COM in body axes, ``com_offset`` from the joint to the COM in body axe
 from __future__ import annotations
 
 import dataclasses
-import sys
+import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -23,11 +23,6 @@ from jaxtyping import Array, Float
 
 from .errors import FlightTrainError
 from .kinematics import JOINT_TYPES, coordinate_names, index_of
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 BUILTIN_SYSTEMS = ("quad", "single", "spb2")
 TORQUE_ORDERS = ("axis", "listing")

@@ -4,16 +4,11 @@ solver, optimiser), its TOML form (`load_recipe`) and the motor-time shift prior
 from __future__ import annotations
 
 import dataclasses
-import sys
+import tomllib
 from pathlib import Path
 
 from ..errors import FlightTrainError
 from .params import ParamSpec
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 
 @dataclasses.dataclass(frozen=True)

@@ -89,7 +89,7 @@ def _meta(data_dir, dataset, pred, opts) -> dict:
 
     return dict(
         title="EUSO-SPB2 pitch from the telescope's rotation: prediction and uncertainty",
-        created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         data_dir=str(data_dir),
         data_sha256=dataset.fingerprint(),
         pp_table=str(opts.pp_table) if opts.pp_table is not None else None,
