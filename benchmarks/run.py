@@ -241,7 +241,9 @@ def worker_flighttrain(case: str, out: Path) -> dict:
     pp = np.concatenate([start, stop])
     lpp = np.concatenate([lstart, lstop])
     np.savez(out / f"ft_{case}.npz", q=np.asarray(traj.q))
+    floors = _floors(system, config, int(traj.num_steps) + int(traj.num_rejected))
     return dict(
+        **floors,
         diffrax_s=diffrax_s,
         diffrax_first_call_s=first,
         compile_s=first - diffrax_s,
@@ -258,6 +260,49 @@ def worker_flighttrain(case: str, out: Path) -> dict:
         diffrax_peak_mem_mb=_peak_mb(),
         pinned=pinned,
     )
+
+
+def _floors(system, config, steps: int) -> dict:
+    """Fixed costs under the per-call targets, timed in this worker: a jitted call's
+    dispatch (``dispatch_s``); the eigen-decomposition of the linearised state matrix,
+    which every call of the linear path computes (``eig_s``, jitted, dispatch included);
+    and the solve's Runge-Kutta (`Dopri8Lean`, the same tolerances and controller
+    coefficients) on the linearised system ``y' = A y``, a vector field of one
+    matrix-vector product (``rk_floor_us_per_step``): times ``steps`` (the nonlinear
+    solve's, rejected included), what the solve would cost if its equations of motion
+    were free (``solve_floor_s``). Lower bounds on a call's time, so ``peer_s`` over them
+    bounds the speed-ups (`_bench_case`)."""
+    import diffrax
+    import jax
+    import jax.numpy as jnp
+
+    from flighttrain.linear import linearise
+    from flighttrain.solve.ode import Dopri8Lean
+
+    a, _ = linearise(system).state_matrices()
+    a = jnp.asarray(a)
+    noop = jax.jit(lambda x: x + 1.0)
+    dispatch_s = _min_time(lambda: jax.block_until_ready(noop(a)), 300, budget_s=5.0)
+    eig = jax.jit(lambda m: jnp.linalg.eig(m))
+    eig_s = _min_time(lambda: jax.block_until_ready(eig(a)), 300, budget_s=5.0)
+    controller = diffrax.PIDController(rtol=config.rtol, atol=config.atol,
+                                       pcoeff=config.pcoeff, icoeff=config.icoeff)
+    t1 = 50.0
+
+    @jax.jit
+    def linear_ode(y0):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(lambda t, y, args: a @ y), Dopri8Lean(), 0.0, t1, None, y0,
+            saveat=diffrax.SaveAt(t1=True), stepsize_controller=controller,
+            max_steps=config.max_steps)
+        return sol.ys, sol.stats["num_steps"] + sol.stats["num_rejected_steps"]
+
+    y0 = jnp.zeros(a.shape[0]).at[0].set(1e-4)
+    rk_steps = int(jax.block_until_ready(linear_ode(y0))[1])
+    rk_s = _min_time(lambda: jax.block_until_ready(linear_ode(y0)), 20, budget_s=5.0)
+    per_step = rk_s / rk_steps
+    return dict(dispatch_s=dispatch_s, eig_s=eig_s, rk_floor_us_per_step=1e6 * per_step,
+                rk_floor_steps=rk_steps, solve_floor_s=per_step * steps)
 
 
 def worker_batch(n: int, chunk: int, pin: bool, out: Path) -> dict:
@@ -454,6 +499,9 @@ def bench_cli(cases: list[str], tmp: Path, log) -> dict:
         runs = [_run_timed([exe, *args], env, 120) for _ in range(3)]
         help_[label] = dict(wall_s=min(r["wall_s"] for r in runs), rc=runs[0]["rc"],
                             load=runs[0]["load_before"])
+    # the floor of any process that solves with diffrax: its imports (best of 3)
+    floor = min(_run_timed([sys.executable, "-c", "import jax, diffrax, equinox"], env, 120)
+                ["wall_s"] for _ in range(3))
     sim = {}
     peer_env = dict(
         os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
@@ -483,6 +531,8 @@ def bench_cli(cases: list[str], tmp: Path, log) -> dict:
             peak_mem_mb=cold["peak_mb"],
             speedup_cold=peer["wall_s"] / cold["wall_s"],
             speedup_warm=peer["wall_s"] / warm_s,
+            import_floor_s=floor,  # python -c "import jax, diffrax, equinox"
+            bound_speedup=peer["wall_s"] / floor,  # no process that imports them passes it
             rows=int(ours.shape[0]),
             agree_max_deg=float(np.max(np.abs(ours[:, 1:] - theirs[:, 1:]))),
             load=dict(peer=peer["load_before"], cold=cold["load_before"],
@@ -552,6 +602,27 @@ def _commit() -> str:
     return method_commit()
 
 
+def _bytecode() -> dict:
+    """Whether this interpreter reads its packages from compiled bytecode (``.pyc``). pip
+    writes it when it installs (the Makefile's venv); a venv made without it (e.g. ``uv
+    pip install`` without ``--compile-bytecode``) under ``PYTHONDONTWRITEBYTECODE=1``
+    compiles every imported source file in every process: ~4 s more per process on a
+    slow 2-core machine (2026-12-25: a warm ``flighttrain fit`` 56-58 s against 36 s),
+    so whole-process times there are not a user's."""
+    import importlib.util
+
+    def compiled(module: str) -> bool | None:
+        spec = importlib.util.find_spec(module)
+        if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+            return None
+        return Path(importlib.util.cache_from_source(spec.origin)).exists()
+
+    return dict(
+        dont_write_bytecode=bool(sys.flags.dont_write_bytecode),
+        packages_compiled={m: compiled(m) for m in ("jax", "diffrax", "equinox", "sympy")},
+    )
+
+
 def _machine() -> dict:
     import importlib.metadata as md
 
@@ -580,6 +651,7 @@ def _machine() -> dict:
         platform=platform.platform(),
         python=platform.python_version(),
         load_avg_at_start=load,
+        bytecode=_bytecode(),
         versions={
             p: ver(p)
             for p in (
@@ -688,6 +760,10 @@ def _bench_case(case: str, tmp: Path, log) -> dict:
         peak_mem_mb=dict(peer=peer["peer_peak_mem_mb"], diffrax=ft["diffrax_peak_mem_mb"]),
         speedup_diffrax=peer["peer_s"] / ft["diffrax_s"],
         speedup_linear=peer["peer_s"] / ft["linear_s"],
+        # upper bounds from the fixed costs of `_floors` (not targets: what no
+        # rearrangement above them can pass)
+        bound_speedup_linear=peer["peer_s"] / ft["eig_s"],
+        bound_speedup_diffrax=peer["peer_s"] / ft["solve_floor_s"],
         agree_max_deg=agree,
         peer_us_per_step=1e6 * peer["peer_s"] / peer["peer_steps"],
     )
@@ -858,6 +934,15 @@ def format_report(r: dict) -> str:
             f"{_ratio_note(c['linear_pp_rel_err'], t['linear_pp_rel_err'], False)}; agreement <= 1e-6 deg: "
             f"{_ratio_note(c['agree_max_deg'], t['agree_max_deg'], False)}"
         )
+        if "bound_speedup_linear" in c:
+            lines.append(
+                f"  {'':7s} bounds from fixed costs (_floors): linear <= "
+                f"{c['bound_speedup_linear']:.0f}x (one eig {1e6 * c['eig_s']:.0f} us, a "
+                f"dispatch {1e6 * c['dispatch_s']:.0f} us); diffrax <= "
+                f"{c['bound_speedup_diffrax']:.0f}x (Dopri8Lean on y' = A y: "
+                f"{c['rk_floor_us_per_step']:.1f} us/step against the solve's "
+                f"{c['us_per_step']:.1f})"
+            )
     if b:
         lines.append(
             f"  batch   vmapped >= {t['batch_speedup']:.0f}x the peer's throughput: {b['speedup']:.1f}x "
@@ -870,6 +955,14 @@ def format_report(r: dict) -> str:
         f"machine: {m['cpu_count']} cores, {m['cpu_model']}; load avg at start "
         f"{m.get('load_avg_at_start')}, end {m.get('load_avg_at_end')}; total {r['total_s']:.0f} s"
     )
+    missing = [k for k, v in (m.get("bytecode") or {}).get("packages_compiled", {}).items()
+               if v is False]
+    if missing:
+        lines.append(
+            f"WARNING: no compiled bytecode (.pyc) for {', '.join(missing)}: every process "
+            "compiles their sources, so whole-process times are not a user's (pip installs "
+            "write it; see _bytecode)"
+        )
     return "\n".join(lines)
 
 
@@ -889,6 +982,11 @@ def _format_cli_pipeline(r: dict) -> list[str]:
             f"{_ratio_note(c['speedup_warm'], t['cli_speedup_warm'])}); {c['rows']} rows, agree "
             f"{c['agree_max_deg']:.1e} deg"
         )
+        if "bound_speedup" in c:
+            lines.append(
+                f"  {'':7s} bound from fixed costs: <= {c['bound_speedup']:.1f}x (a process that "
+                f"only imports jax, diffrax and equinox: {c['import_floor_s']:.2f} s)"
+            )
     pipe = r.get("pipeline") or {}
     limits = dict(fit=("fit_cold_s", "fit_warm_s"), diagnose=("diagnose_cold_s", None),
                   report=("report_cold_s", None), make_report=("report_cold_s", None))
