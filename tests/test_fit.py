@@ -72,9 +72,10 @@ def test_held_parameter_and_excluded_runs(dataset, result):
 
 
 def test_diffrax_check_at_the_linear_optimum(dataset):
-    """The diffrax stage: nonlinear residuals per record-length group equal the plain
-    vmapped nonlinear solve, the linear-vs-nonlinear difference is reported (tiny at the
-    rig's amplitudes) and no correction is needed at the linear optimum."""
+    """The diffrax stage: the nonlinear residuals, run after run, equal the plain
+    vmapped nonlinear solve (records of two lengths), the linear-vs-nonlinear difference
+    is reported (tiny at the rig's amplitudes) and no correction is needed at the linear
+    optimum."""
     import equinox as eqx
     import jax.numpy as jnp
 
@@ -82,12 +83,12 @@ def test_diffrax_check_at_the_linear_optimum(dataset):
     small = dataclasses.replace(dataset, runs=tuple(r for r in dataset.runs if r.run_id in keep))
     nl = fit.fit(small, suspension="quad", engine="diffrax", robust_start=False)
     assert nl.engine == "diffrax" and nl.converged and nl.iterations["linear_lm_converged"]
-    groups = {"quad": fit.length_groups(nl.batches["quad"])}
-    assert sorted(groups["quad"]) == [(0, 0), (1, 2)]  # padded by repeating a member
-    grouped = fit.nonlinear_residuals(nl.problem, jnp.asarray(nl.theta), groups)["quad"]
+    lengths = np.asarray(nl.batches["quad"].mask).sum(axis=1)
+    assert len(set(lengths.tolist())) == 2  # records of two lengths (10 and 20 rpm)
+    one_by_one = fit.nonlinear_residuals(nl.problem, jnp.asarray(nl.theta))["quad"]
     plain = eqx.filter_jit(lambda p, th: p.residuals(th, "diffrax"))(nl.problem, nl.theta)["quad"]
     w = np.asarray(nl.problem.w["quad"])
-    assert np.max(np.abs(np.asarray(grouped - plain)) / np.where(w > 0, w, 1.0)) < 1e-7  # deg
+    assert np.max(np.abs(np.asarray(one_by_one - plain)) / np.where(w > 0, w, 1.0)) < 1e-7  # deg
     check = nl.nonlinear_check
     assert check.corrections == 0 and 0 < check.max_abs_diff_deg["quad"] < 1e-3
     assert check.first_step_over_stderr < 0.05

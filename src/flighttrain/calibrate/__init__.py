@@ -44,7 +44,7 @@ from .batch import (
 )
 from .covariance import Identifiability, andrews_bandwidth, gn_inverse, hac_covariance
 from .driver import fit
-from .nonlinear import NonlinearCheck, diffrax_final_check, length_groups, nonlinear_residuals
+from .nonlinear import NonlinearCheck, diffrax_final_check, nonlinear_residuals
 from .optimise import (
     FIT_LM,
     GN_TOL,
@@ -128,7 +128,6 @@ __all__ = [
     "gn_inverse",
     "hac_covariance",
     "initial_modes",
-    "length_groups",
     "levenberg_marquardt",
     "load_recipe",
     "make_batch",

@@ -15,7 +15,7 @@ from ..data.imu import Dataset
 from ..effects import chain
 from ..errors import FlightTrainError
 from ..runtime import CompilePool
-from .nonlinear import diffrax_final_check, length_groups, nonlinear_residuals
+from .nonlinear import diffrax_final_check, nonlinear_residuals
 from .optimise import levenberg_marquardt, optax_start
 from .problem import _jac_jit, prepare
 from .recipe import Recipe, default_recipe
@@ -62,8 +62,7 @@ def fit(
     theta, free = _held(layout, batches, theta, fixed or {}, exclude_runs)
     info = dict(adam_steps=0)
     robust = (theta0 is None if robust_start is None else robust_start) and not has_forces
-    groups = {s: length_groups(b) for s, b in batches.items()}
-    warm = _warm_up(problem, theta, groups, engine == "diffrax") if robust else {}
+    warm = _warm_up(problem, theta, engine == "diffrax") if robust else {}
     if robust:
         theta, info = optax_start(problem, theta, recipe, progress, free=free)
     check = None
@@ -78,7 +77,7 @@ def fit(
         sigma = {s: b.sigma for s, b in batches.items()}
         _wait(warm.get("diffrax", ()))
         theta, loss, jtj, jtr, blocks, lm_info, check = diffrax_final_check(
-            problem, theta, groups, sigma, free, progress, linear=tuple(lin_ne)
+            problem, theta, sigma, free, progress, linear=tuple(lin_ne)
         )
     else:
         theta, loss, jtj, jtr, blocks, lm_info = levenberg_marquardt(
@@ -97,7 +96,7 @@ def fit(
                                wall_s=time.perf_counter() - t_start)
 
 
-def _warm_up(problem, theta, groups: dict, nonlinear: bool) -> dict[str, list[Future]]:
+def _warm_up(problem, theta, nonlinear: bool) -> dict[str, list[Future]]:
     """The later stages' programs compiled (and run once, at ``theta``) on two background
     threads while the robust start runs here (XLA compiles without the GIL): the
     exact-linear Jacobian of each suspension (``linear``) and, for the diffrax final
@@ -108,7 +107,7 @@ def _warm_up(problem, theta, groups: dict, nonlinear: bool) -> dict[str, list[Fu
     futs = dict(linear=[pool.submit(_jac_jit, problem, th, "linear", s)
                         for s in problem.layout.suspensions])
     if nonlinear:
-        futs["diffrax"] = [pool.submit(nonlinear_residuals, problem, th, groups)]
+        futs["diffrax"] = [pool.submit(nonlinear_residuals, problem, th)]
     pool.close()  # the submitted programs still run
     return futs
 

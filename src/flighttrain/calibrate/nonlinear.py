@@ -1,6 +1,6 @@
-"""The nonlinear (diffrax) solve as the final check of an exact-linear optimum:
-runs grouped by length (`length_groups`), their residuals (`nonlinear_residuals`),
-Gauss-Newton corrections and the `NonlinearCheck` record (`diffrax_final_check`)."""
+"""The nonlinear (diffrax) solve as the final check of an exact-linear optimum: the
+runs' residuals (`nonlinear_residuals`), Gauss-Newton corrections and the
+`NonlinearCheck` record (`diffrax_final_check`)."""
 
 from __future__ import annotations
 
@@ -12,46 +12,31 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import FlightTrainError
-from .batch import Batch
 from .optimise import GN_TOL, _gn_step
 from .problem import Problem, _jt_vector, normal_equations
 
 
-def length_groups(batch: Batch, rel_tol: float = 0.1) -> tuple[tuple[int, ...], ...]:
-    """Run indices of ``batch`` grouped by record length (runs within ``rel_tol`` of the
-    shortest of their group), each group padded to the largest group's size by repeating
-    its first run: a rectangular (groups, G) layout, static under jit. A vmapped
-    adaptive solve steps at the pace of its longest member, so runs of about equal
-    length are solved together and the groups one after another."""
-    lengths = batch.mask.sum(axis=1)
-    groups: list[tuple[int, ...]] = []
-    start = None
-    for i in np.argsort(lengths, kind="stable"):
-        if start is None or lengths[i] > (1 + rel_tol) * start:
-            groups.append(())
-            start = lengths[i]
-        groups[-1] += (int(i),)
-    size = max(len(g) for g in groups)
-    return tuple(g + (g[0],) * (size - len(g)) for g in groups)
-
-
 @eqx.filter_jit
-def nonlinear_residuals(problem: Problem, theta, groups: dict[str, tuple]):
-    """Weighted residuals (R, N) per suspension from the nonlinear (diffrax) solve, the
-    runs of each length group (`length_groups`, static) vmapped together, groups in
-    sequence (`jax.lax.map`): one compiled program, forward only (no tangents)."""
+def nonlinear_residuals(problem: Problem, theta):
+    """Weighted residuals (R, N) per suspension from the nonlinear (diffrax) solve, one
+    run after another (`jax.lax.map`): one compiled program, forward only (no tangents).
+
+    Each run's adaptive solve steps at its own pace. A `jax.vmap` over the runs (groups of
+    about equal record length, as before 2026-12-25) gives the same residuals bit for bit
+    and runs ~10 % faster, but batching the solver's while loop is traced and compiled
+    at a cost: on the bundled folder (9 + 9 runs) tracing and lowering 6.3-6.4 -> 2.8-3.7
+    s, XLA's compilation 7.5-8.1 -> 6.2-7.8 s, the solve 0.76-0.87 -> 0.83-1.1 s
+    (benchmarks/README.md, "Eighth stop"); a warm fit traces it every time."""
     g, nus = problem.layout.split(theta)
     out = {}
     for s in problem.layout.suspensions:
-        model, idx = problem.models[s], np.asarray(groups[s])
-        first = np.array([int(np.argmax(idx.reshape(-1) == r)) for r in range(idx.max() + 1)])
+        model = problem.models[s]
 
-        def group(ix, model=model, s=s):
-            run = jax.tree.map(lambda a: a[ix], problem.inputs[s])
-            return jax.vmap(lambda nu, r: model.predict(g, nu, r, "diffrax"))(nus[s][ix], run)
+        def one(i, model=model, s=s):
+            run = jax.tree.map(lambda a: a[i], problem.inputs[s])
+            return model.predict(g, nus[s][i], run, "diffrax")
 
-        pred = jax.lax.map(group, jnp.asarray(idx))
-        pred = pred.reshape(-1, pred.shape[-1])[jnp.asarray(first)]
+        pred = jax.lax.map(one, jnp.arange(problem.y[s].shape[0]))
         out[s] = (pred - problem.y[s]) * problem.w[s]
     return out
 
@@ -96,7 +81,6 @@ def _model_difference(problem: Problem, r_lin: dict, r_nl: dict) -> dict[str, np
 def diffrax_final_check(
     problem: Problem,
     theta,
-    groups: dict[str, tuple],
     sigma: dict[str, np.ndarray],
     free: np.ndarray,
     progress=None,
@@ -127,7 +111,7 @@ def diffrax_final_check(
         if progress:
             progress("diffrax_check", it, max_iter)
         lin = linear if it == 0 and linear is not None else None
-        loss, jtj, jtr, blocks, r_lin, r_nl = _mixed_normal_equations(problem, theta, groups, lin)
+        loss, jtj, jtr, blocks, r_lin, r_nl = _mixed_normal_equations(problem, theta, lin)
         if state is not None and loss > state[1]:  # a correction that does not help: undo
             theta, loss, jtj, jtr, blocks, r_lin, r_nl = state
             it -= 1
@@ -157,7 +141,7 @@ def diffrax_final_check(
     return theta, loss, jtj, jtr, blocks, info, check
 
 
-def _mixed_normal_equations(problem: Problem, theta, groups: dict, linear: tuple | None):
+def _mixed_normal_equations(problem: Problem, theta, linear: tuple | None):
     """The normal equations of the nonlinear residuals with the exact-linear Jacobian:
     ``(loss, jtj, jtr, blocks, r_lin, r_nl)``, ``blocks`` holding the nonlinear
     residuals and the linear Jacobians; ``linear`` the linear engine's normal equations
@@ -167,7 +151,7 @@ def _mixed_normal_equations(problem: Problem, theta, groups: dict, linear: tuple
     loss_lin, jtj, jtr_lin, blocks_lin = linear
     r_lin = {s: r for s, (r, _) in blocks_lin.items()}
     r_nl = {s: np.asarray(r) for s, r in
-            nonlinear_residuals(problem, jnp.asarray(theta), groups).items()}
+            nonlinear_residuals(problem, jnp.asarray(theta)).items()}
     if not all(np.all(np.isfinite(r)) for r in r_nl.values()):
         raise FlightTrainError("the diffrax check of the fit: the nonlinear solve failed "
                                "(non-finite pitch); try tighter tolerances or --engine linear")
