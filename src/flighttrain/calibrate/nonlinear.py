@@ -22,10 +22,11 @@ def nonlinear_residuals(problem: Problem, theta):
     run after another (`jax.lax.map`): one compiled program, forward only (no tangents).
 
     Each run's adaptive solve steps at its own pace. A `jax.vmap` over the runs (groups of
-    about equal record length, as before 2026-12-25) gives the same residuals bit for bit
-    and runs ~10 % faster, but batching the solver's while loop is traced and compiled
-    at a cost: on the bundled folder (9 + 9 runs) tracing and lowering 6.3-6.4 -> 2.8-3.7
-    s, XLA's compilation 7.5-8.1 -> 6.2-7.8 s, the solve 0.76-0.87 -> 0.83-1.1 s
+    about equal record length, as before 2026-12-25) gives the same residuals to the
+    solver's tolerance (bit for bit at the bundled folder's start) and runs ~10-20 %
+    faster, but batching the solver's while loop costs in tracing and compilation: on the
+    bundled folder (9 + 9 runs) tracing and lowering 6.3-6.4 -> 2.8-3.7 s, XLA's
+    compilation 7.5-8.1 -> 6.2-7.8 s, the solve 0.76-0.87 -> 0.83-1.1 s
     (benchmarks/README.md, "Eighth stop"); a warm fit traces it every time."""
     g, nus = problem.layout.split(theta)
     out = {}
