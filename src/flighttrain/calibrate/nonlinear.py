@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -28,18 +27,7 @@ def nonlinear_residuals(problem: Problem, theta):
     bundled folder (9 + 9 runs) tracing and lowering 6.3-6.4 -> 2.8-3.7 s, XLA's
     compilation 7.5-8.1 -> 6.2-7.8 s, the solve 0.76-0.87 -> 0.83-1.1 s
     (benchmarks/README.md, "Eighth stop"); a warm fit traces it every time."""
-    g, nus = problem.layout.split(theta)
-    out = {}
-    for s in problem.layout.suspensions:
-        model = problem.models[s]
-
-        def one(i, model=model, s=s):
-            run = jax.tree.map(lambda a: a[i], problem.inputs[s])
-            return model.predict(g, nus[s][i], run, "diffrax")
-
-        pred = jax.lax.map(one, jnp.arange(problem.y[s].shape[0]))
-        out[s] = (pred - problem.y[s]) * problem.w[s]
-    return out
+    return problem.residuals(theta, "diffrax", one_by_one=True)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,15 +31,17 @@ class Problem(eqx.Module):
     w: dict  # mask / sigma, (R, N)
     layout: Layout = eqx.field(static=True)
 
-    def residuals(self, theta, engine: str):
-        """Weighted residuals per suspension, (R, N) each (zero on padding)."""
+    def residuals(self, theta, engine: str, one_by_one: bool = False):
+        """Weighted residuals per suspension, (R, N) each (zero on padding); the runs
+        `jax.vmap`-ed, or with ``one_by_one`` (static) mapped one after another
+        (`jax.lax.map`: a diffrax solve unbatched, `nonlinear_residuals`)."""
         g, nus = self.layout.split(theta)
         out = {}
         for s in self.layout.suspensions:
             model = self.models[s]
-            pred = jax.vmap(lambda nu, run: model.predict(g, nu, run, engine))(
-                nus[s], self.inputs[s]
-            )
+            one = lambda args: model.predict(g, *args, engine)  # noqa: E731
+            runs = (nus[s], self.inputs[s])
+            pred = jax.lax.map(one, runs) if one_by_one else jax.vmap(one)(runs)
             out[s] = (pred - self.y[s]) * self.w[s]
         return out
 
