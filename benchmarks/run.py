@@ -652,6 +652,10 @@ def _machine() -> dict:
         python=platform.python_version(),
         load_avg_at_start=load,
         bytecode=_bytecode(),
+        # XLA_FLAGS of the runner's environment; flighttrain's workers and commands add
+        # flighttrain.runtime.FAST_COMPILE_FLAG (unless FLIGHTTRAIN_FAST_COMPILE=0)
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+        fast_compile=os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") != "0",
         versions={
             p: ver(p)
             for p in (
@@ -702,6 +706,10 @@ def _parser() -> argparse.ArgumentParser:
 def _run_worker(worker: list[str], tmp: Path) -> None:
     """Run one measurement in this (spawned) process and print its ``RESULT`` line."""
     kind, *rest = worker
+    if kind in ("flighttrain", "batch", "fit"):
+        from flighttrain.runtime import fast_compile
+
+        fast_compile()  # XLA's compiler as the commands set it, before JAX's first computation
     if kind == "peer":
         res = worker_peer(rest[0], tmp)
     elif kind == "peer-process":

@@ -12,8 +12,12 @@ import jax
 import pytest
 
 import flighttrain  # noqa: F401  (turns on jax_enable_x64)
+from flighttrain.runtime import fast_compile
 
 jax.config.update("jax_enable_x64", True)
+# the compiler setting the commands use, before JAX's first computation (the golden
+# case's subprocess inherits it, as a command's worker processes do)
+fast_compile()
 
 SYSTEMS = ("quad", "single", "spb2")
 MODES = ("exact", "thesis")

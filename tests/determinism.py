@@ -14,7 +14,11 @@ from __future__ import annotations
 
 import os
 
-FLAGS = ("--xla_cpu_multi_thread_eigen=false", "intra_op_parallelism_threads=1")
+#: (This tuple also held ``intra_op_parallelism_threads=1``, which is not an XLA flag:
+#: XLA's parser stops at the first word without ``--``, so it, and every flag after it,
+#: was ignored; `flighttrain.runtime.fast_compile`'s flag, added after it, never took
+#: effect. Dropping it changes nothing else.)
+FLAGS = ("--xla_cpu_multi_thread_eigen=false",)
 
 
 def apply() -> None:

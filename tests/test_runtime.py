@@ -31,6 +31,44 @@ def test_one_blas_thread_keeps_an_explicit_setting(monkeypatch):
     assert os.environ["OPENBLAS_NUM_THREADS"] == "4"
 
 
+def test_fast_compile_adds_its_flag_once(monkeypatch):
+    monkeypatch.delenv("FLIGHTTRAIN_FAST_COMPILE", raising=False)
+    monkeypatch.setattr(runtime, "_jaxlib_release", lambda: (0, 10))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    assert runtime.fast_compile() is True
+    want = f"--xla_cpu_multi_thread_eigen=false {runtime.FAST_COMPILE_FLAG}"
+    assert os.environ["XLA_FLAGS"] == want
+    assert runtime.fast_compile() is False  # already named: not added twice
+    assert os.environ["XLA_FLAGS"] == want
+
+
+@pytest.mark.parametrize("setting", ["--xla_cpu_use_fusion_emitters=true",
+                                     "xla_cpu_use_fusion_emitters=false"])
+def test_fast_compile_keeps_your_setting(monkeypatch, setting):
+    monkeypatch.delenv("FLIGHTTRAIN_FAST_COMPILE", raising=False)
+    monkeypatch.setattr(runtime, "_jaxlib_release", lambda: (0, 10))
+    monkeypatch.setenv("XLA_FLAGS", setting)
+    assert runtime.fast_compile() is False
+    assert os.environ["XLA_FLAGS"] == setting
+
+
+def test_fast_compile_opt_out_and_unmeasured_release(monkeypatch):
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(runtime, "_jaxlib_release", lambda: (0, 10))
+    monkeypatch.setenv("FLIGHTTRAIN_FAST_COMPILE", "0")
+    assert runtime.fast_compile() is False and "XLA_FLAGS" not in os.environ
+    monkeypatch.delenv("FLIGHTTRAIN_FAST_COMPILE")
+    for release in ((0, 11), (1, 0), None):  # XLA would abort on a flag it lacks
+        monkeypatch.setattr(runtime, "_jaxlib_release", lambda r=release: r)
+        assert runtime.fast_compile() is False and "XLA_FLAGS" not in os.environ
+
+
+def test_jaxlib_release_is_the_installed_one():
+    import jaxlib
+
+    assert runtime._jaxlib_release() == tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+
+
 def test_write_csv_is_savetxt_byte_for_byte(tmp_path):
     """`flighttrain.outputs.write_csv` (chunked formatting) writes what `numpy.savetxt`
     writes, across a chunk boundary, with NaN, infinities, zeros and tiny values."""

@@ -48,8 +48,9 @@ THESIS_FACTOR = 1.0
 
 
 def configure_process(pin: bool = False) -> None:
-    """Before the first computation of a command (or of a worker process): the XLA
-    compile cache, equinox's runtime checks as NaN, freed memory kept for reuse
+    """Before the first computation of a command (or of a worker process): XLA's faster
+    CPU compilation (`flighttrain.runtime.fast_compile`), the XLA compile cache,
+    equinox's runtime checks as NaN, freed memory kept for reuse
     (`flighttrain.runtime.keep_freed_memory`), optionally one core.
 
     Equinox's runtime checks return NaN instead of raising through a host callback
@@ -66,8 +67,9 @@ def configure_process(pin: bool = False) -> None:
 
     if "equinox" not in sys.modules:
         os.environ.setdefault("EQX_ON_ERROR", "nan")
-    from .runtime import keep_freed_memory, pin_to_one_core
+    from .runtime import fast_compile, keep_freed_memory, pin_to_one_core
 
+    fast_compile()
     enable_compile_cache()
     keep_freed_memory()
     if pin:

@@ -12,12 +12,16 @@ Set ``FLIGHTTRAIN_MALLOPT=0`` to opt out.
 
 `one_blas_thread`: one OpenBLAS thread for the process and the processes it starts.
 
+`fast_compile`: XLA's CPU fusions emitted without its MLIR-based fusion emitters (about a
+third less compile time, the same run time); set ``FLIGHTTRAIN_FAST_COMPILE=0`` to opt out.
+
 `CompilePool`: background threads that compile (and first run) programs while the
 calling thread works on (the fit's and the diagnosis's warm-ups).
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import queue
 import threading
@@ -33,6 +37,47 @@ def one_blas_thread() -> None:
     ~17), and beside the blind benchmark's two workers a 200 x 200 SVD took 64 ms
     against 13 ms on one thread (load ~5)."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+#: the XLA flag `fast_compile` adds to ``XLA_FLAGS``
+FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
+#: the jaxlib releases (major, minor) on which the flag was measured; XLA aborts the
+#: process on a flag it does not know, so on any other release nothing is set
+MEASURED_JAXLIB = ((0, 10),)
+
+
+def _jaxlib_release() -> tuple[int, int] | None:
+    try:
+        major, minor = importlib.metadata.version("jaxlib").split(".")[:2]
+        return int(major), int(minor)
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        return None
+
+
+def fast_compile() -> bool:
+    """Emit XLA's CPU fusions without its MLIR-based fusion emitters, which jaxlib 0.10
+    uses by default (``--xla_cpu_use_fusion_emitters=false`` added to ``XLA_FLAGS``).
+    Call it before JAX creates its CPU backend (the first computation); later it changes
+    nothing. Returns whether it set the flag: not when ``FLIGHTTRAIN_FAST_COMPILE=0``,
+    when ``XLA_FLAGS`` already names the flag (yours wins), or on a jaxlib release outside
+    `MEASURED_JAXLIB`. The persistent compile cache keys on ``XLA_FLAGS``, so programs
+    compiled either way are kept apart.
+
+    Measured (2-core AMD EPYC, jaxlib 0.10.2, fresh compile caches, benchmarks/README.md):
+    a cold ``flighttrain simulate spb2 --scenario pm6`` 17.6-19.5 s -> 13.3-14.6 s, a cold
+    ``flighttrain fit data/imu/smallscale`` 77.6 -> 49.5 s; warm processes (programs read
+    from the cache) and the solves' run time unchanged. Other machine code rounds
+    differently; the results agree to the solvers' tolerances (the fit's estimates within
+    2.3e-12 relative, the SPB2 pm6 stop P-P within 1.4e-9)."""
+    if os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") == "0":
+        return False
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    if any(f.lstrip("-").startswith("xla_cpu_use_fusion_emitters") for f in flags):
+        return False
+    if _jaxlib_release() not in MEASURED_JAXLIB:
+        return False
+    os.environ["XLA_FLAGS"] = " ".join(flags + [FAST_COMPILE_FLAG])
+    return True
 
 
 def pin_to_one_core() -> bool:

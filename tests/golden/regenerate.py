@@ -32,6 +32,10 @@ from tests import determinism  # noqa: E402
 
 determinism.apply()  # the tests' XLA setting (tests/conftest.py), before jax is imported
 
+from flighttrain.runtime import fast_compile  # noqa: E402
+
+fast_compile()  # the commands' compiler setting (a no-op when the suite's env has it)
+
 from tests.golden import case, compare  # noqa: E402
 
 
