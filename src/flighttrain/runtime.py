@@ -13,7 +13,8 @@ Set ``FLIGHTTRAIN_MALLOPT=0`` to opt out.
 `one_blas_thread`: one OpenBLAS thread for the process and the processes it starts.
 
 `fast_compile`: XLA's CPU fusions emitted without its MLIR-based fusion emitters (about a
-third less compile time, the same run time); set ``FLIGHTTRAIN_FAST_COMPILE=0`` to opt out.
+third less compile time; the solves as fast, the diagnosis faster); set
+``FLIGHTTRAIN_FAST_COMPILE=0`` to opt out.
 
 `CompilePool`: background threads that compile (and first run) programs while the
 calling thread works on (the fit's and the diagnosis's warm-ups).
@@ -65,10 +66,12 @@ def fast_compile() -> bool:
 
     Measured (2-core AMD EPYC, jaxlib 0.10.2, fresh compile caches, benchmarks/README.md):
     a cold ``flighttrain simulate spb2 --scenario pm6`` 17.6-19.5 s -> 13.3-14.6 s, a cold
-    ``flighttrain fit data/imu/smallscale`` 77.6 -> 49.5 s; warm processes (programs read
-    from the cache) and the solves' run time unchanged. Other machine code rounds
-    differently; the results agree to the solvers' tolerances (the fit's estimates within
-    2.3e-12 relative, the SPB2 pm6 stop P-P within 1.4e-9)."""
+    ``flighttrain fit data/imu/smallscale`` 77.6 -> 49.5 s, a cold ``flighttrain diagnose``
+    of it 232.9 -> 152.0 s. The single solves run as fast as before (a warm simulate 9.9 s
+    either way); the diagnosis's and the report's programs run faster (a warm diagnose
+    175.1 -> 112.4 s). Other machine code rounds differently; the results agree to the
+    solvers' tolerances (the fit's estimates within 2.3e-12 relative, the SPB2 pm6 stop
+    P-P within 1.4e-9)."""
     if os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") == "0":
         return False
     flags = os.environ.get("XLA_FLAGS", "").split()
