@@ -644,6 +644,9 @@ def _machine() -> dict:
         load = os.getloadavg()
     except OSError:
         load = None
+    from flighttrain.runtime import fast_compile_flags
+
+    xla_flags = os.environ.get("XLA_FLAGS", "")
     return dict(
         commit=_commit(),
         cpu_count=os.cpu_count(),
@@ -652,10 +655,10 @@ def _machine() -> dict:
         python=platform.python_version(),
         load_avg_at_start=load,
         bytecode=_bytecode(),
-        # XLA_FLAGS of the runner's environment; flighttrain's workers and commands add
-        # flighttrain.runtime.FAST_COMPILE_FLAG (unless FLIGHTTRAIN_FAST_COMPILE=0)
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
-        fast_compile=os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") != "0",
+        # XLA_FLAGS of the runner's environment, and what flighttrain's workers and
+        # commands run with (flighttrain.runtime.fast_compile)
+        xla_flags=xla_flags,
+        xla_flags_flighttrain=fast_compile_flags(xla_flags) or xla_flags,
         versions={
             p: ver(p)
             for p in (

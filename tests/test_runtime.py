@@ -40,6 +40,9 @@ def test_fast_compile_adds_its_flag_once(monkeypatch):
     assert os.environ["XLA_FLAGS"] == want
     assert runtime.fast_compile() is False  # already named: not added twice
     assert os.environ["XLA_FLAGS"] == want
+    # the pure form (what the benchmark records) reads XLA_FLAGS from its argument only
+    assert runtime.fast_compile_flags("") == runtime.FAST_COMPILE_FLAG
+    assert runtime.fast_compile_flags(want) is None and os.environ["XLA_FLAGS"] == want
 
 
 @pytest.mark.parametrize("setting", ["--xla_cpu_use_fusion_emitters=true",

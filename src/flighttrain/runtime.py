@@ -72,15 +72,25 @@ def fast_compile() -> bool:
     175.1 -> 112.4 s). Other machine code rounds differently; the results agree to the
     solvers' tolerances (the fit's estimates within 2.3e-12 relative, the SPB2 pm6 stop
     P-P within 1.4e-9)."""
-    if os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") == "0":
+    flags = fast_compile_flags(os.environ.get("XLA_FLAGS", ""))
+    if flags is None:
         return False
-    flags = os.environ.get("XLA_FLAGS", "").split()
-    if any(f.lstrip("-").startswith("xla_cpu_use_fusion_emitters") for f in flags):
-        return False
-    if _jaxlib_release() not in MEASURED_JAXLIB:
-        return False
-    os.environ["XLA_FLAGS"] = " ".join(flags + [FAST_COMPILE_FLAG])
+    os.environ["XLA_FLAGS"] = flags
     return True
+
+
+def fast_compile_flags(xla_flags: str) -> str | None:
+    """``xla_flags`` with `FAST_COMPILE_FLAG` added, or None where `fast_compile` leaves
+    ``XLA_FLAGS`` as it is (the opt-out, a setting of the flag already there, a jaxlib
+    release outside `MEASURED_JAXLIB`)."""
+    if os.environ.get("FLIGHTTRAIN_FAST_COMPILE", "1") == "0":
+        return None
+    flags = xla_flags.split()
+    if any(f.lstrip("-").startswith("xla_cpu_use_fusion_emitters") for f in flags):
+        return None
+    if _jaxlib_release() not in MEASURED_JAXLIB:
+        return None
+    return " ".join(flags + [FAST_COMPILE_FLAG])
 
 
 def pin_to_one_core() -> bool:
