@@ -63,3 +63,39 @@ def test_butterworth2_matches_scipy_lfilter_in_steady_state():
     zi = signal.lfilter_zi(b, a) * Y[0]
     ref, _ = signal.lfilter(b, a, Y, zi=zi)
     np.testing.assert_allclose(np.asarray(butterworth2(jnp.asarray(Y), DT, 3.0)), ref, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "n, block", [(1, 32), (7, 32), (32, 32), (33, 32), (1000, 32), (4864, 64), (250, 5)]
+)
+def test_blocked_recurrence_matches_the_sample_by_sample_loop(n, block):
+    """`blocked_recurrence` against the recurrence written out (numpy, one sample after
+    another) for a damped 2-state matrix, lengths that are and are not multiples of the
+    block, and its forward-mode derivatives along the input (what the fits' Jacobians
+    take) against the same loop on the tangent."""
+    import jax
+
+    from flighttrain.filters import blocked_recurrence
+
+    rng = np.random.default_rng(n)
+    mat = np.array([[1.6, 1.0], [-0.7, 0.0]])  # poles 0.8 +- 0.245i: |z| = 0.837
+    vec = rng.normal(size=2)
+    s0 = rng.normal(size=2)
+    xs, dxs = rng.normal(size=n), rng.normal(size=n)
+
+    def loop(x, s):
+        out = np.empty(n)
+        for i in range(n):
+            out[i] = s[0]
+            s = mat @ s + vec * x[i]
+        return out
+
+    f = jax.jit(lambda x: blocked_recurrence(jnp.asarray(mat), jnp.asarray(vec), x,
+                                             jnp.asarray(s0), block))
+    got, tangent = jax.jvp(f, (jnp.asarray(xs),), (jnp.asarray(dxs),))
+    ref = loop(xs, s0)
+    scale = np.max(np.abs(ref))
+    np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-13 * scale)
+    ref_t = loop(dxs, np.zeros(2))
+    np.testing.assert_allclose(np.asarray(tangent), ref_t, rtol=0,
+                               atol=1e-13 * np.max(np.abs(ref_t)))

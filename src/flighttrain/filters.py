@@ -129,6 +129,55 @@ def _affine_scan_vecs(mat, vecs, s0):
     return jnp.einsum("nij,j->ni", m_cum, s0) + v_cum
 
 
+#: samples per block of `blocked_recurrence` (measured on the diagnosis's and the fit's
+#: Jacobian programs, 2-core CPU: see its docstring)
+RECURRENCE_BLOCK = 32
+
+
+def _matrix_powers(mat, n: int):
+    """``mat^k`` for ``k = 0 .. n`` (n + 1, 2, 2), by doubling (log2 n products)."""
+    pows = jnp.eye(2, dtype=mat.dtype)[None]
+    top = mat
+    while pows.shape[0] < n + 1:
+        pows = jnp.concatenate([pows, pows @ top], axis=0)
+        top = top @ top
+    return pows[: n + 1]
+
+
+def blocked_recurrence(mat, vec, xs, s0, block: int = RECURRENCE_BLOCK):
+    r"""``p_n = s_{n-1}[0]`` for every sample of ``s_n = mat s_{n-1} + vec x_n``
+    (``s_{-1} = s0``; 2 states, ``xs`` (N,)), evaluated in blocks of ``block`` samples.
+
+    Within a block the recurrence is a matrix product: with ``s_in`` the state entering
+    it, $p_k = [A^k s_{in}]_0 + \sum_{i<k} [A^{k-1-i} v]_0\,x_i$ (a lower-triangular
+    Toeplitz matrix of the impulse response), and the state leaving it is
+    $A^L s_{in} + \sum_i A^{L-1-i} v\,x_i$; only the ``N / block`` block states are
+    carried sequentially. The same numbers as the sample-by-sample scan to roundoff
+    (tested), with the work in matrix products instead of ``N`` dependent steps: under
+    the fits' forward-mode Jacobians (every direction through the same filter) the
+    sequential scan of the recorder's low-pass was ~25 % of the diagnosis's Jacobian
+    program; a block of 32 costs ``32 N`` multiply-adds per lane and ``N / 32`` steps.
+    """
+    n = xs.shape[0]
+    size = max(1, min(block, n))
+    nb = -(-n // size)
+    x = jnp.pad(xs, (0, nb * size - n)).reshape(nb, size)
+    pows = _matrix_powers(mat, size)  # A^0 .. A^L
+    imp = pows[:, 0, :] @ vec  # [A^m v]_0, m = 0 .. L
+    k = np.arange(size)[:, None]
+    lag = k - 1 - np.arange(size)[None, :]
+    toeplitz = jnp.where(lag >= 0, imp[np.clip(lag, 0, size)], 0.0)  # (L, L)
+    into = pows[size - 1 - np.arange(size)] @ vec  # A^{L-1-i} v, (L, 2)
+    step_mat = pows[size]
+
+    def carry(s, g):
+        return step_mat @ s + g, s
+
+    _, s_in = jax.lax.scan(carry, s0, x @ into)  # the state entering each block (nb, 2)
+    p = x @ toeplitz.T + s_in @ pows[:size, 0, :].T
+    return p.reshape(-1)[:n]
+
+
 def first_order_lowpass(y: Float[Array, " N"], t: Float[Array, " N"], tau_s) -> Float[Array, " N"]:
     """RC low-pass ``tau dy_f/dt = y - y_f``, exact for a signal linear between samples
     (uneven sample times allowed), starting in steady state at ``y[0]``."""

@@ -11,10 +11,14 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
-import jax
 import jax.numpy as jnp
 
-from ..filters import butterworth2_recurrence, second_order_gain, second_order_lowpass
+from ..filters import (
+    blocked_recurrence,
+    butterworth2_recurrence,
+    second_order_gain,
+    second_order_lowpass,
+)
 from .base import Effect, _spec
 
 
@@ -129,17 +133,14 @@ class Offset(Effect):
 def recorder_lowpass(y, dt, cutoff_hz):
     """The recorder's low-pass on model pitch (deg), ``y`` (N,), ``dt`` s, ``cutoff_hz``:
     the recurrence of `flighttrain.filters.butterworth2` (its coefficients, transposed
-    direct form II, steady state at ``y[0]``) as a sequential `jax.lax.scan`.
+    direct form II, steady state at ``y[0]``) in blocks of samples
+    (`flighttrain.filters.blocked_recurrence`).
 
     Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
     ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
-    fit compiles it into every program it runs; the sequential scan compiles in a
-    fraction of a second and runs in milliseconds.
+    fit compiles it into every program it runs; the blocked form compiles in a fraction
+    of a second and runs its work in matrix products (the sequential scan it replaces
+    took ~25 % of the diagnosis's Jacobian program).
     """
     b0, mat, vec_x, state = butterworth2_recurrence(y[0], dt, cutoff_hz)
-
-    def step(s, x):
-        return mat @ s + vec_x * x, b0 * x + s[0]
-
-    _, out = jax.lax.scan(step, state, y, unroll=8)
-    return out
+    return b0 * y + blocked_recurrence(mat, vec_x, y, state)

@@ -41,6 +41,12 @@ def _etd2_matrices(lam, vecs, vecs_inv, b_force, step_h):
     return phi, gam1, gam2
 
 
+def _matvec(a, v):
+    """``a @ v`` as a broadcast product and a sum: fused with the step's other arithmetic
+    (a separate dot per product cost a CPU more than the products themselves)."""
+    return jnp.sum(a * v[None, :], axis=-1)
+
+
 def _perturbation_pitch(x_lin, force, mats, m: int, pitch: int):
     """Pitch (rad) of the perturbation ``dx`` on the grid of ``x_lin`` (G, 2m): the
     ETD2RK steps, the force ``force(x)`` evaluated at the linear state plus ``dx``."""
@@ -49,9 +55,9 @@ def _perturbation_pitch(x_lin, force, mats, m: int, pitch: int):
     def step(dx, xs):
         xl, xl_next = xs
         f0 = force(xl + dx)
-        pred = phi @ dx + gam1 @ f0
+        pred = _matvec(phi, dx) + _matvec(gam1, f0)
         f1 = force(xl_next + pred)
-        dx_next = pred + gam2 @ (f1 - f0)
+        dx_next = pred + _matvec(gam2, f1 - f0)
         return dx_next, dx_next[pitch]
 
     _, dpitch = jax.lax.scan(step, jnp.zeros(2 * m), (x_lin[:-1], x_lin[1:]), unroll=8)
@@ -88,9 +94,9 @@ def linear_pitch_forced(
     idx = jnp.asarray(sub)
     view = LinearModelView(lin, idx)
     m = view.n_dof
-    embed = np.zeros((n, m))
-    embed[list(sub), np.arange(m)] = 1.0  # static: full vector = embed @ sub-vector
-    embed = jnp.asarray(embed)
+    # static: the full vector from the sub-vector (zeros elsewhere), by a gather
+    where = np.full(n, m)
+    where[list(sub)] = np.arange(m)
     x0 = jnp.concatenate([x0[:n][idx], x0[n:][idx]])
     lam, vecs, vecs_inv, g_modal = modal_decomposition(view)
     mass_inv = jnp.linalg.inv(lin.mass[idx][:, idx])
@@ -101,8 +107,11 @@ def linear_pitch_forced(
     x_lin = jnp.real(modal_states(lam, starts, inp.edges, grid) @ vecs.T)
     mats = _etd2_matrices(lam, vecs, vecs_inv, b_force, grid[1] - grid[0])
 
+    def full(v):
+        return jnp.concatenate([v, jnp.zeros((1,), v.dtype)])[where]
+
     def force(x):
-        return embed.T @ gen_force(embed @ x[:m], embed @ x[m:])
+        return gen_force(full(x[:m]), full(x[m:]))[np.asarray(sub)]
 
     dpitch = _perturbation_pitch(x_lin, force, mats, m, sub.index(system.pitch_index))
     base = linear_pitch(system, inp, ts, y0, mode=mode, coords=coords,
