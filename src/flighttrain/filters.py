@@ -88,20 +88,13 @@ def second_order_lowpass(
     phi = e[:2, :2]
     g_prev = e[:2, 2] - e[:2, 3] / dt  # weight of y_{n-1}
     g_now = e[:2, 3] / dt  # weight of y_n
-    y_prev = jnp.concatenate([y[:1], y[:-1]])
-    vecs = g_prev[None, :] * y_prev[:, None] + g_now[None, :] * y[:, None]
     s0 = jnp.stack([y[0], 0.0 * y[0]])
-    # the first sample is the initial state itself (no step before it)
-    vecs = vecs.at[0].set(s0 - phi @ s0)
-
-    def step(s, v):
-        s = phi @ s + v
-        return s, s[0]
-
-    # a sequential scan: the parallel prefix scan (`_affine_scan_vecs`) compiled in
-    # ~12 s per program and ran 2-3x slower on a CPU at the diagnosis's 5k samples
-    _, out = jax.lax.scan(step, s0, vecs, unroll=8)
-    return out
+    # the first sample is the initial state itself (no step before it); then
+    # s_n = phi s_{n-1} + g_prev y_{n-1} + g_now y_n, the output s_n[0]: the lagged
+    # first state of `blocked_recurrence` over the inputs from the second sample on
+    # (one input past the end, whose output is not used)
+    ins = jnp.stack([y, jnp.concatenate([y[1:], y[-1:]])], axis=1)  # (y_{n-1}, y_n)
+    return blocked_recurrence(phi, jnp.stack([g_prev, g_now], axis=1), ins, s0)
 
 
 def second_order_gain(freqs_hz, tau_s, zeta):
@@ -146,35 +139,40 @@ def _matrix_powers(mat, n: int):
 
 def blocked_recurrence(mat, vec, xs, s0, block: int = RECURRENCE_BLOCK):
     r"""``p_n = s_{n-1}[0]`` for every sample of ``s_n = mat s_{n-1} + vec x_n``
-    (``s_{-1} = s0``; 2 states, ``xs`` (N,)), evaluated in blocks of ``block`` samples.
+    (``s_{-1} = s0``; 2 states), evaluated in blocks of ``block`` samples: ``xs`` (N,)
+    with ``vec`` (2,), or ``xs`` (N, C) with ``vec`` (2, C) (C inputs per sample).
 
     Within a block the recurrence is a matrix product: with ``s_in`` the state entering
-    it, $p_k = [A^k s_{in}]_0 + \sum_{i<k} [A^{k-1-i} v]_0\,x_i$ (a lower-triangular
+    it, $p_k = [A^k s_{in}]_0 + \sum_{i<k} [A^{k-1-i} B]_0\,x_i$ (a lower-triangular
     Toeplitz matrix of the impulse response), and the state leaving it is
-    $A^L s_{in} + \sum_i A^{L-1-i} v\,x_i$; only the ``N / block`` block states are
+    $A^L s_{in} + \sum_i A^{L-1-i} B\,x_i$; only the ``N / block`` block states are
     carried sequentially. The same numbers as the sample-by-sample scan to roundoff
     (tested), with the work in matrix products instead of ``N`` dependent steps: under
     the fits' forward-mode Jacobians (every direction through the same filter) the
     sequential scan of the recorder's low-pass was ~25 % of the diagnosis's Jacobian
     program; a block of 32 costs ``32 N`` multiply-adds per lane and ``N / 32`` steps.
     """
+    one = xs.ndim == 1
+    xs = xs[:, None] if one else xs
+    vec = vec[:, None] if one else vec
     n = xs.shape[0]
     size = max(1, min(block, n))
     nb = -(-n // size)
-    x = jnp.pad(xs, (0, nb * size - n)).reshape(nb, size)
+    x = jnp.pad(xs, ((0, nb * size - n), (0, 0))).reshape(nb, size, xs.shape[1])
     pows = _matrix_powers(mat, size)  # A^0 .. A^L
-    imp = pows[:, 0, :] @ vec  # [A^m v]_0, m = 0 .. L
+    imp = pows[:, 0, :] @ vec  # [A^m B]_0, m = 0 .. L: (L + 1, C)
     k = np.arange(size)[:, None]
     lag = k - 1 - np.arange(size)[None, :]
-    toeplitz = jnp.where(lag >= 0, imp[np.clip(lag, 0, size)], 0.0)  # (L, L)
-    into = pows[size - 1 - np.arange(size)] @ vec  # A^{L-1-i} v, (L, 2)
+    toeplitz = jnp.where((lag >= 0)[:, :, None], imp[np.clip(lag, 0, size)], 0.0)  # (L, L, C)
+    into = pows[size - 1 - np.arange(size)] @ vec  # A^{L-1-i} B: (L, 2, C)
     step_mat = pows[size]
 
     def carry(s, g):
         return step_mat @ s + g, s
 
-    _, s_in = jax.lax.scan(carry, s0, x @ into)  # the state entering each block (nb, 2)
-    p = x @ toeplitz.T + s_in @ pows[:size, 0, :].T
+    # the state entering each block (nb, 2)
+    _, s_in = jax.lax.scan(carry, s0, jnp.einsum("bic,ijc->bj", x, into))
+    p = jnp.einsum("bic,kic->bk", x, toeplitz) + s_in @ pows[:size, 0, :].T
     return p.reshape(-1)[:n]
 
 
