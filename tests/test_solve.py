@@ -89,6 +89,30 @@ def test_folded_conjugate_pairs_give_the_same_pitch_and_derivative(name, k, fold
     np.testing.assert_allclose(d_fold, d_every, rtol=0, atol=1e-14 * d_scale)
 
 
+@pytest.mark.parametrize("name, k, fold", [("quad", 1.0, True), ("single", 0.05, False),
+                                          ("quad", 1e4, True), ("spb2", 30.0, True)])
+def test_real_outputs_of_every_row_are_the_complex_states(name, k, fold):
+    """`closed_form.real_outputs` with the eigenvectors as rows (the forced engine's
+    linear states on its grid) against the complex kernel's states `modal_states` times
+    the eigenvectors, with and without summing conjugate pairs once (folded: also where
+    an eigenvalue is real, quad at k = 1e4 and SPB2's free yaw, where the sum falls back
+    to every term)."""
+    system = load_system(name).replace(rayleigh_k=k)
+    scenario = (drive.spb2_scenario("pm6") if name == "spb2"
+                else drive.smallscale_scenario(20, after_off_s=10.0))
+    coords = None if name == "spb2" else forward.pitch_subspace(system)
+    inp = drive.Input.from_scenario(scenario)
+    ts = jnp.linspace(0.0, float(scenario.t_end), 601)
+    lin = linear.linearise(system)
+    view, x0, _ = closed_form.restrict(system, lin, jnp.zeros(2 * lin.n_dof), coords)
+    lam, vecs, vecs_inv, g_modal = linear.modal_decomposition(view)
+    starts = closed_form.segment_starts(lam, g_modal, inp, vecs_inv @ x0.astype(vecs.dtype))
+    ref = np.real(np.asarray(closed_form.modal_states(lam, starts, inp.edges, ts) @ vecs.T))
+    got = np.asarray(closed_form.real_outputs(lam, vecs, starts, inp.edges, ts, fold))
+    assert got.shape == ref.shape == (ts.shape[0], vecs.shape[0])
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
 def test_kernel_takes_a_slope(case):
     """A ramped torque through the modal kernel (all coordinates) against the pitch-only
     closed form, which sums the same terms in another order."""

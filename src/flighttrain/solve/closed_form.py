@@ -246,29 +246,51 @@ def linear_pitch(
     view, x0, pitch = restrict(system, lin, flat_state(lin.n_dof, y0), coords)
     lam, vecs, vecs_inv, g_modal = modal_decomposition(view)
     z0 = vecs_inv @ x0.astype(vecs.dtype)
-    z_starts, f_val, f_slope = segment_starts(lam, g_modal, inp, z0)  # (S, 2m) each
-    c = vecs[pitch]  # pitch = Re(sum_i c_i z_i)
+    starts = segment_starts(lam, g_modal, inp, z0)  # (S, 2m) each
+    return real_outputs(lam, vecs[pitch], starts, inp.edges, ts, fold_conjugates)
+
+
+def real_outputs(lam, rows, starts, edges, ts, fold_conjugates: bool = False):
+    """``Re(rows @ z)`` at ``ts`` for the modal states of `segment_starts`'s ``starts``,
+    in real arithmetic: ``rows`` (2m,) gives (N,), ``rows`` (R, 2m) gives (N, R) (e.g.
+    the eigenvectors: every state coordinate). Per sample
+    ``sum_i e^{a_i dt} (cos(b_i dt) K_ri - sin(b_i dt) K_ii) + P0 + P1 dt + P2 dt^2``
+    with per-segment constants; the exponentials are computed once for every row.
+    ``fold_conjugates`` as in `linear_pitch`."""
+    z_starts, f_val, f_slope = starts
+    c = rows if rows.ndim == 1 else rows[None]  # broadcast against (S, [R,] 2m)
+    if rows.ndim == 2:
+        z_starts, f_val, f_slope = (a[:, None, :] for a in (z_starts, f_val, f_slope))
     zero = jnp.abs(lam) < 1e-12
     inv = jnp.where(zero, 0.0, 1.0 / jnp.where(zero, 1.0, lam))
     alpha = c * z_starts
     beta = c * f_val * inv
     gamma = c * f_slope * inv**2
-    k_coef = jnp.where(zero, alpha, alpha + beta + gamma)  # (S, 2m)
+    k_coef = jnp.where(zero, alpha, alpha + beta + gamma)  # (S, [R,] 2m)
     p0 = jnp.sum(jnp.where(zero, 0.0, -jnp.real(beta + gamma)), axis=-1)
     p1 = jnp.sum(jnp.where(zero, jnp.real(c * f_val), -jnp.real(lam * gamma)), axis=-1)
     p2 = jnp.sum(jnp.where(zero, 0.5 * jnp.real(c * f_slope), 0.0), axis=-1)
-    seg = segment_index(inp.edges, ts)
-    dt = ts - inp.edges[seg]
+    seg = segment_index(edges, ts)
+    dt = ts - edges[seg]
     osc = (_folded_sum if fold_conjugates else _modal_sum)(lam, k_coef, seg, dt)
-    return osc + p0[seg] + dt * (p1[seg] + dt * p2[seg])
+    dt_r = dt if rows.ndim == 1 else dt[:, None]
+    return osc + p0[seg] + dt_r * (p1[seg] + dt_r * p2[seg])
 
 
 def _modal_sum(lam, k_coef, seg, dt):
-    """``sum_i Re(K_i e^{lam_i dt})`` per sample, ``K = k_coef[seg]``, in real arithmetic."""
+    """``sum_i Re(K_i e^{lam_i dt})`` per sample, ``K = k_coef[seg]`` ((S, 2m) or
+    (S, R, 2m): one sum per row), in real arithmetic."""
+    lead = (slice(None),) + (None,) * (k_coef.ndim - 2)  # dt's axis, then the rows'
     arg_r, arg_i = jnp.real(lam) * dt[:, None], jnp.imag(lam) * dt[:, None]
     kc = k_coef[seg]
-    osc = jnp.exp(arg_r) * (jnp.cos(arg_i) * jnp.real(kc) - jnp.sin(arg_i) * jnp.imag(kc))
-    return jnp.sum(osc, axis=-1)
+    osc = jnp.exp(arg_r)[lead] * (
+        jnp.cos(arg_i)[lead] * jnp.real(kc) - jnp.sin(arg_i)[lead] * jnp.imag(kc)
+    )
+    if k_coef.ndim == 2:
+        return jnp.sum(osc, axis=-1)
+    # rows: the few modes added one by one (a sum over that axis became a matrix
+    # product of inner dimension 2-4, slower than the arithmetic around it)
+    return sum(osc[..., i] for i in range(osc.shape[-1]))
 
 
 def _folded_sum(lam, k_coef, seg, dt):
@@ -283,7 +305,7 @@ def _folded_sum(lam, k_coef, seg, dt):
     keep = jnp.argsort(~upper, stable=True)[:half]  # the upper members, in order
 
     def folded(_):
-        return 2.0 * _modal_sum(lam[keep], k_coef[:, keep], seg, dt)
+        return 2.0 * _modal_sum(lam[keep], k_coef[..., keep], seg, dt)
 
     def every(_):
         return _modal_sum(lam, k_coef, seg, dt)

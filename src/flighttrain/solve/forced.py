@@ -26,7 +26,7 @@ from .closed_form import (
     exp_phi,
     flat_state,
     linear_pitch,
-    modal_states,
+    real_outputs,
     segment_starts,
 )
 from .response import Response
@@ -104,7 +104,7 @@ def linear_pitch_forced(
     starts = segment_starts(lam, g_modal, inp, vecs_inv @ x0.astype(vecs.dtype))
     n_grid = ts.shape[0] // 2 + 2 if n_grid is None else n_grid
     grid = jnp.linspace(0.0, ts[-1], n_grid)
-    x_lin = jnp.real(modal_states(lam, starts, inp.edges, grid) @ vecs.T)
+    x_lin = real_outputs(lam, vecs, starts, inp.edges, grid, fold_conjugates)  # (G, 2m)
     mats = _etd2_matrices(lam, vecs, vecs_inv, b_force, grid[1] - grid[0])
 
     def full(v):
