@@ -53,6 +53,20 @@ def test_pitch_only_engine_is_linear_pitch(case):
     np.testing.assert_allclose(got, q[:, system.pitch_index], rtol=0, atol=1e-12)
 
 
+def _modal_case(name: str, k: float, n_times: int):
+    """``(system, input, coords, times, restricted linear model, rest state)`` of a
+    system at Rayleigh ``k``: the SPB2 pm6 move on every coordinate, or a rig's 20 rpm
+    run on its pitch subspace."""
+    system = load_system(name).replace(rayleigh_k=k)
+    scenario = (drive.spb2_scenario("pm6") if name == "spb2"
+                else drive.smallscale_scenario(20, after_off_s=10.0))
+    coords = None if name == "spb2" else forward.pitch_subspace(system)
+    ts = jnp.linspace(0.0, float(scenario.t_end), n_times)
+    lin = linear.linearise(system)
+    view, x0, _ = closed_form.restrict(system, lin, jnp.zeros(2 * lin.n_dof), coords)
+    return system, drive.Input.from_scenario(scenario), coords, ts, view, x0
+
+
 @pytest.mark.parametrize(
     "name, k, folded",
     [("quad", 1.0, True), ("single", 0.05, True), ("quad", 1e4, False),
@@ -67,14 +81,7 @@ def test_folded_conjugate_pairs_give_the_same_pitch_and_derivative(name, k, fold
     eigenvalues themselves."""
     import jax
 
-    system = load_system(name).replace(rayleigh_k=k)
-    scenario = (drive.spb2_scenario("pm6") if name == "spb2"
-                else drive.smallscale_scenario(20, after_off_s=10.0))
-    coords = None if name == "spb2" else forward.pitch_subspace(system)
-    inp = drive.Input.from_scenario(scenario)
-    ts = jnp.linspace(0.0, float(scenario.t_end), 1201)
-    lin = linear.linearise(system)
-    view, _, _ = closed_form.restrict(system, lin, jnp.zeros(2 * lin.n_dof), coords)
+    system, inp, coords, ts, view, _ = _modal_case(name, k, 1201)
     lam = linear.modal_decomposition(view)[0]
     assert bool(2 * jnp.sum(jnp.imag(lam) > 0) == lam.shape[0]) is folded
 
@@ -97,14 +104,7 @@ def test_real_outputs_of_every_row_are_the_complex_states(name, k, fold):
     the eigenvectors, with and without summing conjugate pairs once (folded: also where
     an eigenvalue is real, quad at k = 1e4 and SPB2's free yaw, where the sum falls back
     to every term)."""
-    system = load_system(name).replace(rayleigh_k=k)
-    scenario = (drive.spb2_scenario("pm6") if name == "spb2"
-                else drive.smallscale_scenario(20, after_off_s=10.0))
-    coords = None if name == "spb2" else forward.pitch_subspace(system)
-    inp = drive.Input.from_scenario(scenario)
-    ts = jnp.linspace(0.0, float(scenario.t_end), 601)
-    lin = linear.linearise(system)
-    view, x0, _ = closed_form.restrict(system, lin, jnp.zeros(2 * lin.n_dof), coords)
+    _, inp, _, ts, view, x0 = _modal_case(name, k, 601)
     lam, vecs, vecs_inv, g_modal = linear.modal_decomposition(view)
     starts = closed_form.segment_starts(lam, g_modal, inp, vecs_inv @ x0.astype(vecs.dtype))
     ref = np.real(np.asarray(closed_form.modal_states(lam, starts, inp.edges, ts) @ vecs.T))
