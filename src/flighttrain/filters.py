@@ -122,8 +122,9 @@ def _affine_scan_vecs(mat, vecs, s0):
     return jnp.einsum("nij,j->ni", m_cum, s0) + v_cum
 
 
-#: samples per block of `blocked_recurrence` (measured on the diagnosis's and the fit's
-#: Jacobian programs, 2-core CPU: see its docstring)
+#: samples per block of `blocked_recurrence`: 32 multiply-adds per sample and lane
+#: against N / 32 sequential steps (~600 for a rig record of ~20k samples); the one size
+#: measured (benchmarks/README.md, tenth stop)
 RECURRENCE_BLOCK = 32
 
 
