@@ -95,16 +95,18 @@ def test_diffrax_check_at_the_linear_optimum(dataset):
     assert nl.iterations["lm_history"][0] == pytest.approx(nl.loss, rel=1e-12)
 
 
-def test_recorder_lowpass_equals_butterworth2():
+def test_recorder_lowpass_equals_scipy_butterworth():
+    """The model's recorder filter against scipy's second-order Butterworth (`lfilter`
+    started in steady state at the first sample)."""
     import jax
     import jax.numpy as jnp
+    from scipy import signal
 
-    from flighttrain.filters import butterworth2
-
-    y = jnp.asarray(np.cumsum(np.random.default_rng(0).normal(size=256)) * 0.01)
-    a = jax.jit(butterworth2)(y, 0.01, 3.0)
-    b = jax.jit(fit.recorder_lowpass)(y, 0.01, 3.0)
-    assert float(jnp.max(jnp.abs(a - b))) < 1e-12 * float(jnp.max(jnp.abs(a)))
+    y = np.cumsum(np.random.default_rng(0).normal(size=256)) * 0.01
+    b, a = signal.butter(2, 3.0, fs=100.0)
+    ref, _ = signal.lfilter(b, a, y, zi=signal.lfilter_zi(b, a) * y[0])
+    got = np.asarray(jax.jit(fit.recorder_lowpass)(jnp.asarray(y), 0.01, 3.0))
+    assert np.max(np.abs(got - ref)) < 1e-12 * np.max(np.abs(ref))
 
 
 def test_pp_comparison_and_summary_mode(result):

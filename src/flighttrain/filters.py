@@ -44,11 +44,9 @@ def butterworth2(y: Float[Array, " N"], dt, cutoff_hz) -> Float[Array, " N"]:
     passes unchanged and no start-up transient appears.
     """
     # transposed direct form II as an affine recurrence s_n = A s_{n-1} + B x_n, out_n =
-    # b0 x_n + s1_{n-1}: evaluated with a parallel prefix scan (fast on CPU and GPU)
+    # b0 x_n + s1_{n-1}, evaluated in blocks of samples (`blocked_recurrence`)
     b0, mat, vec_x, s_init = butterworth2_recurrence(y[0], dt, cutoff_hz)
-    states = _affine_scan(mat, vec_x, y, s_init)  # state after each sample
-    prev = jnp.concatenate([s_init[None], states[:-1]], axis=0)
-    return b0 * y + prev[:, 0]
+    return b0 * y + blocked_recurrence(mat, vec_x, y, s_init)
 
 
 def butterworth2_gain(freqs_hz, dt, cutoff_hz):
@@ -101,25 +99,6 @@ def second_order_gain(freqs_hz, tau_s, zeta):
     """Power gain |H(f)|^2 of `second_order_lowpass` at ``freqs_hz`` (numpy)."""
     r = 2 * np.pi * np.asarray(freqs_hz, float) * tau_s
     return 1.0 / ((1.0 - r**2) ** 2 + (2 * zeta * r) ** 2)
-
-
-def _affine_scan(mat, vec_x, xs, s0):
-    """States of ``s_n = mat @ s_{n-1} + vec_x * x_n`` for all n (associative scan)."""
-    return _affine_scan_vecs(mat, vec_x[None, :] * xs[:, None], s0)
-
-
-def _affine_scan_vecs(mat, vecs, s0):
-    """States of ``s_n = mat @ s_{n-1} + vecs[n]`` for all n (associative scan)."""
-    n = vecs.shape[0]
-    mats = jnp.broadcast_to(mat, (n, 2, 2))
-
-    def combine(left, right):
-        m1, v1 = left
-        m2, v2 = right
-        return m2 @ m1, jnp.einsum("...ij,...j->...i", m2, v1) + v2
-
-    m_cum, v_cum = jax.lax.associative_scan(combine, (mats, vecs))
-    return jnp.einsum("nij,j->ni", m_cum, s0) + v_cum
 
 
 #: samples per block of `blocked_recurrence`: 32 multiply-adds per sample and lane

@@ -13,12 +13,7 @@ from typing import ClassVar
 
 import jax.numpy as jnp
 
-from ..filters import (
-    blocked_recurrence,
-    butterworth2_recurrence,
-    second_order_gain,
-    second_order_lowpass,
-)
+from ..filters import butterworth2, second_order_gain, second_order_lowpass
 from .base import Effect, _spec
 
 
@@ -132,15 +127,11 @@ class Offset(Effect):
 
 def recorder_lowpass(y, dt, cutoff_hz):
     """The recorder's low-pass on model pitch (deg), ``y`` (N,), ``dt`` s, ``cutoff_hz``:
-    the recurrence of `flighttrain.filters.butterworth2` (its coefficients, transposed
-    direct form II, steady state at ``y[0]``) in blocks of samples
-    (`flighttrain.filters.blocked_recurrence`).
-
-    Equal to `butterworth2` to roundoff (tested). Its parallel prefix scan compiles in
-    ~6 s per program on a CPU at the rig's ~20k samples (~12 s under `jax.grad`), and a
-    fit compiles it into every program it runs; the blocked form compiles in a fraction
-    of a second and runs its work in matrix products (the sequential scan it replaces
-    took ~25 % of the diagnosis's Jacobian program).
-    """
-    b0, mat, vec_x, state = butterworth2_recurrence(y[0], dt, cutoff_hz)
-    return b0 * y + blocked_recurrence(mat, vec_x, y, state)
+    `flighttrain.filters.butterworth2` (transposed direct form II, steady state at
+    ``y[0]``), whose recurrence runs in blocks of samples
+    (`flighttrain.filters.blocked_recurrence`): it compiles in a fraction of a second
+    (the parallel prefix scan it once used took ~6 s per program at the rig's ~20k
+    samples, ~12 s under `jax.grad`, and a fit compiles it into every program it runs)
+    and does its work in matrix products (the sequential scan it replaced took ~25 % of
+    the diagnosis's Jacobian program)."""
+    return butterworth2(y, dt, cutoff_hz)
