@@ -165,8 +165,10 @@ class Response:
 
 
 @eqx.filter_jit
-def _nonlinear(system, inp, ts, config):
-    return diffrax_pitch(system, inp, ts, config=config)
+def _nonlinear(system, inputs, ts, config):
+    """`diffrax_pitch` of every input of the stacked ``inputs`` at its row of ``ts``."""
+    return eqx.filter_vmap(lambda inp, t: diffrax_pitch(system, inp, t, config=config))(
+        inputs, ts)
 
 
 def _padded_times(ts: np.ndarray, size: int) -> np.ndarray:
@@ -174,27 +176,47 @@ def _padded_times(ts: np.ndarray, size: int) -> np.ndarray:
     return np.concatenate([ts, np.full(size - ts.shape[0], ts[-1])])
 
 
+def nonlinear_responses(
+    system, profiles, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG,
+    span_s: float = 0.0,
+) -> list[Response]:
+    """The nonlinear diffrax solves (`flighttrain.forward.diffrax_pitch`) of ``profiles``
+    (padded to one segment count, `Profile.padded`), in one vmapped batch: each solve
+    keeps its own adaptive steps, and the batch runs the few-dof equations' small
+    operations once per step for all of them (six SPB2 profiles: one call instead of
+    six)."""
+    dense = [dense_times(p, step_s, span_s=span_s) for p in profiles]
+    size = int(2 ** np.ceil(np.log2(max(d.shape[0] for d in dense))))
+    ts = []
+    for p, d in zip(profiles, dense):
+        ring, phase = window_times(p, window_s)
+        ts.append(np.concatenate([_padded_times(d, size), np.asarray(ring).reshape(-1),
+                                  np.asarray(phase).reshape(-1)]))
+    inputs = [scaled(p.to_input(), factor) for p in profiles]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *inputs)
+    pitch, result = _nonlinear(system, stacked, jnp.asarray(np.stack(ts)), config)
+    pitch, result = np.asarray(pitch), np.asarray(result)
+    return [_response(d, np.concatenate([pitch[i, : d.shape[0]], pitch[i, size:]]), result[i])
+            for i, d in enumerate(dense)]
+
+
 def nonlinear_response(
     system, profile: Profile, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG,
     span_s: float = 0.0,
 ) -> Response:
-    """The nonlinear diffrax solve (`flighttrain.forward.diffrax_pitch`) of ``profile``."""
-    ring, phase = window_times(profile, window_s)
-    dense = dense_times(profile, step_s, span_s=span_s)
+    """The nonlinear diffrax solve of one ``profile`` (`nonlinear_responses`)."""
+    return nonlinear_responses(system, [profile], window_s, step_s, factor, config, span_s)[0]
+
+
+def _response(dense: np.ndarray, pitch: np.ndarray, result) -> Response:
+    """A `Response` from the pitch at the ``dense`` times followed by the four windows."""
     n = dense.shape[0]
-    size = int(2 ** np.ceil(np.log2(n)))
-    ts = jnp.concatenate([jnp.asarray(_padded_times(dense, size)), ring.reshape(-1),
-                          phase.reshape(-1)])
-    pitch, result = _nonlinear(system, scaled(profile.to_input(), factor), ts, config)
-    pitch = np.asarray(pitch)
-    pitch = np.concatenate([pitch[:n], pitch[size:]])
-    win = pitch[n:].reshape(4, N_WINDOW)
-    pp = np.asarray(window_pp(jnp.asarray(win)))
+    pp = np.asarray(window_pp(jnp.asarray(pitch[n:].reshape(4, N_WINDOW))))
     return Response(
         t=dense,
         pitch_rad=pitch[:n],
         ring_pp=pp[:2],
         phase_pp=pp[2:],
         max_abs=float(np.max(np.abs(pitch))),
-        result=int(np.asarray(result)),
+        result=int(result),
     )

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import FlightTrainError
 from ..systems import FlightTrain
-from .evaluate import Modes, Response, modes_of, nonlinear_response
+from .evaluate import Modes, Response, modes_of, nonlinear_responses
 from .move import Move
 from .objective import (
     FREQ_SPREAD,
@@ -188,8 +188,7 @@ def run_design(
     progress("nonlinear check of every profile")
     step = modes.fastest_period_s / 40
     span = max(float(p.start.duration_s) for p in profiles) + 3 * modes.period_s + 1.0
-    responses = [nonlinear_response(system, p, modes.period_s, step, factor, span_s=span)
-                 for p in profiles]
+    responses = nonlinear_responses(system, profiles, modes.period_s, step, factor, span_s=span)
     for p, r in zip(profiles, responses):
         if r.result != 0:
             raise FlightTrainError(f"design: the nonlinear solve of {p.name} failed "
