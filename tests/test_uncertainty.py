@@ -92,8 +92,6 @@ def test_propagate_equals_direct_evaluation(spb2_setup):
         for key in ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg"):
             assert dataclasses.asdict(s.metric(key)) == un.quantiles(direct[key]), key
         assert s.draws.p_exceed_0p1deg == float(np.mean(direct["max_abs_pitch_deg"] > 0.1))
-        unit = un.propagate_draws(spb2, scs["pm6"], kt, np.ones_like(f), batch_size=64)
-        np.testing.assert_allclose(direct["start_pp_deg"], f * unit["start_pp_deg"], rtol=1e-10)
     assert pred.summary_for("pm6", "same_k").draws.n_draws == 64
     assert pred.draws_for("pm6", "same_k")["start_pp_deg"].shape == (64,)
     np.testing.assert_array_equal(pred.k_rig, k)
@@ -101,6 +99,39 @@ def test_propagate_equals_direct_evaluation(spb2_setup):
         pred.summary_for("p6m90", "same_k")
     with pytest.raises(dataclasses.FrozenInstanceError):
         pred.wall_s = 0.0
+
+
+@pytest.mark.parametrize("envelope", [True, False])
+def test_propagate_draws_equal_each_draw_solved_at_its_torque(spb2_setup, envelope):
+    """`propagate_draws` evaluates each distinct k once and carries it to every draw's
+    torque factor: every metric equals `response_metrics` of that draw's own system and
+    scaled scenario (repeated k and the zero-damping k included; settle times at an
+    absolute threshold that some draws cross and some do not)."""
+    import jax
+
+    from flighttrain.sweep import response_metrics
+
+    spb2, _ = spb2_setup
+    sc = torque.spb2_scenario("pm6")
+    k = np.array([9.0, 9.0, 1e-8, 1e-8, 300.0, 40.0])
+    f = np.array([0.4, 1.3, 0.2, 0.9, 0.6, 0.05])
+    thr = 0.004
+    got = un.propagate_draws(spb2, sc, k, f, settle_threshold_deg=thr, batch_size=4,
+                             phase_envelope=envelope)
+
+    def one(kk, ff):
+        return response_metrics(spb2.replace(rayleigh_k=kk), sc.scale_torque(ff),
+                                settle_threshold_deg=thr, angles=False, phase_envelope=envelope)
+
+    want = jax.jit(jax.vmap(one))(k, f)
+    assert set(got) == set(want)
+    for name in want:
+        np.testing.assert_allclose(got[name], np.asarray(want[name]), rtol=1e-11, atol=1e-12,
+                                   err_msg=name)
+    settle = np.asarray(want["settle_time_abs_s"])
+    assert np.any(settle > 0) and np.any(settle == 0)  # the threshold is crossed and not
+    with pytest.raises(un.FlightTrainError, match="torque factor"):
+        un.propagate_draws(spb2, sc, k, -f)
 
 
 @pytest.mark.slow

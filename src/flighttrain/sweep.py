@@ -68,6 +68,8 @@ DEFAULT_SETTLE_DEG = 0.01  # a tenth of the 0.1 deg pointing requirement
 SETTLE_FRACTION = 0.1  # settle_time_s: until |pitch| stays below 10% of its maximum
 BURST_S = 20.0  # |pitch| is sampled this long after the first motor-on and last motor-off
 N_BURST = 801  # samples per burst (0.025 s apart: < 0.2% low on a 1.2 s peak)
+#: what `response_metrics` adds with ``settle_parts``
+SETTLE_PARTS = ("settle_amp_deg", "settle_rate_per_s", "settle_decel_s", "after_off_deg")
 METRICS = (
     "start_pp_deg",
     "stop_pp_deg",
@@ -93,11 +95,16 @@ def response_metrics(
     angles: bool = True,
     phase_envelope: bool = False,
     n_phase: int | None = None,
+    settle_parts: bool = False,
 ) -> dict[str, jax.Array]:
     r"""Metrics of one run from the exact linear response (pure; vmap and jit it).
 
     With ``phase_envelope``, also the metrics of `stop_phase_envelope` (the stop P-P and
-    max |pitch| maximised over the phase of the residual swing at motor-off).
+    max |pitch| maximised over the phase of the residual swing at motor-off). With
+    ``settle_parts``, also what the settle times are computed from (`SETTLE_PARTS`: the
+    modal envelope's amplitudes (deg) and rates (1/s), the deceleration's length (s) and
+    the largest |pitch| after motor-off (deg)), so that a caller can evaluate them at
+    other thresholds or torque scales (`flighttrain.uncertainty.propagate_draws`).
 
     - ``start_pp_deg``/``stop_pp_deg``: P-P payload pitch over one damped dominant pitch
       period after the first motor-on / last motor-off (`start_stop_pp_deg`).
@@ -148,6 +155,9 @@ def response_metrics(
             max_abs_pitch_envelope_deg=jnp.maximum(max_pitch, env["max_abs_pitch_envelope_deg"]),
             phase_period_s=env["phase_period_s"],
         )
+    if settle_parts:
+        out.update(settle_amp_deg=amp, settle_rate_per_s=rate, settle_decel_s=decel_s,
+                   after_off_deg=after_off)
     return dict(
         start_pp_deg=start[0],
         stop_pp_deg=stop[-1],

@@ -165,9 +165,19 @@ def __getattr__(name):
 ENVELOPE_BATCH = 32
 
 
+#: the metrics of `propagate_draws` proportional to the torque (the linear response from
+#: rest is: P-P and |pitch|), and those that do not depend on its scale (a settle time to
+#: a fraction of the maximum, the phase envelope's period); ``settle_time_abs_s`` is
+#: computed from `flighttrain.sweep.SETTLE_PARTS` per torque factor
+TORQUE_LINEAR = ("start_pp_deg", "stop_pp_deg", "max_abs_pitch_deg", "stop_pp_envelope_deg",
+                 "max_abs_pitch_envelope_deg")
+TORQUE_INVARIANT = ("settle_time_s", "phase_period_s")
+
+
 @functools.lru_cache(maxsize=16)
 def _metrics_fn(mode: Mode, settle_deg: float, envelope: bool):
-    """One draw's metrics, ``fn(point, system, scenario)`` (one function per setting, so
+    """One k's metrics at the scenario's own torque, with the settle time's parts,
+    ``fn(point, system, scenario)`` (one function per setting, so
     `flighttrain.sweep.evaluate` reuses its compilation across calls)."""
     from .sweep import apply_params, response_metrics
 
@@ -175,10 +185,20 @@ def _metrics_fn(mode: Mode, settle_deg: float, envelope: bool):
         s, sc = apply_params(system, scenario, point)
         return response_metrics(
             s, sc, mode=mode, settle_threshold_deg=settle_deg, angles=False,
-            phase_envelope=envelope,
+            phase_envelope=envelope, settle_parts=True,
         )
 
     return one
+
+
+@jax.jit
+def _settle_abs_s(amp_deg, rate, threshold_deg, decel_s, after_off_deg):
+    """`flighttrain.metrics.envelope_settle_time_s` per row (one threshold)."""
+    from .metrics import envelope_settle_time_s
+
+    return jax.vmap(lambda a, r, d, m: envelope_settle_time_s(a, r, threshold_deg, d,
+                                                               m > threshold_deg))(
+        amp_deg, rate, decel_s, after_off_deg)
 
 
 def propagate_draws(
@@ -195,24 +215,45 @@ def propagate_draws(
     phase_envelope: bool = False,
 ) -> dict[str, np.ndarray]:
     """Metrics (`flighttrain.sweep.response_metrics`) of ``system`` with Rayleigh ``k``
-    (N m s) and ``scenario`` with torques times ``f``, one row per draw, in one vmapped,
-    sharded batch (exact linear response). ``phase_envelope`` adds the stop-phase
+    (N m s) and ``scenario`` with torques times ``f`` (> 0), one row per draw, in one
+    vmapped, sharded batch (exact linear response). ``phase_envelope`` adds the stop-phase
     envelopes (`flighttrain.sweep.stop_phase_envelope`; batches of at most
-    `ENVELOPE_BATCH` draws)."""
-    from .sweep import DEFAULT_SETTLE_DEG, evaluate
+    `ENVELOPE_BATCH` draws).
 
+    The response is linear in the torque, so each distinct ``k`` is evaluated once at
+    the scenario's torque and its metrics carried to each draw's ``f``: `TORQUE_LINEAR`
+    times ``f``, `TORQUE_INVARIANT` as they are, ``settle_time_abs_s`` from the modal
+    envelope times ``f`` (the same numbers to roundoff; a rule or variant whose k is one
+    constant, ``zero_damping`` or an uncalibrated model, costs one evaluation).
+    ``progress(done, total)`` counts the distinct k."""
+    from .sweep import DEFAULT_SETTLE_DEG, SETTLE_PARTS, evaluate
+
+    k = np.asarray(k, float).reshape(-1)
+    f = np.asarray(f, float).reshape(-1)
+    if k.shape != f.shape or np.any(~(f > 0)):
+        raise FlightTrainError("propagate: one torque factor > 0 per draw of k is needed")
     settle = DEFAULT_SETTLE_DEG if settle_threshold_deg is None else settle_threshold_deg
     fn = _metrics_fn(mode, float(settle), bool(phase_envelope))
     if phase_envelope:
         batch_size = min(batch_size, ENVELOPE_BATCH)
-    return evaluate(
-        fn,
-        {"rayleigh_k": np.asarray(k, float), "torque_scale": np.asarray(f, float)},
-        batch_size=batch_size,
-        devices=devices,
-        progress=progress,
-        args=(system, scenario),
-    )
+    k_distinct, of_draw = np.unique(k, return_inverse=True)
+    res = evaluate(fn, {"rayleigh_k": k_distinct}, batch_size=batch_size, devices=devices,
+                   progress=progress, args=(system, scenario))
+    parts = [res.pop(name)[of_draw] for name in SETTLE_PARTS]
+    amp, rate, decel, after = parts
+    out = {}
+    for name, v in res.items():
+        if name == "settle_time_abs_s":
+            out[name] = np.asarray(_settle_abs_s(amp * f[:, None], rate, float(settle), decel,
+                                                 after * f))
+        elif name in TORQUE_LINEAR:
+            out[name] = v[of_draw] * f
+        elif name in TORQUE_INVARIANT:
+            out[name] = v[of_draw]
+        else:
+            raise FlightTrainError(f"propagate: metric {name!r} has no rule for the torque "
+                                   "factor")
+    return out
 
 
 @eqx.filter_jit
