@@ -157,10 +157,11 @@ def test_zero_damping_and_zeta_below_the_table(modes):
     np.testing.assert_allclose(float(tgt.zeta(1e-4)), z_direct, rtol=1e-4)
 
 
-@pytest.mark.parametrize("k", [tr.ZERO_DAMPING_K, 9.0])
-def test_stop_phase_envelope_equals_shifted_scenarios(k):
+@pytest.mark.parametrize("k, delay_s", [(tr.ZERO_DAMPING_K, 0.0), (9.0, 0.0), (9.0, 0.7)])
+def test_stop_phase_envelope_equals_shifted_scenarios(k, delay_s):
     """Each phase of the envelope equals the stop P-P of the scenario whose constant phase
-    is longer by that shift (a full linear solve of the shifted scenario)."""
+    is longer by that shift (a full linear solve of the shifted scenario); ``delay_s``:
+    the deceleration starts that long after motor-off (Listing A.3's order)."""
     import equinox as eqx
     import jax
 
@@ -169,6 +170,7 @@ def test_stop_phase_envelope_equals_shifted_scenarios(k):
 
     system = load_system("spb2").replace(rayleigh_k=k)
     sc = torque.spb2_scenario("pm6")
+    sc = eqx.tree_at(lambda s: s.motor_off, sc, sc.motor_off - delay_s)
     env = jax.jit(stop_phase_envelope)(system, sc)
     pp = np.asarray(env["stop_pp_phase_deg"])
     period = float(env["phase_period_s"])

@@ -60,7 +60,14 @@ from .errors import FlightTrainError
 from .linear import dominant_pitch_period, linearise, modal_decomposition
 from .metrics import N_WINDOW, envelope_settle_time_s, parabola_peak, relative_threshold
 from .metrics import refined_pp as window_pp
-from .solve.closed_form import exp_phi, linear_pitch, linear_response, linear_trajectory
+from .solve.closed_form import (
+    exp_phi,
+    linear_pitch,
+    linear_response,
+    linear_trajectory,
+    real_outputs,
+    segment_starts,
+)
 from .systems import FlightTrain
 from .trajectory import start_stop_pp_deg
 
@@ -235,21 +242,13 @@ def stop_phase_envelope(
     period = phase_period_s(lam, jnp.abs(vp * z_off))
     delta = period * jnp.arange(n_phase) / n_phase
     f_const = g_modal @ scenario.constant_torque[-1].astype(vecs.dtype)
-    f_dec = g_modal @ (-scenario.accel_torque[-1]).astype(vecs.dtype)
     e_d, phi1_d, _ = exp_phi(lam, delta[:, None])
     z_d = e_d * z_off + phi1_d * f_const
-    tau = (window_s * jnp.linspace(0.0, 1.0, N_WINDOW))[:, None]
-    d0 = scenario.t_on[-1] + scenario.accel_s[-1] + scenario.constant_s[-1] - t_off
-    a = jnp.clip(tau, 0.0, d0)
-    b = jnp.clip(tau - d0, 0.0, scenario.decel_s[-1])
-    c = jnp.maximum(tau - d0 - scenario.decel_s[-1], 0.0)
-    forced = (
-        jnp.exp(lam * (tau - a)) * exp_phi(lam, a)[1] * f_const
-        + jnp.exp(lam * c) * exp_phi(lam, b)[1] * f_dec
-    )
-    free = vp[:, None] * jnp.exp(lam[:, None] * tau[:, 0][None, :])  # (2n, K)
+    tau = window_s * jnp.linspace(0.0, 1.0, N_WINDOW)
+    free = vp[:, None] * jnp.exp(lam[:, None] * tau[None, :])  # (2n, K)
     pitch = (
-        jnp.real(z_d) @ jnp.real(free) - jnp.imag(z_d) @ jnp.imag(free) + jnp.real(forced @ vp)
+        jnp.real(z_d) @ jnp.real(free) - jnp.imag(z_d) @ jnp.imag(free)
+        + _rest_of_move_pitch(scenario, lam, vp, g_modal, t_off, tau)
     )
     pp = jnp.rad2deg(window_pp(pitch))
     j = jnp.argmax(pp)
@@ -261,6 +260,21 @@ def stop_phase_envelope(
         max_abs_pitch_envelope_deg=jnp.rad2deg(jnp.max(jnp.abs(pitch))),
         phase_period_s=period,
     )
+
+
+def _rest_of_move_pitch(scenario: Scenario, lam, vp, g_modal, t_off, tau) -> jax.Array:
+    """Pitch (rad) at ``tau`` s after ``t_off`` of the rest of the last move from rest:
+    its constant torque until the deceleration, the deceleration, then none
+    (`flighttrain.solve.closed_form.real_outputs`: one real exponential, cosine and sine
+    per mode and sample)."""
+    d0 = scenario.t_on[-1] + scenario.accel_s[-1] + scenario.constant_s[-1] - t_off
+    d1 = d0 + scenario.decel_s[-1]
+    torque = jnp.stack([scenario.constant_torque[-1], -scenario.accel_torque[-1],
+                        jnp.zeros(3)])
+    inp = Input(edges=jnp.stack([0.0, d0, d1, d1 + tau[-1] + 1.0]), value=torque,
+                slope=jnp.zeros_like(torque))
+    starts = segment_starts(lam, g_modal, inp, jnp.zeros_like(lam))
+    return real_outputs(lam, vp, starts, inp.edges, tau)
 
 
 # ----------------------------------------------------------------------------- parameters
