@@ -143,9 +143,8 @@ def linear_trajectory(
     n = lin.n_dof
     lam, vecs, starts, edges = _modal_setup(lin, scenario, y0)
     x = jnp.real(modal_states(lam, starts, edges, ts) @ vecs.T)
-    # the windows need the pitch only
-    z_win = modal_states(lam, starts, edges, win_t.reshape(-1))
-    window_pitch = jnp.real(z_win @ vecs[system.pitch_index])
+    # the windows need the pitch only: the real-arithmetic closed form
+    window_pitch = real_outputs(lam, vecs[system.pitch_index], starts, edges, win_t.reshape(-1))
     zero = jnp.zeros((), dtype=jnp.int32)
     return Trajectory(
         t=ts,
