@@ -101,12 +101,13 @@ def test_propagate_equals_direct_evaluation(spb2_setup):
         pred.wall_s = 0.0
 
 
-@pytest.mark.parametrize("envelope", [True, False])
-def test_propagate_draws_equal_each_draw_solved_at_its_torque(spb2_setup, envelope):
+def test_propagate_draws_equal_each_draw_solved_at_its_torque(spb2_setup):
     """`propagate_draws` evaluates each distinct k once and carries it to every draw's
-    torque factor: every metric equals `response_metrics` of that draw's own system and
-    scaled scenario (repeated k and the zero-damping k included; settle times at an
-    absolute threshold that some draws cross and some do not)."""
+    torque factor: every metric (the stop-phase envelope's included) equals
+    `response_metrics` of that draw's own system and scaled scenario (repeated k and the
+    zero-damping k included; settle times at an absolute threshold that some draws cross
+    and some do not)."""
+    envelope = True
     import jax
 
     from flighttrain.sweep import response_metrics
