@@ -200,14 +200,6 @@ def nonlinear_responses(
             for i, d in enumerate(dense)]
 
 
-def nonlinear_response(
-    system, profile: Profile, window_s, step_s: float, factor=1.0, config=CHECK_CONFIG,
-    span_s: float = 0.0,
-) -> Response:
-    """The nonlinear diffrax solve of one ``profile`` (`nonlinear_responses`)."""
-    return nonlinear_responses(system, [profile], window_s, step_s, factor, config, span_s)[0]
-
-
 def _response(dense: np.ndarray, pitch: np.ndarray, result) -> Response:
     """A `Response` from the pitch at the ``dense`` times followed by the four windows."""
     n = dense.shape[0]
