@@ -27,9 +27,8 @@ LIMITS_OPT := $(if $(wildcard $(LIMITS)),--detection-limits $(LIMITS))
 # answer comes from the table since the folder is synthetic. The page is
 # out/report/report.html, each stage's time benchmarks/results/.
 report: $(STAMP)
-	$(BIN)/flighttrain design spb2 --scenario p6m90 --out out/design_spb2_p6m90 --overwrite
 	$(BIN)/flighttrain report data/imu/smallscale --pp-table data/thesis/measured_pp.csv \
-		--design out/design_spb2_p6m90 $(LIMITS_OPT) \
+		--run-design spb2:p6m90 $(LIMITS_OPT) \
 		--out out/report --stages-json benchmarks/results/report_stages.json
 	@echo "open $(CURDIR)/out/report/report.html"
 

@@ -12,11 +12,11 @@ import pytest
 from flighttrain.cli import main
 from flighttrain.design import (
     DesignOptions,
+    DesignRequest,
     move_for,
     read_profile_csv,
     report_section,
-    run_design,
-    write_outputs,
+    run_request,
 )
 from flighttrain.design.evaluate import linear_metrics, modes_of, residual_energy
 from flighttrain.design.objective import Spread
@@ -152,12 +152,12 @@ def test_csv_is_piecewise_linear_to_tolerance(quad, move):
 
 
 @pytest.fixture(scope="module")
-def quick_run(quad, tmp_path_factory):
-    """A short design (few optimiser steps) through the same code path as the command."""
-    mv = move_for(quad, rpm=20)
-    run = run_design(quad, mv, DesignOptions(steps=10, lm_steps=20, pareto=False))
-    out = tmp_path_factory.mktemp("design")
-    write_outputs(run, out)
+def quick_run(tmp_path_factory):
+    """A short design (few optimiser steps) through the code path of ``flighttrain design
+    quad --rpm 20`` and ``report --run-design quad:20`` (`run_request`)."""
+    request = DesignRequest("quad", "20", DesignOptions(steps=10, lm_steps=20, pareto=False))
+    out = tmp_path_factory.mktemp("design") / request.folder_name()
+    run = run_request(request, out)
     return run, out
 
 

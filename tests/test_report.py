@@ -427,13 +427,30 @@ def test_class_verdict_on_the_page():
 
 def test_diagnosis_worker_error_is_a_note(tmp_path):
     """The report runs the diagnosis in a spawned worker process (in-process code, never
-    the command line); an error there comes back as the page's note, not a crash."""
+    the command line); an error there comes back as the page's note, not a crash. A
+    `--run-design` queued behind it in the same worker still runs (the diagnosis does not
+    stop a worker it shares), and its error comes back naming the request."""
+    from flighttrain.design import DesignRequest
+    from flighttrain.errors import FlightTrainError
     from flighttrain.imu import load_folder
-    from flighttrain.pipeline import DiagnosisJob, DiagnosisOptions
+    from flighttrain.pipeline import DesignJob, DiagnosisJob, DiagnosisOptions, Worker
+    from flighttrain.systems import builtin_path
 
+    system = tmp_path / "gone.toml"
+    shutil.copy(builtin_path("quad"), system)
+    request = DesignRequest(str(system), "20")
+    folder = tmp_path / request.folder_name()
+    system.unlink()  # valid when the report starts, gone when the worker reaches it
+    worker = Worker()
     job = DiagnosisJob(load_folder(case.BLIND_SET), DiagnosisOptions(candidates=("warp_drive",)),
-                       tmp_path / "diagnosis")
+                       tmp_path / "diagnosis", worker)
+    design = DesignJob(request, folder, worker)
     view = job.view(timeout_s=300)
     assert not view.available and view.wall_s > 0
     assert "unknown effect 'warp_drive'" in view.note and "report goes on" in view.note
+    with pytest.raises(FlightTrainError, match="failed in the worker process") as err:
+        design.wait(timeout_s=300)
+    assert f"--run-design {request.text}" in str(err.value)
+    assert "cannot read system description" in str(err.value) and not folder.exists()
     job.close()  # idempotent
+    worker.close()

@@ -60,3 +60,33 @@ def test_report_cli_refuses_a_bad_design_before_writing(tmp_path, capsys):
     assert code == 2
     assert "design.json" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_run_design_requests():
+    """``--run-design SYSTEM[:MOVE]``: the folder `flighttrain design` names, the thesis
+    default without a move, and one clear error per bad request."""
+    from flighttrain.design import DesignRequest
+
+    assert DesignRequest.parse("spb2:p6m90").folder_name() == "design_spb2_p6m90"
+    assert DesignRequest.parse("spb2").folder_name() == "design_spb2_pm6"
+    assert DesignRequest.parse("quad").folder_name() == "design_quad_20rpm"
+    assert DesignRequest.parse("single:4").folder_name() == "design_single_4rpm"
+    assert DesignRequest.parse("quad:10").text == "quad:10"
+    for bad, says in (("spb2:", "SYSTEM:MOVE"), ("spb2:xx", "scenarios"), ("quad:7", "rpm"),
+                      ("quad:pm6", "rpm"), ("nosuch", "unknown system")):
+        with pytest.raises(FlightTrainError, match=says) as err:
+            DesignRequest.parse(bad).folder_name()
+        assert str(err.value).startswith("--run-design")
+
+
+def test_report_cli_refuses_a_bad_run_design_before_writing(tmp_path, capsys):
+    out = tmp_path / "rep"
+    code = main(["report", str(SET_01), "--run-design", "spb2:p7", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--run-design spb2:p7" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+    code = main(["report", str(SET_01), "--run-design", "spb2", "--run-design", "spb2:pm6",
+                 "--out", str(out)])
+    assert code == 2 and "same folder (design_spb2_pm6" in capsys.readouterr().err
+    assert not out.exists()

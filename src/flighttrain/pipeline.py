@@ -5,7 +5,8 @@
     folder --load--> Dataset --fit_stage--> FitOutcome (calibration.json)
                         |                        |
                         +--diagnosis_stage--> diagnosis.json      (a worker process beside
-                        |                        |                 the report's stages)
+                        |                        |                 the report's stages; then
+                        |                        |                 any --run-design)
                         |                 DiagnosisView (report/diagnosis_view.py)
                         v                        v
                   predict: sources, transfer, propagation -> SPB2Prediction
@@ -131,6 +132,7 @@ class ReportOptions:
     run_figures: bool = True
     pp_table: Path | None = None
     designs: tuple[Path, ...] = ()
+    design_runs: tuple = ()
     detection_limits: Path | None = None
 
     def __post_init__(self):
@@ -139,6 +141,11 @@ class ReportOptions:
         if self.engine not in (None, "diffrax", "linear"):
             raise FlightTrainError(f"--engine must be 'diffrax' or 'linear', got {self.engine!r}")
         object.__setattr__(self, "designs", tuple(Path(d) for d in self.designs))
+        object.__setattr__(self, "design_runs", tuple(self.design_runs))
+        names = [r.folder_name() for r in self.design_runs]  # each request built once here
+        if len(set(names)) < len(names):
+            raise FlightTrainError(f"--run-design: two requests write the same folder "
+                                   f"({', '.join(sorted(n for n in names if names.count(n) > 1))})")
         if self.pp_table is not None:
             object.__setattr__(self, "pp_table", Path(self.pp_table))
         if self.detection_limits is not None:
@@ -238,18 +245,46 @@ def _diagnosis_worker(dataset, options: DiagnosisOptions, out: str) -> tuple[dic
     return outcome.payload, time.perf_counter() - t0
 
 
-class DiagnosisJob:
-    """The diagnosis in one worker process (``spawn``: JAX does not survive a fork),
-    running beside the report's other stages; `view` waits for it."""
+def _design_worker(request, out: str) -> float:
+    """The worker process's job: `flighttrain.design.run_request`, its wall time (s)."""
+    from .design.request import run_request
 
-    def __init__(self, dataset, options: DiagnosisOptions, out: Path):
+    t0 = time.perf_counter()
+    configure_process()
+    run_request(request, Path(out))
+    return time.perf_counter() - t0
+
+
+class Worker:
+    """One worker process beside the report's stages (``spawn``: JAX does not survive a
+    fork); the jobs submitted to it run one after another, in the order submitted."""
+
+    def __init__(self):
         import multiprocessing as mp
 
+        self._pool = mp.get_context("spawn").Pool(1)
+
+    def submit(self, fn, *args):
+        """Queue ``fn(*args)``; returns its `multiprocessing.pool.AsyncResult`."""
+        return self._pool.apply_async(fn, args)
+
+    def close(self) -> None:
+        """Stop the process, and any job still running in it (idempotent)."""
+        self._pool.terminate()
+        self._pool.join()
+
+
+class DiagnosisJob:
+    """The diagnosis in a worker process (`Worker`; its own unless `worker` is given),
+    running beside the report's other stages; `view` waits for it."""
+
+    def __init__(self, dataset, options: DiagnosisOptions, out: Path,
+                 worker: Worker | None = None):
         self.out = Path(out)
         self._t0 = time.perf_counter()
-        self._pool = mp.get_context("spawn").Pool(1)
-        self._pending = self._pool.apply_async(_diagnosis_worker,
-                                               (dataset, options, str(self.out)))
+        self._own = worker is None
+        self._worker = Worker() if worker is None else worker
+        self._pending = self._worker.submit(_diagnosis_worker, dataset, options, str(self.out))
 
     def view(self, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> DiagnosisView:
         """Its result as the report sees it, or a note saying why there is none."""
@@ -266,12 +301,35 @@ class DiagnosisJob:
         finally:
             self.close()
         return DiagnosisView.from_payload(payload, wall_s=wall,
-                                          path=str(self.out / "diagnosis.json"))
+                                          path=f"{self.out.name}/diagnosis.json")
 
     def close(self) -> None:
-        """Stop the worker (idempotent)."""
-        self._pool.terminate()
-        self._pool.join()
+        """Stop its worker if it is its own (idempotent)."""
+        if self._own:
+            self._worker.close()
+
+
+class DesignJob:
+    """A requested design (`flighttrain.design.DesignRequest`) run in `worker` into the
+    new folder `out`; `wait` gives its wall time (s) once the folder is written."""
+
+    def __init__(self, request, out: Path, worker: Worker):
+        self.request, self.out = request, Path(out)
+        self._pending = worker.submit(_design_worker, request, str(self.out))
+
+    def wait(self, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> float:
+        """The design's wall time in the worker; raises `FlightTrainError` (naming the
+        request) when it failed or did not finish within `timeout_s`."""
+        import multiprocessing as mp
+
+        try:
+            return self._pending.get(timeout_s)
+        except mp.TimeoutError:
+            raise FlightTrainError(f"--run-design {self.request.text}: not done after "
+                                   f"{timeout_s:g} s in the worker process") from None
+        except Exception as exc:  # the worker's error, re-raised here  # noqa: BLE001
+            raise FlightTrainError(f"--run-design {self.request.text} failed in the worker "
+                                   f"process ({exc})") from None
 
 
 # ----------------------------------------------------------------------------- prediction
@@ -370,6 +428,7 @@ def build_report(
     status: Status | None = None,
     dataset=None,
     designs: Sequence[str | Path] = (),
+    design_runs: Sequence = (),
     detection_limits: str | Path | None = None,
 ) -> dict:
     """Run every stage and write ``report.json``, ``report.html`` and their companions.
@@ -387,7 +446,10 @@ def build_report(
     `status(text)` callbacks; `dataset` the folder already loaded (with the CLI's
     column, unit, suspension and outlier options); `designs` folders written by
     ``flighttrain design`` (each with ``design.json`` and ``design.png``): their
-    move-design sections go on the page (`report.load_designs`); `detection_limits` the
+    move-design sections go on the page (`report.load_designs`); `design_runs` designs to
+    run (`flighttrain.design.DesignRequest`) in the worker process beside the stages, after
+    the diagnosis: each writes its folder into `out` and its section goes on the page
+    after those of `designs`; `detection_limits` the
     blind benchmark's ``detection_limits.json``: the page's "what this rig can and
     cannot see" (`flighttrain.report.detection`).
 
@@ -397,7 +459,7 @@ def build_report(
                          diagnose=diagnose, diagnosis=diagnosis or DiagnosisOptions(),
                          profile=profile, check=check, sweeps=sweeps, run_figures=run_figures,
                          pp_table=pp_table, designs=tuple(designs),
-                         detection_limits=detection_limits)
+                         design_runs=tuple(design_runs), detection_limits=detection_limits)
     return run_report(Path(data_dir), Path(out), opts, dataset=dataset, progress=progress,
                       status=status).content
 
@@ -413,7 +475,7 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
     from .report.detection import load_detection_limits
 
     say = status or (lambda s: None)
-    designs = load_designs(opts.designs)
+    given = load_designs(opts.designs)
     limits = (None if opts.detection_limits is None
               else load_detection_limits(opts.detection_limits))
     pp_frame = calib.measured_table(opts.pp_table) if opts.pp_table is not None else None
@@ -423,10 +485,7 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
     if dataset is None:
         say("loading the data")
         dataset = stages.run("load", load_folder, data_dir)
-    job = None
-    if opts.diagnose:
-        job = DiagnosisJob(dataset, opts.diagnosis, out / "diagnosis")
-        say("diagnosis started in a worker process (flighttrain.diagnose)")
+    worker, job, design_jobs = _start_worker(dataset, opts, out, say)
     try:
         prov = data_provenance(data_dir, dataset.runs, dataset.fingerprint())
         say("fitting k and the torque factor (flighttrain.fit)")
@@ -442,9 +501,10 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
             report_figures(dataset, fitted, profiles, pred, stages, figures)
         say("waiting for the diagnosis" if job else "diagnosis left out")
         diag, pred = _diagnosis(job, fitted, pred, opts, stages)
+        designs = _designs(given, design_jobs, stages, say)
     finally:
-        if job is not None:
-            job.close()
+        if worker is not None:
+            worker.close()
     content = report_content(data_dir, dataset, prov, fitted, profiles, pred, diag, sweep_json,
                        designs[0], opts, stages, figures, limits)
     figures.update(designs[1])
@@ -455,6 +515,41 @@ def run_report(data_dir: Path, out: Path, opts: ReportOptions, *, dataset=None,
     report = Report(content=content, figures=figures, fit=fitted)
     report.write(out, stages)
     return report
+
+
+def _start_worker(dataset, opts: ReportOptions, out: Path, say):
+    """``(worker, diagnosis job, design jobs)``: the worker process beside the report's
+    stages (None when it has nothing to do) and what it runs, the diagnosis first."""
+    if not (opts.diagnose or opts.design_runs):
+        return None, None, []
+    worker = Worker()
+    job = (DiagnosisJob(dataset, opts.diagnosis, out / "diagnosis", worker) if opts.diagnose
+           else None)
+    jobs = [DesignJob(r, out / r.folder_name(), worker) for r in opts.design_runs]
+    say("in a worker process: " + ", ".join(
+        (["the diagnosis (flighttrain.diagnose)"] if job else [])
+        + [f"the design {r.text} (flighttrain.design)" for r in opts.design_runs]))
+    return worker, job, jobs
+
+
+def _designs(given: tuple[list, dict], jobs: list[DesignJob], stages: Stages, say
+             ) -> tuple[list[dict], dict[str, bytes]]:
+    """The page's designs: the folders given (`given`, read at the start) and then those
+    the worker wrote (each shown by its folder's name, beside report.html)."""
+    from .report.designs import load_designs
+
+    entries, figs = list(given[0]), dict(given[1])
+    for job in jobs:
+        say(f"waiting for the design {job.request.text}")
+        t_wait = time.perf_counter()
+        wall = job.wait()
+        stages.times["design_wait"] = (stages.times.get("design_wait", 0.0)
+                                       + time.perf_counter() - t_wait)
+        stages.times["design"] = stages.times.get("design", 0.0) + wall
+        more, more_figs = load_designs([job.out], first=len(entries))
+        entries += [dict(e, folder=f"{job.out.name}/ (beside report.html)") for e in more]
+        figs.update(more_figs)
+    return entries, figs
 
 
 def _profiles(dataset, fitted: FitOutcome, opts, stages, say, progress) -> dict:

@@ -64,6 +64,11 @@ def report_command(
     design: list[Path] = typer.Option(
         [], "--design", help="a folder written by `flighttrain design`: its move-design "
         "section goes on the page (repeat for several) [default: none]"),
+    run_design: list[str] = typer.Option(
+        [], "--run-design", metavar="SYSTEM[:MOVE]", help="design the slew of SYSTEM's MOVE "
+        "(spb2:p6m90, quad:20) as `flighttrain design` does, in the report's worker process "
+        "beside its stages: the folder goes into the report's, its section on the page "
+        "(repeat for several) [default: none]"),
     detection_limits: Optional[Path] = typer.Option(
         None, "--detection-limits", help="the blind benchmark's detection_limits.json: the "
         "page's 'what this rig can and cannot see' [default: none]"),
@@ -78,6 +83,7 @@ def report_command(
     common.compute_setup()
     from .. import calibrate as calib
     from .. import pipeline
+    from ..design.request import DesignRequest
     from ..outputs import staged_out_dir
 
     rec = calib.load_recipe(recipe) if recipe else None
@@ -86,6 +92,7 @@ def report_command(
     opts = pipeline.ReportOptions(recipe=rec, engine=engine, n_draws=draws, seed=seed,
                                   diagnose=diagnose, profile=profile, check=check,
                                   pp_table=pp_table, designs=tuple(design),
+                                  design_runs=tuple(map(DesignRequest.parse, run_design)),
                                   detection_limits=detection_limits)
     if detection_limits is not None:
         from ..report.detection import load_detection_limits

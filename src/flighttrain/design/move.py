@@ -114,10 +114,11 @@ def move_for(
 ) -> Move:
     """The move of a thesis scenario (SPB2 ``pm6``/``p6m90``, rig ``rpm`` 4/10/20) or a
     custom one (``move_deg`` in ``move_s`` as a 0.5 s-ramp trapezoid, with the drive of the
-    system's thesis scenario). The drive's torque limit defaults to the thesis trapezoid's."""
+    system's thesis scenario); none of them: the thesis default (SPB2 pm6, the rig 20 rpm).
+    The drive's torque limit defaults to the thesis trapezoid's."""
     given = [x is not None for x in (scenario, rpm)] + [move_deg is not None or move_s is not None]
-    if sum(given) != 1:
-        raise FlightTrainError("give exactly one of --scenario, --rpm, or --move-deg with --move-s")
+    if sum(given) > 1:
+        raise FlightTrainError("give one of --scenario, --rpm, or --move-deg with --move-s")
     spb2 = system.name.startswith("spb2")
     if scenario is not None or (spb2 and rpm is None):
         if not spb2:

@@ -10,15 +10,16 @@ from pathlib import Path
 from ..errors import FlightTrainError
 
 
-def load_designs(folders: Sequence[str | Path]) -> tuple[list[dict], dict[str, bytes]]:
+def load_designs(folders: Sequence[str | Path], first: int = 0
+                 ) -> tuple[list[dict], dict[str, bytes]]:
     """Read the results of ``flighttrain design`` runs for the page: per folder its
     absolute path and ``design.json`` (checked by `DesignResult.from_json`), and
-    ``design.png`` as figure ``design_<i>`` (PNG bytes). A folder without them raises
-    `FlightTrainError` naming it, before any other stage runs."""
+    ``design.png`` as figure ``design_<i>`` (PNG bytes; `i` counts from `first`). A
+    folder without them raises `FlightTrainError` naming it, before any other stage runs."""
     from ..design.result import DesignResult
 
     entries, figs = [], {}
-    for i, folder in enumerate(folders):
+    for i, folder in enumerate(folders, start=first):
         folder = Path(folder).resolve()
         path = folder / "design.json"
         try:
