@@ -550,8 +550,8 @@ def bench_pipeline(stages: list[str], tmp: Path, log) -> dict:
     commands = dict(
         diagnose=[exe, "diagnose", str(data), "--out", str(tmp / "diagnosis")],
         report=[exe, "report", str(data), "--out", str(tmp / "report")],
-        # the README's main job exactly as a user types it (design + report with the
-        # published P-P table: the Makefile's two commands, out/ in the repository)
+        # the README's main job exactly as a user types it (the report with the published
+        # P-P table and the SPB2 p6m90 design: the Makefile's command, out/ in the repository)
         make_report=["make", "-s", "-C", str(ROOT), "report"],
     )
     for stage in [s for s in stages if s in commands]:
