@@ -534,8 +534,8 @@ def _start_worker(dataset, opts: ReportOptions, out: Path, say):
 
 def _designs(given: tuple[list, dict], jobs: list[DesignJob], stages: Stages, say
              ) -> tuple[list[dict], dict[str, bytes]]:
-    """The page's designs: the folders given (`given`, read at the start) and then those
-    the worker wrote (each shown by its folder's name, beside report.html)."""
+    """The page's designs: the folders given (`given`, read at the start; absolute paths)
+    and then those the worker wrote (their folders named relative to report.html)."""
     from .report.designs import load_designs
 
     entries, figs = list(given[0]), dict(given[1])
@@ -547,7 +547,7 @@ def _designs(given: tuple[list, dict], jobs: list[DesignJob], stages: Stages, sa
                                        + time.perf_counter() - t_wait)
         stages.times["design"] = stages.times.get("design", 0.0) + wall
         more, more_figs = load_designs([job.out], first=len(entries))
-        entries += [dict(e, folder=f"{job.out.name}/ (beside report.html)") for e in more]
+        entries += [dict(e, folder=f"{job.out.name}/") for e in more]
         figs.update(more_figs)
     return entries, figs
 
