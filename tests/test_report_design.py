@@ -90,3 +90,30 @@ def test_report_cli_refuses_a_bad_run_design_before_writing(tmp_path, capsys):
                  "--out", str(out)])
     assert code == 2 and "same folder (design_spb2_pm6" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_designs_run_by_the_report_follow_the_given_ones(tmp_path):
+    """`pipeline._designs`: the folders given first (absolute paths), then each design the
+    worker wrote (named relative to report.html), their figures numbered on from the
+    given ones', the worker's time in the stage times."""
+    from types import SimpleNamespace
+
+    from flighttrain.pipeline import _designs
+    from flighttrain.report.stages import Stages
+
+    given = load_designs([_design_folder(tmp_path, "spb2_pm6")])
+    report_dir = tmp_path / "report"
+    report_dir.mkdir()
+    ran = _design_folder(report_dir, "spb2_p6m90")
+    job = SimpleNamespace(request=SimpleNamespace(text="spb2:p6m90"), out=ran,
+                          wait=lambda: 12.5)
+    stages, said = Stages(), []
+    entries, figs = _designs(given, [job], stages, said.append)
+    assert [e["folder"] for e in entries] == [given[0][0]["folder"], "spb2_p6m90/"]
+    assert entries[1]["result"] == json.loads((ran / "design.json").read_text())
+    assert set(figs) == {"design_0", "design_1"}
+    assert figs["design_1"] == (ran / "design.png").read_bytes()
+    assert stages.times["design"] == 12.5 and stages.times["design_wait"] >= 0
+    assert said == ["waiting for the design spb2:p6m90"]
+    page = "\n".join(_design_html(entries, figs))
+    assert "<code>spb2_p6m90/</code>" in page

@@ -449,7 +449,8 @@ def build_report(
     move-design sections go on the page (`report.load_designs`); `design_runs` designs to
     run (`flighttrain.design.DesignRequest`) in the worker process beside the stages, after
     the diagnosis: each writes its folder into `out` and its section goes on the page
-    after those of `designs`; `detection_limits` the
+    after those of `designs` (one that fails there fails the report: `FlightTrainError`
+    naming it); `detection_limits` the
     blind benchmark's ``detection_limits.json``: the page's "what this rig can and
     cannot see" (`flighttrain.report.detection`).
 
