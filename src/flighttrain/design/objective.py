@@ -145,7 +145,11 @@ def objective_terms(metrics: LinearMetrics, reference: LinearMetrics):
 POWER = 2.0
 
 
+def log_power_mean(j, power: float = POWER):
+    """log of the power mean of the per-draw objectives ``j`` (N,)."""
+    return jnp.log(jnp.mean(j**power)) / power
+
+
 def log_objective(metrics: LinearMetrics, reference: LinearMetrics, power: float = POWER):
     """log of the power mean of J over draws (what the Adam stage minimises)."""
-    j = objective_terms(metrics, reference)
-    return jnp.log(jnp.mean(j**power)) / power
+    return log_power_mean(objective_terms(metrics, reference), power)

@@ -28,6 +28,7 @@ from .objective import (
     batched_metrics,
     batched_metrics_jit,
     log_objective,
+    log_power_mean,
     objective_terms,
     residuals,
 )
@@ -82,7 +83,10 @@ def _draw_objective(beta, pb: Problem):
     return objective_terms(_metrics(beta, pb), pb.reference)
 
 
-_log_j_jit = eqx.filter_jit(log_j)
+def _log_j_value(beta, pb: Problem) -> float:
+    """`log_j` at ``beta`` as a number, from the per-draw terms (`_draw_objective`, which
+    the polish compiles anyway: one compilation fewer than a jitted `log_j`)."""
+    return float(log_power_mean(_draw_objective(beta, pb)))
 
 
 @functools.lru_cache(maxsize=8)
@@ -152,7 +156,7 @@ def optimise(
     opt = _adam(float(learning_rate), int(steps))
     beta = initial_beta(spec) if beta0 is None else jnp.asarray(beta0)
     state = opt.init(beta)
-    best, best_value, history = beta, float(_log_j_jit(beta, pb)), []
+    best, best_value, history = beta, _log_j_value(beta, pb), []
     first = best_value
     for i in range(steps):
         new, state, value = _adam_step(beta, state, pb, opt)
@@ -165,13 +169,13 @@ def optimise(
         beta = new
         if progress is not None:
             progress(i + 1, v)
-    final = float(_log_j_jit(beta, pb))
+    final = _log_j_value(beta, pb)
     if final < best_value:
         best, best_value = beta, final
     adam_value, n_lm = best_value, 0
     if lm_steps > 0:
         polished, n_lm = polish(pb, best, lm_steps)
-        v = float(_log_j_jit(polished, pb))
+        v = _log_j_value(polished, pb)
         if np.isfinite(v) and v < best_value:
             best, best_value = polished, v
     return Search(np.asarray(best), first, adam_value, best_value, np.asarray(history),
