@@ -199,8 +199,9 @@ def _write_stages_json(stages_json: Path, data_dir: Path, final: Path, draws: in
     write_json(stages_json, dict(data_dir=str(data_dir), out=str(final), n_draws=draws,
                                  stages_s=rep["stages_s"], cpu_count=os.cpu_count(),
                                  machine=rep.get("machine"),
-                                 note="diagnosis runs in a worker process in parallel; "
-                                      "diagnosis_wait is the time spent waiting for it"))
+                                 note="the diagnosis, then any --run-design, run in a worker "
+                                      "process in parallel; diagnosis_wait and design_wait "
+                                      "are the time spent waiting for them"))
 
 
 def _print_report_summary(rep: dict, final: Path) -> None:
