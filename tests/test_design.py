@@ -161,6 +161,28 @@ def quick_run(tmp_path_factory):
     return run, out
 
 
+def test_nominal_and_robustness_batch_alike_apart(quick_run, quad):
+    """The nominal model's metrics and the robustness curve come from one batch (the
+    nominal row first): each row as its own batch gives the same numbers."""
+    from flighttrain.design.objective import batched_metrics_jit, nominal_spread
+    from flighttrain.design.pipeline import ROBUSTNESS_SCALES, _nominal_and_robustness
+
+    run, _ = quick_run
+    m = modes_of(quad)
+    profiles = run.profiles[:2]
+    linear, curves = _nominal_and_robustness(quad, profiles, m, 1.3)  # factor: row 0 only
+    n = len(ROBUSTNESS_SCALES)
+    scan = Spread(np.full(n, float(quad.rayleigh_k)), np.ones(n), ROBUSTNESS_SCALES)
+    for p, lin in zip(profiles, linear):
+        alone = batched_metrics_jit(quad, nominal_spread(quad, 1.3), p, m.coords, m.period_s)
+        for a, b in zip(jax.tree_util.tree_leaves(lin), jax.tree_util.tree_leaves(alone)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[0], rtol=1e-12, atol=0)
+        ring = batched_metrics_jit(quad, scan, p, m.coords, m.period_s).ring_pp
+        np.testing.assert_allclose(curves[p.name], np.degrees(np.max(np.asarray(ring), axis=1)),
+                                   rtol=1e-12, atol=0)
+        assert np.array_equal(run.robustness[p.name], curves[p.name])
+
+
 @pytest.mark.slow
 def test_outputs_and_csv_replay(quick_run, quad):
     run, out = quick_run

@@ -124,15 +124,21 @@ def _worst(metrics) -> np.ndarray:
     return np.degrees(np.max(np.asarray(metrics.ring_pp), axis=0))
 
 
-def _robustness(system, profiles, modes) -> dict:
+def _nominal_and_robustness(system, profiles, modes, factor) -> tuple[list, dict]:
+    """Per profile its linear metrics at the nominal model (torque factor ``factor``) and
+    its robustness curve (the worst ring-down P-P, deg, at the nominal k and unit factor
+    against `ROBUSTNESS_SCALES` of the pitch-mode frequency): one batch of both (the
+    nominal row first), one compilation for every profile."""
     k = float(system.rayleigh_k)
-    sp = Spread(np.full(len(ROBUSTNESS_SCALES), k), np.ones(len(ROBUSTNESS_SCALES)),
-                ROBUSTNESS_SCALES)
-    out = {}
+    n = len(ROBUSTNESS_SCALES)
+    sp = Spread(np.full(n + 1, k), np.concatenate([[factor], np.ones(n)]),
+                np.concatenate([[1.0], ROBUSTNESS_SCALES]))
+    linear, curves = [], {}
     for p in profiles:
         m = batched_metrics_jit(system, sp, p, modes.coords, modes.period_s)
-        out[p.name] = np.degrees(np.max(np.asarray(m.ring_pp), axis=1))
-    return out
+        linear.append(jax.tree_util.tree_map(lambda x: x[0], m))
+        curves[p.name] = np.degrees(np.max(np.asarray(m.ring_pp)[1:], axis=1))
+    return linear, curves
 
 
 def _pareto(system, move, modes, budget, spread, grid, options, trap_worst, main,
@@ -202,9 +208,7 @@ def run_design(
             for p in profiles]  # (grid points, 2) deg
         spread_worst = [r.max(axis=0) for r in rings]
         pointwise = [float(np.min(rings[1] / r)) for r in rings]
-    nominal = nominal_spread(system, factor)
-    linear = [jax.tree_util.tree_map(lambda x: x[0], batched_metrics_jit(
-        system, nominal, p, modes.coords, modes.period_s)) for p in profiles]
+    linear, robustness = _nominal_and_robustness(system, profiles, modes, factor)
     results = _profile_results(profiles, constraints, responses, linear, spread_worst, pointwise)
     pareto = None
     want = (options.pareto if options.pareto is not None
@@ -234,8 +238,7 @@ def run_design(
         definitions=DEFINITIONS,
         wall_time_s=time.perf_counter() - t0,
     )
-    return DesignRun(result, tuple(profiles), tuple(responses), ROBUSTNESS_SCALES,
-                     _robustness(system, profiles, modes))
+    return DesignRun(result, tuple(profiles), tuple(responses), ROBUSTNESS_SCALES, robustness)
 
 
 def _profile_results(profiles, constraints, responses, linear, spread_worst, pointwise):
