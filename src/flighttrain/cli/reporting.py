@@ -153,6 +153,7 @@ def design_command(
     _check_system_name(system)
     common.compute_setup(pin=True)
     from .. import design as dz
+    from ..design.request import default_folder
     from ..outputs import check_out_dir, staged_out_dir
 
     sys_ = _system(system, False)
@@ -172,8 +173,8 @@ def design_command(
     move = dz.move_for(sys_, scenario=scenario, rpm=rpm, move_deg=move_deg, move_s=move_s,
                        max_torque_nm=max_torque)
     options = dz.DesignOptions(robust_draws=robust, max_extra_s=max_extra_s)
-    final = check_out_dir(out or Path("out") / f"design_{sys_.name}_{move.label}"
-                          f"{'_robust' if robust else ''}", overwrite=overwrite)
+    final = check_out_dir(out or Path("out") / default_folder(sys_, move, robust > 0),
+                          overwrite=overwrite)
     t0 = time.perf_counter()
     with staged_out_dir(final, overwrite=overwrite, command="design") as tmp:
         with console.status("designing...") as status:

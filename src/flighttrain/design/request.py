@@ -64,9 +64,14 @@ class DesignRequest:
         return move_for(system, rpm=rpm)
 
     def folder_name(self) -> str:
-        """The folder ``flighttrain design`` names for it: ``design_<system>_<move>``."""
+        """The folder ``flighttrain design`` names for it (`default_folder`)."""
         system, move = self.build()
-        return f"design_{system.name}_{move.label}{'_robust' if self.options.robust_draws else ''}"
+        return default_folder(system, move, self.options.robust_draws > 0)
+
+
+def default_folder(system, move: Move, robust: bool) -> str:
+    """``design_<system>_<move>[_robust]``: the default output folder of a design."""
+    return f"design_{system.name}_{move.label}{'_robust' if robust else ''}"
 
 
 def run_request(request: DesignRequest, out: Path) -> DesignRun:
