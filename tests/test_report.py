@@ -433,8 +433,9 @@ def test_diagnosis_worker_error_is_a_note(tmp_path):
     from flighttrain.design import DesignRequest
     from flighttrain.errors import FlightTrainError
     from flighttrain.imu import load_folder
-    from flighttrain.pipeline import DesignJob, DiagnosisJob, DiagnosisOptions, Worker
+    from flighttrain.pipeline import DiagnosisOptions
     from flighttrain.systems import builtin_path
+    from flighttrain.worker import DesignJob, DiagnosisJob, Worker
 
     system = tmp_path / "gone.toml"
     shutil.copy(builtin_path("quad"), system)

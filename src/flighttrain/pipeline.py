@@ -15,7 +15,7 @@
 
 `fit_stage` is what ``flighttrain fit`` and ``flighttrain report`` both run;
 `diagnosis_stage` what ``flighttrain diagnose`` runs and what the report runs in a
-worker process (`DiagnosisJob`: in-process code, never the command line); the report's
+worker process (`flighttrain.worker`: in-process code, never the command line); the report's
 stages are the functions below `build_report`, each a named step. Results pass between
 stages as frozen objects (`FitOutcome`, `SPB2Prediction`, `Report`), never as JSON read back.
 The library never prints: progress goes to the ``progress`` and ``status`` callbacks.
@@ -37,12 +37,11 @@ from .report.content import report_content
 from .report.diagnosis_view import DiagnosisView
 from .report.figures import report_figures
 from .report.stages import Stages, _loadavg
+from .worker import DesignJob, DiagnosisJob, Worker
 
 Progress = Callable[[str, int, int], None]
 Status = Callable[[str], None]
 
-#: the longest the report waits for the diagnosis after its own stages are done (s)
-DIAGNOSIS_TIMEOUT_S = 900.0
 #: the thesis values of the uncalibrated structural variants: k (N m s, Table 5.3), factor
 THESIS_K = 9.0
 THESIS_FACTOR = 1.0
@@ -235,101 +234,6 @@ def diagnosis_stage(dataset, options: DiagnosisOptions, out: Path | None = None,
         write_text(out / "diagnosis.md", diag.markdown(result))
         diag.figure(result, out / "diagnosis.png")
     return DiagnosisOutcome(result=result, payload=payload)
-
-
-def _diagnosis_worker(dataset, options: DiagnosisOptions, out: str) -> tuple[dict, float]:
-    """The worker process's job: `diagnosis_stage`, its payload and wall time (s)."""
-    t0 = time.perf_counter()
-    configure_process()
-    outcome = diagnosis_stage(dataset, options, Path(out))
-    return outcome.payload, time.perf_counter() - t0
-
-
-def _design_worker(request, out: str) -> float:
-    """The worker process's job: `flighttrain.design.run_request`, its wall time (s)."""
-    from .design.request import run_request
-
-    t0 = time.perf_counter()
-    configure_process()
-    run_request(request, Path(out))
-    return time.perf_counter() - t0
-
-
-class Worker:
-    """One worker process beside the report's stages (``spawn``: JAX does not survive a
-    fork); the jobs submitted to it run one after another, in the order submitted."""
-
-    def __init__(self):
-        import multiprocessing as mp
-
-        self._pool = mp.get_context("spawn").Pool(1)
-
-    def submit(self, fn, *args):
-        """Queue ``fn(*args)``; returns its `multiprocessing.pool.AsyncResult`."""
-        return self._pool.apply_async(fn, args)
-
-    def close(self) -> None:
-        """Stop the process, and any job still running in it (idempotent)."""
-        self._pool.terminate()
-        self._pool.join()
-
-
-class DiagnosisJob:
-    """The diagnosis in a worker process (`Worker`; its own unless `worker` is given),
-    running beside the report's other stages; `view` waits for it."""
-
-    def __init__(self, dataset, options: DiagnosisOptions, out: Path,
-                 worker: Worker | None = None):
-        self.out = Path(out)
-        self._t0 = time.perf_counter()
-        self._own = worker is None
-        self._worker = Worker() if worker is None else worker
-        self._pending = self._worker.submit(_diagnosis_worker, dataset, options, str(self.out))
-
-    def view(self, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> DiagnosisView:
-        """Its result as the report sees it, or a note saying why there is none."""
-        import multiprocessing as mp
-
-        try:
-            payload, wall = self._pending.get(timeout_s)
-        except mp.TimeoutError:
-            return DiagnosisView.missing(f"flighttrain diagnose timed out after {timeout_s:g} s",
-                                         wall_s=time.perf_counter() - self._t0)
-        except Exception as exc:  # the worker's error, re-raised here  # noqa: BLE001
-            return DiagnosisView.missing(f"flighttrain diagnose failed ({exc})",
-                                         wall_s=time.perf_counter() - self._t0)
-        finally:
-            self.close()
-        return DiagnosisView.from_payload(payload, wall_s=wall,
-                                          path=f"{self.out.name}/diagnosis.json")
-
-    def close(self) -> None:
-        """Stop its worker if it is its own (idempotent)."""
-        if self._own:
-            self._worker.close()
-
-
-class DesignJob:
-    """A requested design (`flighttrain.design.DesignRequest`) run in `worker` into the
-    new folder `out`; `wait` gives its wall time (s) once the folder is written."""
-
-    def __init__(self, request, out: Path, worker: Worker):
-        self.request, self.out = request, Path(out)
-        self._pending = worker.submit(_design_worker, request, str(self.out))
-
-    def wait(self, timeout_s: float = DIAGNOSIS_TIMEOUT_S) -> float:
-        """The design's wall time in the worker; raises `FlightTrainError` (naming the
-        request) when it failed or did not finish within `timeout_s`."""
-        import multiprocessing as mp
-
-        try:
-            return self._pending.get(timeout_s)
-        except mp.TimeoutError:
-            raise FlightTrainError(f"--run-design {self.request.text}: not done after "
-                                   f"{timeout_s:g} s in the worker process") from None
-        except Exception as exc:  # the worker's error, re-raised here  # noqa: BLE001
-            raise FlightTrainError(f"--run-design {self.request.text} failed in the worker "
-                                   f"process ({exc})") from None
 
 
 # ----------------------------------------------------------------------------- prediction

@@ -37,12 +37,16 @@ from .stages import Stages
 
 
 def __getattr__(name):
-    """`build_report` and `DIAGNOSIS_TIMEOUT_S` live in `flighttrain.pipeline` (imported on
-    first use: the pipeline imports this package)."""
-    if name in ("build_report", "DIAGNOSIS_TIMEOUT_S"):
+    """`build_report` lives in `flighttrain.pipeline`, `DIAGNOSIS_TIMEOUT_S` in
+    `flighttrain.worker` (imported on first use: both import this package)."""
+    if name == "build_report":
         from .. import pipeline
 
-        return getattr(pipeline, name)
+        return pipeline.build_report
+    if name == "DIAGNOSIS_TIMEOUT_S":
+        from .. import worker
+
+        return worker.DIAGNOSIS_TIMEOUT_S
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
