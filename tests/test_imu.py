@@ -785,3 +785,82 @@ def test_malformed_manifest_only_flighttrain_error(text):
                 assert math.isfinite(run.motor_on_s) and run.motor_off_s > run.motor_on_s >= 0
                 assert run.advertised_rpm > 0 and run.load_rpm > 0
         assert _hash_tree(folder) == before
+
+
+# ---------------------------------------------------------------------------------------
+# The plain-table fast path reads what the row-by-row reader reads
+
+_PLAIN_NUMBERS = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.integers(-(10**20), 10**20).map(str),
+    st.sampled_from(["0", "-0", "+1", "1.", ".5", "-.5e-3", "1E5", "007", "1e308", "4.9e-324"]),
+)
+_CELL = st.one_of(
+    _PLAIN_NUMBERS,
+    st.sampled_from(["", " 1", "nan", "NA", "inf", "1e309", '"1"', "1_0", "x", "0x1", "١"]),
+)
+
+
+@st.composite
+def _tables(draw):
+    """CSV bytes: a header of 1-4 columns, 0-6 rows of plain numbers, and perhaps one
+    thing only the row-by-row reader takes (an odd cell, a comment or blank line among
+    the rows, CRLF, a quoted header, a byte-order mark, blank lines at the end)."""
+    n_col = draw(st.integers(1, 4))
+    header = ",".join(draw(st.sampled_from(["time_s", "pitch_deg", "a", "b", " c "]))
+                      for _ in range(n_col))
+    rows = [[draw(_PLAIN_NUMBERS) for _ in range(n_col)] for _ in range(draw(st.integers(0, 6)))]
+    if rows and draw(st.booleans()):
+        rows[draw(st.integers(0, len(rows) - 1))][draw(st.integers(0, n_col - 1))] = draw(_CELL)
+    lines = [",".join(r) for r in rows]
+    odd = draw(st.sampled_from(["", "comment", "blank", "crlf", "quote", "bom", "tail", "lead"]))
+    if odd in ("comment", "blank") and lines:
+        lines.insert(draw(st.integers(0, len(lines))), "# note" if odd == "comment" else "")
+    text = "\n".join([header, *lines]) + draw(st.sampled_from(["", "\n"]))
+    text = {"crlf": text.replace("\n", "\r\n"), "quote": '"t"' + text[1:] if n_col else text,
+            "bom": "\ufeff" + text, "tail": text + "\n\n", "lead": "# SYNTHETIC\n\n" + text}.get(
+        odd, text)
+    return text.encode()
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=_tables())
+@hyp_example(data=b"time_s,pitch_deg\n0.0,1.5\n0.01,-2e-3\n")
+def test_plain_table_fast_path_reads_as_the_strict_reader(data):
+    """`read_numeric_table` gives `read_table` + `parse_numbers`'s header, header row,
+    numbers (bit for bit) and row numbers, or declines (None); it declines only files
+    that are not plain, and never raises where the strict reader reads."""
+    from flighttrain.data.table import parse_numbers, read_numeric_table, read_table
+
+    try:
+        header, header_row, rows, linenos = read_table(data, "run.csv")
+        strict = np.array(
+            [parse_numbers([r[i] for r in rows], linenos, "run.csv", c) for i, c in
+             enumerate(header)]).T.reshape(len(rows), len(header))
+    except FlightTrainError:
+        strict = None
+    try:
+        fast = read_numeric_table(data, "run.csv")
+    except FlightTrainError:  # only what the strict reader refuses too (a duplicate name)
+        assert strict is None
+        return
+    if fast is None:
+        return
+    assert strict is not None
+    assert fast[0] == header and fast[1] == header_row and fast[3] == linenos
+    assert fast[2].dtype == np.float64 and fast[2].shape == strict.shape
+    assert np.array_equal(fast[2].view(np.int64), strict.view(np.int64))  # bit for bit
+
+
+def test_plain_table_fast_path_taken_and_declined():
+    """The fast path takes the bundled layout's files and declines those that need the
+    row-by-row reader (a NaN token, a comment among the rows, CRLF)."""
+    from flighttrain.data.table import read_numeric_table
+
+    plain = b"# SYNTHETIC\ntime_s,pitch_deg\n0.00013,-0.013\n0.00966,-0.012\n"
+    header, header_row, values, linenos = read_numeric_table(plain, "run.csv")
+    assert header == ["time_s", "pitch_deg"] and header_row == 2 and linenos == [3, 4]
+    assert values.tolist() == [[0.00013, -0.013], [0.00966, -0.012]]
+    for other in (plain.replace(b"-0.012", b"nan"), plain + b"# end\n",
+                  plain.replace(b"\n", b"\r\n"), plain.replace(b"-0.013", b"1e999")):
+        assert read_numeric_table(other, "run.csv") is None

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import FlightTrainError
 from ..screen import OUTLIER_LEVEL_Z, OUTLIER_WINDOW, OUTLIER_Z, check_clock, outlier_samples
-from .table import parse_numbers, read_table, row_list
+from .table import parse_numbers, read_numeric_table, read_table, row_list
 
 ANGLE_COLUMNS = ("roll_deg", "yaw_deg")
 GYRO_COLUMNS = ("gyro_x_dps", "gyro_y_dps", "gyro_z_dps")
@@ -50,15 +50,11 @@ def _read_run(
     """
     row = {k: v for k, v in row.items() if k != "lineno"}
     rel = row["file"]
-    header, header_row, rows, linenos = read_table(data, label)
+    header, header_row, column, linenos = _columns(data, label)
     _check_header(header, header_row, label, time_col, pitch_col)
-    if not rows:
+    if not linenos:
         raise FlightTrainError(f"{label}: empty run: no data rows after the header")
     index = {name: i for i, name in enumerate(header)}
-
-    def column(name: str) -> np.ndarray:
-        i = index[name]
-        return parse_numbers([r[i] for r in rows], linenos, label, name)
 
     s = _Samples(column(time_col) / _TIME_DIVISOR[time_unit], column(pitch_col), linenos)
     notes: list[str] = []
@@ -91,6 +87,25 @@ def _read_run(
                 f"{sample_rate_hz:g} in the manifest"
             )
     return fields, notes
+
+
+def _columns(data: bytes, label: str):
+    """``(header, header_row, column, row_numbers)``: ``column(name)`` the named column
+    as float64 (NaN for a missing cell). A plain numeric file is read at once
+    (`read_numeric_table`), any other row by row (`read_table`, `parse_numbers`)."""
+    fast = read_numeric_table(data, label)
+    if fast is not None:
+        header, header_row, values, linenos = fast
+        index = {name: i for i, name in enumerate(header)}
+        return header, header_row, lambda name: values[:, index[name]].copy(), linenos
+    header, header_row, rows, linenos = read_table(data, label)
+    index = {name: i for i, name in enumerate(header)}
+
+    def column(name: str) -> np.ndarray:
+        i = index[name]
+        return parse_numbers([r[i] for r in rows], linenos, label, name)
+
+    return header, header_row, column, linenos
 
 
 def _check_header(header, header_row: int, label: str, time_col: str, pitch_col: str) -> None:

@@ -49,16 +49,7 @@ def read_table(data: bytes, label: str) -> tuple[list[str], int, list[list[str]]
     Skips `#` comment lines and blank lines; row numbers are physical line numbers.
     Every data row has as many cells as the header.
     """
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        lineno = data.count(b"\n", 0, e.start) + 1
-        raise FlightTrainError(
-            f"{label}: row {lineno}: not UTF-8 text (byte {e.start} is "
-            f"{data[e.start : e.start + 1]!r}); export or save the file as UTF-8 CSV"
-        ) from None
-    if text.startswith("\ufeff"):  # a byte-order mark, as spreadsheet programs write
-        text = text[1:]
+    text = _decode(data, label)
     header: list[str] | None = None
     header_row = 0
     rows: list[list[str]] = []
@@ -70,16 +61,7 @@ def read_table(data: bytes, label: str) -> tuple[list[str], int, list[list[str]]
             continue
         cells = _split_line(line, label, lineno)
         if header is None:
-            header = [c.strip() for c in cells]
-            header_row = lineno
-            seen: dict[str, int] = {}
-            for i, name in enumerate(header, start=1):
-                if name in seen:
-                    raise FlightTrainError(
-                        f"{label}: row {lineno}: header names column {name!r} twice "
-                        f"(columns {seen[name]} and {i}); rename one"
-                    )
-                seen[name] = i
+            header, header_row = _header(cells, label, lineno), lineno
             continue
         if len(cells) != len(header):
             raise FlightTrainError(
@@ -91,6 +73,68 @@ def read_table(data: bytes, label: str) -> tuple[list[str], int, list[list[str]]
     if header is None:
         raise FlightTrainError(f"{label}: empty: no header row (only blank or # comment lines)")
     return header, header_row, rows, linenos
+
+
+def _decode(data: bytes, label: str) -> str:
+    """UTF-8 text without a leading byte-order mark; other bytes name their row."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        lineno = data.count(b"\n", 0, e.start) + 1
+        raise FlightTrainError(
+            f"{label}: row {lineno}: not UTF-8 text (byte {e.start} is "
+            f"{data[e.start : e.start + 1]!r}); export or save the file as UTF-8 CSV"
+        ) from None
+    return text[1:] if text.startswith("\ufeff") else text  # spreadsheets write a BOM
+
+
+def _header(cells: list[str], label: str, lineno: int) -> list[str]:
+    """The header's column names (stripped); a name given twice is an error."""
+    header = [c.strip() for c in cells]
+    seen: dict[str, int] = {}
+    for i, name in enumerate(header, start=1):
+        if name in seen:
+            raise FlightTrainError(
+                f"{label}: row {lineno}: header names column {name!r} twice "
+                f"(columns {seen[name]} and {i}); rename one"
+            )
+        seen[name] = i
+    return header
+
+
+def read_numeric_table(data: bytes, label: str):
+    """`read_table` and `parse_numbers` of every column at once, for the common plain
+    table: ``(header, header_row, values (R, C) float64, row_numbers)``, or ``None``
+    when the file needs `read_table`'s row-by-row reading (or would fail it).
+
+    Plain: after the comment lines and the header, every line is ``C`` ASCII decimal
+    numbers separated by commas, with no spaces, quotes, carriage returns, missing cells,
+    comment or blank lines (one final newline allowed), and every number finite. Such a
+    file reads to the same header, numbers and row numbers both ways (one regular
+    expression over the body and one conversion instead of a split per line)."""
+    text = _decode(data, label)
+    lineno, pos = 1, 0
+    while True:  # the comment and blank lines before the header
+        end = text.find("\n", pos)
+        line = text[pos:] if end < 0 else text[pos:end]
+        if not (line.startswith("#") or not line.strip()):
+            break
+        if end < 0:
+            return None
+        lineno, pos = lineno + 1, end + 1
+    if end < 0 or '"' in line or "\r" in line:
+        return None
+    header = _header(line.split(","), label, lineno)
+    body = text[end + 1 :]
+    row = rf"{_NUMBER}(?:,{_NUMBER}){{{len(header) - 1}}}"
+    if not body or not re.fullmatch(rf"(?:{row}\n)*{row}\n?", body, re.ASCII):
+        return None
+    cells = body[:-1] if body.endswith("\n") else body
+    values = np.array(cells.replace("\n", ",").split(","), dtype=np.float64)
+    if not np.isfinite(values).all():
+        return None
+    values = values.reshape(-1, len(header))
+    return header, lineno, values, list(range(lineno + 1, lineno + 1 + len(values)))
 
 
 def row_list(linenos) -> str:
