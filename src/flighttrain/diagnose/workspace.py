@@ -90,6 +90,9 @@ class Solution:
     free: np.ndarray
     iterations: int
     wall_s: float
+    #: ``J^T J`` over the free parameters at ``theta`` with every run weighted (the
+    #: Levenberg-Marquardt's last normal equations); None when fitted on some runs only
+    gn_info: np.ndarray | None = None
 
 
 
@@ -289,6 +292,7 @@ class Workspace(ParameterBooks):
             free,
             dataclasses.replace(WORKSPACE_LM, max_iter=max_iter, tol=tol),
         )
+        f_idx = np.where(free)[0]
         return Solution(
             active=tuple(active),
             theta=sol.theta,
@@ -297,10 +301,14 @@ class Workspace(ParameterBooks):
             free=free,
             iterations=sol.iterations,
             wall_s=time.perf_counter() - t0,
+            gn_info=sol.jtj[np.ix_(f_idx, f_idx)] if runs is None else None,
         )
 
     def gn_covariance(self, sol: Solution) -> np.ndarray:
-        """``J^T J`` at a solution over its free parameters (all runs weighted)."""
+        """``J^T J`` at a solution over its free parameters (all runs weighted): the
+        fit's own (`Solution.gn_info`) when it weighted every run, else computed."""
+        if sol.gn_info is not None:
+            return sol.gn_info
         problem = self.problem_for(None, sol.active)
         _, jtj, _, _ = self.normal_equations(problem, sol.theta, sol.free)
         f_idx = np.where(sol.free)[0]
