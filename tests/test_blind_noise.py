@@ -55,6 +55,10 @@ def test_heldout_evidence_per_fold():
     assert ev["tested"] and ev["n_tests"] == 2
     assert [g["fold"] for g in ev["groups"]] == ["trial 1", "trial 2"]
     assert all(g["deviance"] > 100 for g in ev["groups"])  # each fold's held-out runs see it
+    # the spectra a diagnosis computes once (`fold_spectra`) give the same evidence
+    given = ne.heldout_noise_evidence(ws, ("sensor_lowpass",), ho, folds, ds, 0.5,
+                                      spectra=ne.fold_spectra(ds, 0.5, folds))
+    assert given == ev
     ds, ws, folds, ho = _fold_setup(None)
     white = ne.heldout_noise_evidence(ws, ("sensor_lowpass",), ho, folds, ds, 0.5)
     assert white["deviance"] < 10

@@ -163,14 +163,23 @@ def model_noise_evidence(ws, theta, active: Sequence[str], spectra) -> dict:
     return dict(deviance=sum(g["deviance"] for g in groups), groups=groups, tested=bool(groups))
 
 
-def heldout_noise_evidence(ws, active: Sequence[str], heldout, fold_list, dataset, guard_s):
-    """Per fold: the held-out runs' quiet spectra (`noise_spectra` of those runs) scored
-    at the fold's training globals (``heldout.globals_by_fold``); ``deviance`` summed
-    over folds and groups, ``n_tests`` how many (fold, group) tests, ``groups`` each."""
+def fold_spectra(dataset: Dataset, guard_s: float, fold_list) -> dict[str, list]:
+    """`noise_spectra` of each fold's held-out runs, by fold name: the data's, the same
+    for every model scored on these folds (a diagnosis computes them once)."""
+    return {name: noise_spectra(dataset, guard_s, run_ids=set(held)) for name, held in fold_list}
+
+
+def heldout_noise_evidence(ws, active: Sequence[str], heldout, fold_list, dataset, guard_s,
+                           spectra: dict[str, list] | None = None):
+    """Per fold: the held-out runs' quiet spectra (``spectra``, `fold_spectra` of
+    ``dataset``; computed here when not given) scored at the fold's training globals
+    (``heldout.globals_by_fold``); ``deviance`` summed over folds and groups, ``n_tests``
+    how many (fold, group) tests, ``groups`` each."""
+    spectra = fold_spectra(dataset, guard_s, fold_list) if spectra is None else spectra
     groups = []
-    for name, held in fold_list:
-        spectra = noise_spectra(dataset, guard_s, run_ids=set(held))
-        groups += _scored(ws, active, heldout.globals_by_fold[name], spectra, dict(fold=name))
+    for name, _ in fold_list:
+        groups += _scored(ws, active, heldout.globals_by_fold[name], spectra[name],
+                          dict(fold=name))
     return dict(
         deviance=float(sum(g["deviance"] for g in groups)),
         n_tests=len(groups),

@@ -77,7 +77,9 @@ class Context:
     ``dataset`` (its quiet spectra are the noise evidence), the base ``recipe``, the
     workspaces by key (``closed``; ``forced`` when friction or drag is a candidate), the
     noise autocovariance ``gam`` per suspension, the base fit's phases ``ph``, the
-    hold-out folds per scheme, the held-out refits (``cv``), ``z_crit`` and ``report``."""
+    hold-out folds per scheme, the held-out refits (``cv``), ``z_crit``, ``report`` and
+    the quiet spectra of each scheme's held-out runs by fold (``spectra``,
+    `noise_evidence.fold_spectra`: the data's, shared by every model scored)."""
 
     dataset: Dataset
     recipe: calib.Recipe
@@ -88,6 +90,7 @@ class Context:
     cv: str
     z_crit: float
     report: Progress
+    spectra: dict[str, dict[str, list]]
 
     def space_for(self, effect_names: Sequence[str]) -> str:
         """The key of the workspace that fits ``effect_names``: ``closed`` when their
@@ -104,7 +107,8 @@ class Context:
         (`noise_evidence.heldout_noise_evidence`)."""
         by = {
             sch: noise_mod.heldout_noise_evidence(
-                ws, active, heldout[sch], fl, self.dataset, self.recipe.noise_guard_s
+                ws, active, heldout[sch], fl, self.dataset, self.recipe.noise_guard_s,
+                spectra=self.spectra[sch],
             )
             for sch, fl in self.fold_sets.items()
         }
@@ -438,8 +442,11 @@ def diagnose(
     base = ws_c.solve((), ws_c.with_active(ws_c.theta0, ()), max_iter=60)
     report("base fit", 1, 1)
     timing["base_fit_s"] = time.perf_counter() - t0
+    fold_sets = folds(ws_c)
+    spectra = {sch: noise_mod.fold_spectra(dataset, recipe.noise_guard_s, fl)
+               for sch, fl in fold_sets.items()}
     ctx = Context(dataset, recipe, spaces, noise_autocovariance(ws_c, base.blocks),
-                  phases(ws_c, base.theta), folds(ws_c), cv, z_crit, report)
+                  phases(ws_c, base.theta), fold_sets, cv, z_crit, report, spectra)
     t0 = time.perf_counter()
     where_info = where(ws_c, base, ctx.gam, ctx.ph)
     where_info["motor_shifts"] = motor_shifts(ws_c, base)
