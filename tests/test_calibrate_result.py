@@ -71,3 +71,24 @@ def test_recipe_checks_its_choices():
         with pytest.raises(ValueError, match=match):
             default_recipe(**change)
     assert default_recipe(engine="linear").engine == "linear"
+
+
+@pytest.mark.parametrize("transform", ["log", "linear"])
+def test_d_external_is_the_derivative_of_to_external(transform):
+    """The delta method's slope (NumPy closed form) against JAX's derivative of
+    `ParamSpec.to_external` and a central difference, across the internal range."""
+    import jax
+    import jax.numpy as jnp
+
+    from flighttrain.calibrate.params import ParamSpec
+
+    spec = ParamSpec("k", 9.0, 0.01, 1000.0, transform)
+    for u in (-30.0, -8.0, -1.3, 0.0, 0.4, 2.5, 12.0, 35.0):
+        ours = float(spec.d_external(u))
+        auto = float(jax.grad(lambda v: spec.to_external(v))(jnp.asarray(u)))
+        assert ours == pytest.approx(auto, rel=1e-14, abs=1e-300)
+        if abs(u) < 6:  # beyond, the difference of two values near a bound is roundoff
+            h = 1e-5
+            fd = (float(spec.to_external(u + h)) - float(spec.to_external(u - h))) / (2 * h)
+            assert ours == pytest.approx(fd, rel=1e-6)
+    assert spec.external_stderr(0.4, 4.0) == pytest.approx(2 * abs(float(spec.d_external(0.4))))

@@ -87,8 +87,15 @@ class ParamSpec:
         return self.lower + (self.upper - self.lower) * frac
 
     def d_external(self, u):
-        """d(external)/d(internal), for the delta method."""
-        return jax.grad(lambda v: self.to_external(v))(jnp.asarray(u, dtype=float))
+        """d(external)/d(internal) at internal ``u``, for the delta method: the chain rule
+        of `to_external` in NumPy (the logistic's slope ``s (1 - s)``; no JAX dispatch:
+        the diagnosis asks for it for every scored fit's globals)."""
+        frac = _sigmoid(np.asarray(u, float))
+        slope = frac * (1.0 - frac)
+        if self.transform == "log":
+            lo, hi = np.log(self.lower), np.log(self.upper)
+            return np.exp(lo + (hi - lo) * frac) * (hi - lo) * slope
+        return (self.upper - self.lower) * slope
 
     def external_stderr(self, u, var_internal: float) -> float:
         """Standard error in external units at internal ``u`` from an internal variance
