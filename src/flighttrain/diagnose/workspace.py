@@ -241,13 +241,13 @@ class Workspace(ParameterBooks):
         nk = k + np.arange(p)
         jtj[np.ix_(gk, gk)] += a[:, valid][:, :, valid].sum(axis=0)
         jtr[gk] += b[:, valid].sum(axis=0)
-        for i in range(lay.n_runs[s]):
-            idx = np.arange(sl.start + i * p, sl.start + (i + 1) * p)
-            cross = a[i][np.ix_(valid, nk)]
-            jtj[np.ix_(gk, idx)] += cross
-            jtj[np.ix_(idx, gk)] += cross.T
-            jtj[np.ix_(idx, idx)] += a[i][np.ix_(nk, nk)]
-            jtr[idx] += b[i, nk]
+        # each run's own nuisance rows (disjoint between runs: one indexed add for all)
+        idx = sl.start + np.arange(lay.n_runs[s] * p).reshape(-1, p)  # (R, P)
+        cross = a[:, valid][:, :, nk]  # (R, K', P)
+        jtj[gk[None, :, None], idx[:, None, :]] += cross
+        jtj[idx[:, :, None], gk[None, None, :]] += cross.transpose(0, 2, 1)
+        jtj[idx[:, :, None], idx[:, None, :]] += a[:, nk][:, :, nk]
+        jtr[idx] += b[:, nk]
 
     def full_blocks(self, blocks: dict) -> dict:
         """Compact blocks as ``suspension -> (r (R, N), J (R, N, G + P))`` (the columns
