@@ -54,7 +54,7 @@ def _read_run(
     _check_header(header, header_row, label, time_col, pitch_col)
     if not linenos:
         raise FlightTrainError(f"{label}: empty run: no data rows after the header")
-    index = {name: i for i, name in enumerate(header)}
+    index = set(header)  # the columns present
 
     s = _Samples(column(time_col) / _TIME_DIVISOR[time_unit], column(pitch_col), linenos)
     notes: list[str] = []
@@ -94,16 +94,13 @@ def _columns(data: bytes, label: str):
     as float64 (NaN for a missing cell). A plain numeric file is read at once
     (`read_numeric_table`), any other row by row (`read_table`, `parse_numbers`)."""
     fast = read_numeric_table(data, label)
-    if fast is not None:
-        header, header_row, values, linenos = fast
-        index = {name: i for i, name in enumerate(header)}
-        return header, header_row, lambda name: values[:, index[name]].copy(), linenos
-    header, header_row, rows, linenos = read_table(data, label)
+    header, header_row, cells, linenos = fast if fast is not None else read_table(data, label)
     index = {name: i for i, name in enumerate(header)}
 
     def column(name: str) -> np.ndarray:
-        i = index[name]
-        return parse_numbers([r[i] for r in rows], linenos, label, name)
+        if fast is not None:
+            return cells[:, index[name]].copy()
+        return parse_numbers([r[index[name]] for r in cells], linenos, label, name)
 
     return header, header_row, column, linenos
 
